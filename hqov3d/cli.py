@@ -1,0 +1,119 @@
+"""Command line: a thin layer over the package (``hqov3d --help``)."""
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from hqov3d.data.errors import DataError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="High-quality 3D box pseudo-labels for unannotated classes (HQ-OV3D).")
+log = logging.getLogger("hqov3d")
+
+ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="TOML config file (see hqov3d/config.py).")]
+SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a config key: key=value (TOML).")]
+FormatOpt = Annotated[str, typer.Option("--format", help="auto, nuscenes, mmdet3d or kitti.")]
+VersionOpt = Annotated[Optional[str], typer.Option("--version", help="nuScenes table version (default: the only one).")]
+SplitOpt = Annotated[Optional[str], typer.Option("--split", help="nuScenes split (predefined or splits.json) or "
+                                                                 "KITTI split folder.")]
+SweepsOpt = Annotated[int, typer.Option("--sweeps", min=1, help="LiDAR sweeps merged per frame.")]
+DataRootOpt = Annotated[Optional[Path], typer.Option("--data-root", help="Where an info file's paths point.")]
+ConventionOpt = Annotated[str, typer.Option("--box-convention", help="Legacy info boxes: auto, mmdet3d-v0, lwh.")]
+NonfiniteOpt = Annotated[str, typer.Option("--nonfinite", help="NaN/inf points: error or drop.")]
+
+
+@app.callback()
+def main_options(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False) -> None:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+
+
+def _open(data: Path, fmt: str, version, split, sweeps, data_root, box_convention, nonfinite):
+    from hqov3d.data import open_dataset
+
+    return open_dataset(data, fmt, version=version, split=split, sweeps=sweeps, data_root=data_root,
+                        box_convention=box_convention, nonfinite=nonfinite)
+
+
+@app.command()
+def synth(
+    out: Annotated[Path, typer.Option("--out", help="Output dataset root.")],
+    scenes: Annotated[Optional[int], typer.Option(help="Number of scenes.")] = None,
+    seed: Annotated[Optional[int], typer.Option(help="Master seed.")] = None,
+    samples_per_scene: Annotated[Optional[int], typer.Option(help="Keyframes per scene (2 Hz).")] = None,
+    sweeps_per_sample: Annotated[Optional[int], typer.Option(help="Non-key LiDAR sweeps before each keyframe.")] = None,
+    workers: Annotated[Optional[int], typer.Option(help="Parallel processes.")] = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Write a synthetic dataset in the nuScenes v1.0 layout (the built-in default data)."""
+    from hqov3d.config import load_config
+    from hqov3d.synth.world import SynthConfig, generate_world
+
+    cfg = load_config(SynthConfig, "synth", config, set_, scenes=scenes, seed=seed,
+                      samples_per_scene=samples_per_scene, sweeps_per_sample=sweeps_per_sample, workers=workers)
+    summary = generate_world(out, cfg)
+    (Path(out) / "synth_summary.json").write_text(json.dumps(summary, indent=1))
+    fps = summary["frames_per_second"]
+    typer.echo(f"wrote {summary['frames']} frames in {summary['scenes']} scenes to {out} "
+               f"(version {summary['version']}, splits {', '.join(summary['splits'])}); "
+               f"{summary['points_per_frame']['mean']:.0f} points/frame"
+               + (f", {fps:.2f} frames/s with {cfg.workers} worker(s)" if fps else " (all scenes were already there)"))
+
+
+@app.command("synth-stats")
+def synth_stats(
+    infos_dir: Annotated[Path, typer.Argument(help="Folder with nuscenes_infos_val.pkl and nuscenes_dbinfos_train.pkl.")],
+    out: Annotated[Path, typer.Option("--out", help="Where to write the statistics JSON.")],
+) -> None:
+    """Derive the synthetic world's statistics table from real nuScenes v1.0-mini annotations."""
+    from hqov3d.synth.stats import derive_stats
+
+    stats = derive_stats(infos_dir / "nuscenes_infos_val.pkl", infos_dir / "nuscenes_dbinfos_train.pkl")
+    out.write_text(json.dumps(stats, indent=1))
+    typer.echo(f"wrote statistics of {stats['boxes']} boxes in {stats['frames']} frames to {out}")
+
+
+@app.command()
+def info(
+    data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl or KITTI root.")],
+    fmt: FormatOpt = "auto", version: VersionOpt = None, split: SplitOpt = None, sweeps: SweepsOpt = 1,
+    data_root: DataRootOpt = None, box_convention: ConventionOpt = "auto", nonfinite: NonfiniteOpt = "error",
+) -> None:
+    """What loads from a dataset: frames, cameras, classes, box counts."""
+    ds = _open(data, fmt, version, split, sweeps, data_root, box_convention, nonfinite)
+    typer.echo("\n".join(ds.summary().lines()))
+
+
+@app.command()
+def show(
+    data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl or KITTI root.")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for the PNGs.")],
+    frame: Annotated[str, typer.Option("--frame", help="Frame id / sample token, or an index.")] = "0",
+    fmt: FormatOpt = "auto", version: VersionOpt = None, split: SplitOpt = None, sweeps: SweepsOpt = 1,
+    data_root: DataRootOpt = None, box_convention: ConventionOpt = "auto", nonfinite: NonfiniteOpt = "error",
+) -> None:
+    """Bird's-eye view and camera pictures of one frame with its boxes."""
+    from hqov3d.viz import render_frame
+
+    ds = _open(data, fmt, version, split, sweeps, data_root, box_convention, nonfinite)
+    fr = ds.load_frame(ds.resolve_frame_id(frame))
+    for path in render_frame(fr, out):
+        typer.echo(str(path))
+
+
+def main() -> None:
+    try:
+        app()
+    except DataError as exc:
+        log.error("%s", exc)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,76 @@
+"""Data model and loaders: every loader yields :class:`~hqov3d.data.frame.Frame` objects."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
+from hqov3d.data.errors import DataError
+from hqov3d.data.frame import Camera, Frame
+
+FORMATS = ("auto", "nuscenes", "mmdet3d", "kitti")
+
+
+def detect_format(path: str | Path) -> str:
+    """Which loader reads ``path``: an info pickle (mmdet3d), a folder with nuScenes table folders, or a
+    KITTI object folder (``velodyne/`` directly or below ``training/``)."""
+    path = Path(path)
+    if path.is_file() and path.suffix == ".pkl":
+        return "mmdet3d"
+    if path.is_dir():
+        from hqov3d.data.nuscenes import find_versions
+
+        if find_versions(path):
+            return "nuscenes"
+        for sub in (path, path / "training"):
+            if (sub / "velodyne").is_dir() or (sub / "velodyne_reduced").is_dir():
+                return "kitti"
+    if not path.exists():
+        raise DataError("does not exist", path)
+    raise DataError("cannot tell the dataset format: expected an info .pkl, a nuScenes dataroot (with v1.0-* "
+                    "table folders) or a KITTI object folder (velodyne/, calib/, label_2/)", path)
+
+
+def open_dataset(
+    path: str | Path,
+    format: str = "auto",
+    *,
+    version: str | None = None,
+    split: str | None = None,
+    sweeps: int = 1,
+    data_root: str | Path | None = None,
+    box_convention: str = "auto",
+    nonfinite: str = "error",
+    kitti_fov_only: bool = True,
+) -> Dataset:
+    """Open any supported dataset.
+
+    Args:
+        path: nuScenes dataroot, mmdet3d/OpenPCDet info ``.pkl`` or KITTI root.
+        format: one of ``FORMATS``.
+        version, split: nuScenes table version and split (predefined or from ``splits.json``).
+        sweeps: LiDAR sweeps merged per frame (nuScenes, legacy infos).
+        data_root: where an info file's sensor paths are relative to.
+        box_convention: box layout of legacy info files (see :mod:`hqov3d.data.mmdet3d`).
+        nonfinite: ``"error"`` or ``"drop"`` for NaN/inf points.
+        kitti_fov_only: crop KITTI scans to the camera's field of view.
+    """
+    if format not in FORMATS:
+        raise ValueError(f"format must be one of {FORMATS}, got {format!r}")
+    if format == "auto":
+        format = detect_format(path)
+    if format == "nuscenes":
+        from hqov3d.data.nuscenes import NuScenesDataset
+
+        return NuScenesDataset(path, version=version, split=split, sweeps=sweeps, nonfinite=nonfinite)
+    if format == "mmdet3d":
+        from hqov3d.data.mmdet3d import Mmdet3dInfoDataset
+
+        return Mmdet3dInfoDataset(path, data_root=data_root, box_convention=box_convention, sweeps=sweeps,
+                                  nonfinite=nonfinite)
+    from hqov3d.data.kitti import KittiDataset
+
+    return KittiDataset(path, split=split or "training", fov_only=kitti_fov_only, nonfinite=nonfinite)
+
+
+__all__ = ["Annotations", "Camera", "DataError", "Dataset", "DatasetSummary", "FORMATS", "Frame",
+           "detect_format", "open_dataset"]

@@ -1,0 +1,125 @@
+"""The interface every loader implements, and the dataset summary ``hqov3d info`` prints."""
+from __future__ import annotations
+
+import abc
+import logging
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from hqov3d.data.errors import DataError
+from hqov3d.data.frame import Frame
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Annotations:
+    """Ground truth of one frame, read without touching sensor files.
+
+    Attributes:
+        boxes: (M, 7) boxes in the LiDAR frame.
+        names: M class names.
+        num_points: (M,) LiDAR points per box as the dataset states it, or None.
+    """
+
+    boxes: np.ndarray
+    names: tuple[str, ...]
+    num_points: np.ndarray | None = None
+
+
+@dataclass
+class DatasetSummary:
+    """What loads from a dataset: sizes, cameras, classes and whether the sensor files are there."""
+
+    kind: str
+    root: str
+    frames: int
+    cameras: list[str]
+    boxes: int
+    class_counts: dict[str, int]
+    frames_with_points: int
+    details: dict = field(default_factory=dict)
+
+    def lines(self) -> list[str]:
+        out = [f"dataset      {self.kind}  ({self.root})",
+               f"frames       {self.frames}  (point files present for {self.frames_with_points})",
+               f"cameras      {', '.join(self.cameras) if self.cameras else '-'}",
+               f"boxes        {self.boxes}"]
+        for key, value in self.details.items():
+            out.append(f"{key:<12} {value}")
+        out.append("classes")
+        for name, count in sorted(self.class_counts.items(), key=lambda kv: (-kv[1], kv[0])):
+            out.append(f"  {name:<34} {count}")
+        return out
+
+
+class Dataset(abc.ABC):
+    """A driving dataset: frame ids, frames and their annotations."""
+
+    kind: str = ""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+
+    @abc.abstractmethod
+    def frame_ids(self) -> list[str]:
+        """All frame ids in a stable order."""
+
+    @abc.abstractmethod
+    def load_frame(self, frame_id: str) -> Frame:
+        """The full frame (points, cameras, annotations).
+
+        Raises:
+            DataError: the frame's files are missing or bad; the message names file and frame.
+        """
+
+    @abc.abstractmethod
+    def annotations(self, frame_id: str) -> Annotations:
+        """The frame's ground truth, without reading point clouds or images."""
+
+    @abc.abstractmethod
+    def camera_names(self) -> list[str]:
+        """Camera channels the dataset's frames carry."""
+
+    @abc.abstractmethod
+    def point_file(self, frame_id: str) -> Path:
+        """The keyframe point file of a frame (it may not exist)."""
+
+    def __len__(self) -> int:
+        return len(self.frame_ids())
+
+    def resolve_frame_id(self, key: str | int) -> str:
+        """A frame id from an id or a 0-based index into ``frame_ids()``."""
+        ids = self.frame_ids()
+        if isinstance(key, str) and key in ids:
+            return key
+        try:
+            index = int(key)
+        except (TypeError, ValueError):
+            raise DataError(f"no frame {key!r} (it has {len(ids)} frames, e.g. {ids[:3]})", self.root) from None
+        if not 0 <= index < len(ids):
+            raise DataError(f"frame index {index} out of range (it has {len(ids)} frames)", self.root)
+        return ids[index]
+
+    def iter_frames(self, skip_bad: bool = False) -> Iterator[Frame]:
+        """Yield frames in order; with ``skip_bad`` a frame that fails to load is logged and skipped."""
+        for frame_id in self.frame_ids():
+            try:
+                yield self.load_frame(frame_id)
+            except DataError as exc:
+                if not skip_bad:
+                    raise
+                log.warning("skipping frame: %s", exc)
+
+    def summary(self) -> DatasetSummary:
+        counts: Counter[str] = Counter()
+        ids = self.frame_ids()
+        for frame_id in ids:
+            counts.update(self.annotations(frame_id).names)
+        present = sum(self.point_file(f).is_file() for f in ids)
+        return DatasetSummary(self.kind, str(self.root), len(ids), self.camera_names(), sum(counts.values()),
+                              dict(counts), present)

@@ -1,0 +1,25 @@
+"""Errors raised on bad input data: they always name the file and, where known, the frame."""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class DataError(ValueError):
+    """Input data that cannot be used as it is.
+
+    Attributes:
+        path: the offending file (or dataset root), if known.
+        frame: the frame id / sample token, if known.
+        reason: the bare reason without location.
+    """
+
+    def __init__(self, reason: str, path: str | Path | None = None, frame: str | None = None):
+        self.reason = reason
+        self.path = None if path is None else str(path)
+        self.frame = frame
+        where = []
+        if self.path is not None:
+            where.append(self.path)
+        if frame is not None:
+            where.append(f"frame {frame}")
+        super().__init__(f"{': '.join(where)}: {reason}" if where else reason)

@@ -1,0 +1,165 @@
+"""Low-level readers shared by the loaders: point files, restricted pickles, image headers, atomic writes."""
+from __future__ import annotations
+
+
+import logging
+import os
+import pickle
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from hqov3d.data.errors import DataError
+
+log = logging.getLogger(__name__)
+
+# Globals a pickle of numpy arrays and builtin containers needs; anything else (os.system, eval,
+# subprocess, arbitrary classes) is refused before it can be called.
+_SAFE_GLOBALS = {
+    ("numpy", "ndarray"), ("numpy", "dtype"),
+    ("numpy.core.multiarray", "_reconstruct"), ("numpy.core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
+    ("_codecs", "encode"),
+    ("collections", "OrderedDict"), ("collections", "defaultdict"),
+}
+_SAFE_BUILTINS = {"set", "frozenset", "slice", "range", "complex", "bytearray", "dict", "list", "tuple",
+                  "int", "float", "str", "bytes", "bool"}
+
+
+class _RestrictedUnpickler(pickle.Unpickler):
+    def find_class(self, module: str, name: str):
+        if (module, name) in _SAFE_GLOBALS or (module == "builtins" and name in _SAFE_BUILTINS):
+            if module.startswith("numpy._core"):
+                module = module.replace("numpy._core", "numpy.core")  # pickles written by numpy 2
+            return super().find_class(module, name)
+        if module == "numpy" and hasattr(np, name) and isinstance(getattr(np, name), type) \
+                and issubclass(getattr(np, name), np.generic):
+            return getattr(np, name)  # numpy scalar types such as numpy.float64
+        raise pickle.UnpicklingError(f"refusing to load {module}.{name}: only numpy arrays and builtin "
+                                     "containers are allowed in info files")
+
+
+def load_pickle_safely(path: str | Path):
+    """Load a pickle that may only contain numpy arrays/scalars and builtin containers.
+
+    Raises:
+        DataError: missing, truncated or corrupt file, or a pickle that references any other global
+            (which is how a malicious pickle runs code).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError("info file does not exist", path)
+    try:
+        with open(path, "rb") as f:
+            return _RestrictedUnpickler(f).load()
+    except pickle.UnpicklingError as exc:
+        raise DataError(f"unsafe or corrupt pickle: {exc}", path) from exc
+    except (EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError, ImportError) as exc:
+        raise DataError(f"truncated or corrupt pickle: {type(exc).__name__}: {exc}", path) from exc
+
+
+def read_point_file(
+    path: str | Path,
+    num_channels: int,
+    frame: str | None = None,
+    nonfinite: str = "error",
+) -> np.ndarray:
+    """Read a raw float32 point file (nuScenes ``.pcd.bin``, KITTI ``velodyne/*.bin``).
+
+    Args:
+        path: the file.
+        num_channels: float32 values per point (5 for nuScenes, 4 for KITTI).
+        frame: frame id for error messages.
+        nonfinite: ``"error"`` to reject NaN/inf points, ``"drop"`` to drop them with a logged warning.
+
+    Returns:
+        (N, num_channels) float32 array.
+
+    Raises:
+        DataError: missing file, a size that is not a whole number of records, an empty cloud or
+            NaN/inf points (with ``nonfinite="error"``).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError("point file does not exist", path, frame)
+    size = path.stat().st_size
+    record = 4 * num_channels
+    if size % record:
+        raise DataError(f"truncated point file: {size} bytes is not a multiple of the {record}-byte record "
+                        f"({num_channels} float32 channels)", path, frame)
+    if size == 0:
+        raise DataError("empty point cloud", path, frame)
+    points = np.fromfile(path, dtype=np.float32).reshape(-1, num_channels)
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        bad = int((~finite).sum())
+        if nonfinite == "drop":
+            log.warning("%s: frame %s: dropping %d points with NaN/inf values", path, frame, bad)
+            points = points[finite]
+            if len(points) == 0:
+                raise DataError("no finite points", path, frame)
+        else:
+            raise DataError(f"{bad} of {len(points)} points have NaN/inf values "
+                            "(pass nonfinite='drop' to drop them)", path, frame)
+    return points
+
+
+def image_size_of(path: str | Path) -> tuple[int, int] | None:
+    """(width, height) from an image's header, or None if the file is missing or unreadable."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as img:
+            return img.size
+    except (OSError, UnidentifiedImageError):
+        return None
+
+
+def write_atomic(path: str | Path, data: bytes | str) -> None:
+    """Write a file so that readers see either the old content or the whole new one, never a part."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = data.encode() if isinstance(data, str) else data
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def resolve_data_path(recorded: str, roots: list[Path], subdirs: tuple[str, ...] = ()) -> Path:
+    """Find a file an info file refers to.
+
+    Info files record paths relative to wherever the converter ran (``./data/nuscenes/samples/...``) or bare
+    file names. Try the path as recorded, then below each root: as recorded, from its ``samples/`` or
+    ``sweeps/`` component on, and inside each of ``subdirs``. Returns the first existing candidate, else the
+    most likely one (for the error message).
+    """
+    rec = Path(recorded)
+    candidates = [rec] if rec.is_absolute() else []
+    parts = rec.parts
+    tail = None
+    for marker in ("samples", "sweeps"):
+        if marker in parts:
+            tail = Path(*parts[parts.index(marker):])
+            break
+    for root in roots:
+        if tail is not None:
+            candidates.append(root / tail)
+        candidates.append(root / rec)
+        for sub in subdirs:
+            candidates.append(root / sub / rec.name)
+    if not rec.is_absolute():
+        candidates.append(rec)
+    for cand in candidates:
+        if cand.is_file():
+            return cand
+    return candidates[0]
+
+

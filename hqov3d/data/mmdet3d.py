@@ -1,0 +1,284 @@
+"""mmdetection3d / OpenPCDet nuScenes info files.
+
+Three layouts are read, each loaded through the restricted unpickler (numpy arrays and builtins only):
+
+* **v2** (mmdet3d >= 1.1, ``{'metainfo', 'data_list'}``): ``instances[i]['bbox_3d']`` is
+  ``[x, y, z_center, l, w, h, yaw]`` in the LiDAR frame, labels index ``metainfo['categories']`` (-1: none of
+  them, named ``other`` here), calibration per camera as ``cam2img`` and ``lidar2cam``.
+* **legacy** (mmdet3d < 1.1, ``{'infos', 'metadata'}``): ``gt_boxes`` with names in ``gt_names`` and
+  calibration as ``cams[...]['sensor2lidar_rotation/translation']``. Before mmdet3d 1.0 the boxes were
+  ``[x, y, z_center, w, l, h, -yaw - pi/2]`` (convention ``mmdet3d-v0``); from 1.0 ``[x, y, z, l, w, h, yaw]``
+  (``lwh``). The file does not say which, so ``auto`` compares each convention's heading with the annotated
+  velocities of moving objects and falls back to ``mmdet3d-v0`` (with a warning) if too few objects move.
+* **OpenPCDet** (a plain list of dicts): ``gt_boxes`` ``[x, y, z, l, w, h, yaw, (vx, vy)]``, pose as
+  ``ref_from_car`` / ``car_from_global``; no camera calibration.
+
+Sensor paths are resolved against ``data_root`` (default: the info file's folder and its parent) trying the
+recorded path, its ``samples/...`` tail and ``samples/<channel>/<file name>``.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
+from hqov3d.data.errors import DataError
+from hqov3d.data.frame import Camera, Frame
+from hqov3d.data.io import image_size_of, load_pickle_safely, read_point_file, resolve_data_path
+from hqov3d.geometry.boxes import wrap_angle
+from hqov3d.geometry.transforms import invert_rigid, pose_matrix
+
+log = logging.getLogger(__name__)
+
+NUSCENES_IMAGE_SIZE = (1600, 900)
+NUSCENES_CHANNELS = ("x", "y", "z", "intensity", "ring")
+BOX_CONVENTIONS = ("auto", "mmdet3d-v0", "lwh")
+
+
+def convert_legacy_boxes(raw: np.ndarray, convention: str) -> np.ndarray:
+    """(N, >=7) info-file boxes -> (N, 7) hqov3d boxes for convention ``mmdet3d-v0`` or ``lwh``."""
+    raw = np.asarray(raw, dtype=np.float64)
+    if raw.size == 0:
+        return np.zeros((0, 7))
+    if raw.ndim != 2 or raw.shape[1] < 7:
+        raise ValueError(f"gt_boxes must have shape (N, >=7), got {raw.shape}")
+    boxes = raw[:, :7].copy()
+    if convention == "mmdet3d-v0":
+        boxes[:, 3], boxes[:, 4] = raw[:, 4], raw[:, 3]
+        boxes[:, 6] = -raw[:, 6] - np.pi / 2
+    elif convention != "lwh":
+        raise ValueError(f"unknown box convention {convention!r}; choose from {BOX_CONVENTIONS[1:]}")
+    boxes[:, 6] = wrap_angle(boxes[:, 6])
+    return boxes
+
+
+def detect_legacy_convention(infos: list[dict], min_moving: int = 10) -> str | None:
+    """Pick the legacy box convention whose headings agree with the velocities of moving boxes.
+
+    Returns None when fewer than ``min_moving`` boxes move faster than 1 m/s.
+    """
+    raws, vels = [], []
+    for info in infos:
+        if "gt_velocity" in info and len(info.get("gt_boxes", [])):
+            raws.append(np.asarray(info["gt_boxes"])[:, :7])
+            vels.append(np.asarray(info["gt_velocity"])[:, :2])
+    if not raws:
+        return None
+    raw, vel = np.concatenate(raws), np.concatenate(vels)
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    moving = np.isfinite(speed) & (speed > 1.0)
+    if moving.sum() < min_moving:
+        return None
+    heading = np.arctan2(vel[moving, 1], vel[moving, 0])
+    scores = {}
+    for conv in ("mmdet3d-v0", "lwh"):
+        yaw = convert_legacy_boxes(raw[moving], conv)[:, 6]
+        scores[conv] = float(np.mean(np.cos(yaw - heading) > 0.9))
+    best = max(scores, key=scores.get)
+    log.info("legacy info box convention by velocity agreement: %s", scores)
+    return best if scores[best] > 0.5 else None
+
+
+class Mmdet3dInfoDataset(Dataset):
+    """Frames from an mmdetection3d (v2 or legacy) or OpenPCDet nuScenes info pickle."""
+
+    kind = "mmdet3d"
+
+    def __init__(
+        self,
+        info_path: str | Path,
+        data_root: str | Path | None = None,
+        box_convention: str = "auto",
+        sweeps: int = 1,
+        nonfinite: str = "error",
+    ):
+        info_path = Path(info_path)
+        super().__init__(info_path)
+        if box_convention not in BOX_CONVENTIONS:
+            raise ValueError(f"box_convention must be one of {BOX_CONVENTIONS}, got {box_convention!r}")
+        if sweeps < 1:
+            raise ValueError(f"sweeps must be >= 1, got {sweeps}")
+        self.sweeps = sweeps
+        self.nonfinite = nonfinite
+        self.roots = [Path(data_root)] if data_root is not None else [info_path.parent, info_path.parent.parent]
+        raw = load_pickle_safely(info_path)
+        self.categories: dict[int, str] = {}
+        if isinstance(raw, dict) and "data_list" in raw:
+            self.layout = "v2"
+            self.entries = list(raw["data_list"])
+            cats = raw.get("metainfo", {}).get("categories", {})
+            self.categories = {int(v): str(k) for k, v in cats.items()}
+            self.convention = "lwh"
+        elif isinstance(raw, dict) and "infos" in raw:
+            self.layout = "legacy"
+            self.entries = list(raw["infos"])
+            if box_convention == "auto":
+                found = detect_legacy_convention(self.entries)
+                if found is None:
+                    log.warning("%s: cannot tell the box convention from velocities; assuming mmdet3d-v0 "
+                                "(w, l, h, -yaw - pi/2). Pass box_convention='lwh' for mmdet3d 1.0 infos.",
+                                info_path)
+                    found = "mmdet3d-v0"
+                box_convention = found
+            self.convention = box_convention
+        elif isinstance(raw, list) and (not raw or isinstance(raw[0], dict)):
+            self.layout = "openpcdet"
+            self.entries = raw
+            self.convention = "lwh" if box_convention == "auto" else box_convention
+        else:
+            raise DataError("not an mmdetection3d/OpenPCDet info file (expected 'data_list', 'infos' or a list "
+                            "of frame dicts)", info_path)
+        self._index: dict[str, int] = {}
+        for i, entry in enumerate(self.entries):
+            token = self._token(entry, i)
+            if token in self._index:
+                raise DataError(f"duplicated sample token {token} (entries {self._index[token]} and {i})",
+                                info_path)
+            self._index[token] = i
+
+    # ---------------------------------------------------------------------------------------------- ids
+    def _token(self, entry: dict, index: int) -> str:
+        token = entry.get("token", entry.get("sample_idx"))
+        if token is None:
+            raise DataError(f"entry {index} has no 'token'", self.root)
+        return str(token)
+
+    def frame_ids(self) -> list[str]:
+        return list(self._index)
+
+    def _entry(self, frame_id: str) -> dict:
+        if frame_id not in self._index:
+            raise DataError(f"no frame {frame_id!r} in this info file", self.root)
+        return self.entries[self._index[frame_id]]
+
+    def camera_names(self) -> list[str]:
+        if not self.entries:
+            return []
+        entry = self.entries[0]
+        return list(entry.get("images", entry.get("cams", {})).keys())
+
+    def point_file(self, frame_id: str) -> Path:
+        entry = self._entry(frame_id)
+        if self.layout == "v2":
+            recorded = entry["lidar_points"]["lidar_path"]
+        else:
+            recorded = entry["lidar_path"]
+        return resolve_data_path(recorded, self.roots, ("samples/LIDAR_TOP",))
+
+    # ---------------------------------------------------------------------------------------------- gt
+    def annotations(self, frame_id: str) -> Annotations:
+        entry = self._entry(frame_id)
+        try:
+            if self.layout == "v2":
+                inst = entry.get("instances", [])
+                boxes = np.array([i["bbox_3d"] for i in inst], dtype=np.float64).reshape(-1, 7)
+                names = tuple(self.categories.get(int(i["bbox_label_3d"]), "other") for i in inst)
+                num = np.array([i.get("num_lidar_pts", -1) for i in inst], dtype=np.int64)
+                return Annotations(boxes, names, num if len(num) and (num >= 0).all() else None)
+            boxes = convert_legacy_boxes(entry.get("gt_boxes", np.zeros((0, 7))), self.convention)
+            names = tuple(str(n) for n in entry.get("gt_names", []))
+            num = entry.get("num_lidar_pts")
+            return Annotations(boxes, names, None if num is None else np.asarray(num, dtype=np.int64))
+        except (KeyError, ValueError, TypeError) as exc:
+            raise DataError(f"malformed annotations: {type(exc).__name__}: {exc}", self.root, frame_id) from exc
+
+    # ---------------------------------------------------------------------------------------------- frames
+    def _lidar2global(self, entry: dict) -> np.ndarray | None:
+        if self.layout == "v2":
+            ego2global = np.asarray(entry["ego2global"], dtype=np.float64)
+            lidar2ego = np.asarray(entry["lidar_points"]["lidar2ego"], dtype=np.float64)
+            return ego2global @ lidar2ego
+        if self.layout == "legacy":
+            lidar2ego = pose_matrix(entry["lidar2ego_translation"], entry["lidar2ego_rotation"])
+            ego2global = pose_matrix(entry["ego2global_translation"], entry["ego2global_rotation"])
+            return ego2global @ lidar2ego
+        if "ref_from_car" in entry and "car_from_global" in entry:
+            return invert_rigid(np.asarray(entry["ref_from_car"]) @ np.asarray(entry["car_from_global"]))
+        return None
+
+    def _cameras(self, entry: dict, frame_id: str) -> dict[str, Camera]:
+        cams: dict[str, Camera] = {}
+        records = entry.get("images", entry.get("cams", {})) or {}
+        for name, rec in records.items():
+            try:
+                if self.layout == "v2":
+                    intr = np.asarray(rec["cam2img"], dtype=np.float64)
+                    if intr.shape == (4, 4) and np.allclose(intr[3], [0, 0, 0, 1]) and np.allclose(intr[:3, 3], 0):
+                        intr = intr[:3, :3]
+                    lidar2cam = np.asarray(rec["lidar2cam"], dtype=np.float64)
+                    recorded = rec["img_path"]
+                else:
+                    intr = np.asarray(rec["cam_intrinsic"], dtype=np.float64)
+                    cam2lidar = np.eye(4)
+                    cam2lidar[:3, :3] = np.asarray(rec["sensor2lidar_rotation"], dtype=np.float64)
+                    cam2lidar[:3, 3] = np.asarray(rec["sensor2lidar_translation"], dtype=np.float64).reshape(3)
+                    lidar2cam = invert_rigid(cam2lidar)
+                    recorded = rec["data_path"]
+                path = resolve_data_path(recorded, self.roots, (f"samples/{name}",))
+                size = image_size_of(path)
+                if size is None:
+                    log.warning("%s: frame %s: image %s not found; using the nuScenes size %s",
+                                self.root, frame_id, path, NUSCENES_IMAGE_SIZE)
+                    size = NUSCENES_IMAGE_SIZE
+                cams[name] = Camera(name, intr, lidar2cam, size, path)
+            except (KeyError, TypeError) as exc:
+                raise DataError(f"camera {name}: missing calibration field {exc}", self.root, frame_id) from exc
+            except ValueError as exc:
+                raise DataError(f"bad calibration: {exc}", self.root, frame_id) from exc
+        return cams
+
+    def _read_sweeps(self, entry: dict, frame_id: str, key_points: np.ndarray) -> np.ndarray:
+        sweeps = entry.get("sweeps", [])[: self.sweeps - 1]
+        if self.sweeps > 1 and not sweeps:
+            raise DataError(f"{self.sweeps} sweeps requested but the info file records none", self.root, frame_id)
+        key_time = float(entry["timestamp"])
+        stacked = [np.concatenate([key_points, np.zeros((len(key_points), 1), np.float32)], axis=1)]
+        for sweep in sweeps:
+            path = resolve_data_path(sweep["data_path"], self.roots, ("sweeps/LIDAR_TOP",))
+            try:
+                pts = read_point_file(path, key_points.shape[1], frame_id, self.nonfinite)
+            except DataError as exc:
+                log.warning("skipping sweep: %s", exc)
+                continue
+            rot = np.asarray(sweep["sensor2lidar_rotation"], dtype=np.float64)
+            trans = np.asarray(sweep["sensor2lidar_translation"], dtype=np.float64).reshape(3)
+            xyz = pts[:, :3] @ rot.T + trans
+            lag = np.full((len(pts), 1), (key_time - float(sweep["timestamp"])) / 1e6, np.float32)
+            stacked.append(np.concatenate([xyz.astype(np.float32), pts[:, 3:], lag], axis=1))
+        return np.concatenate(stacked)
+
+    def load_frame(self, frame_id: str) -> Frame:
+        entry = self._entry(frame_id)
+        num_feats = int(entry.get("lidar_points", {}).get("num_pts_feats", 5)) if self.layout == "v2" else 5
+        path = self.point_file(frame_id)
+        points = read_point_file(path, num_feats, frame_id, self.nonfinite)
+        channels = NUSCENES_CHANNELS[:num_feats] if num_feats <= 5 else \
+            NUSCENES_CHANNELS + tuple(f"c{i}" for i in range(5, num_feats))
+        if self.sweeps > 1:
+            points = self._read_sweeps(entry, frame_id, points)
+            channels = channels + ("time_lag",)
+        ann = self.annotations(frame_id)
+        try:
+            lidar2global = self._lidar2global(entry)
+        except (KeyError, ValueError) as exc:
+            raise DataError(f"bad pose: {exc}", self.root, frame_id) from exc
+        timestamp = entry.get("timestamp")
+        if timestamp is not None and self.layout != "v2":
+            timestamp = float(timestamp) / 1e6  # legacy infos store microseconds
+        meta = {"lidar_path": str(path), "layout": self.layout, "box_convention": self.convention}
+        if self.layout == "v2":
+            meta["cam_instances"] = entry.get("cam_instances", {})
+        return Frame(
+            frame_id=frame_id, points=points, point_channels=channels,
+            cameras=self._cameras(entry, frame_id), gt_boxes=ann.boxes, gt_names=ann.names,
+            gt_num_points=ann.num_points, lidar2global=lidar2global,
+            timestamp=None if timestamp is None else float(timestamp),
+            source=str(self.root), dataset=self.kind, meta=meta,
+        )
+
+    def summary(self) -> DatasetSummary:
+        out = super().summary()
+        out.details = {"layout": self.layout, "convention": self.convention}
+        return out

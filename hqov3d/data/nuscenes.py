@@ -1,0 +1,195 @@
+"""nuScenes through nuscenes-devkit: keyframes with LIDAR_TOP and the six cameras.
+
+* ``lidar2cam`` of each camera goes through the global frame at each sensor's own timestamp
+  (``cam <- ego(t_cam) <- global <- ego(t_lidar) <- lidar``), which is what nuScenes' own projection does:
+  the ego vehicle moves between the LiDAR's and the cameras' capture times.
+* ``sweeps > 1`` merges the previous ``sweeps - 1`` LiDAR sweeps, motion-compensated into the keyframe's LiDAR
+  frame through their ego poses, and adds a ``time_lag`` channel (seconds before the keyframe), as mmdet3d and
+  OpenPCDet do. Keyframe-only annotations stay in the keyframe frame.
+* GT names are nuScenes detection names (devkit's ``category_to_detection_name``); categories without one
+  keep their category name (``movable_object.debris``...).
+"""
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
+from hqov3d.data.errors import DataError
+from hqov3d.data.frame import Camera, Frame
+from hqov3d.data.io import read_point_file
+from hqov3d.geometry.boxes import boxes_from_nuscenes
+from hqov3d.geometry.transforms import invert_rigid, pose_matrix
+
+log = logging.getLogger(__name__)
+
+LIDAR_CHANNEL = "LIDAR_TOP"
+POINT_CHANNELS = ("x", "y", "z", "intensity", "ring")
+
+
+def find_versions(dataroot: Path) -> list[str]:
+    """Table folders (``v1.0-mini``...) below a nuScenes dataroot."""
+    return sorted(p.name for p in dataroot.iterdir() if p.is_dir() and (p / "sample.json").is_file()) \
+        if dataroot.is_dir() else []
+
+
+class NuScenesDataset(Dataset):
+    """Keyframes of a nuScenes release (or anything in its layout, such as ``hqov3d synth`` output).
+
+    Args:
+        dataroot: folder with the version folders, ``samples/`` and ``sweeps/``.
+        version: table folder; default: the only one present.
+        split: a predefined devkit split (``mini_val``...), a custom split of ``<version>/splits.json``, or
+            None for all scenes.
+        sweeps: LiDAR sweeps per frame (1 = keyframe only).
+        nonfinite: ``"error"`` or ``"drop"`` for NaN/inf points.
+    """
+
+    kind = "nuscenes"
+
+    def __init__(self, dataroot: str | Path, version: str | None = None, split: str | None = None,
+                 sweeps: int = 1, nonfinite: str = "error"):
+        from nuscenes.nuscenes import NuScenes
+
+        dataroot = Path(dataroot)
+        super().__init__(dataroot)
+        versions = find_versions(dataroot)
+        if version is None:
+            if len(versions) != 1:
+                raise DataError(f"pass a version: found {versions or 'no table folders'}", dataroot)
+            version = versions[0]
+        elif version not in versions:
+            raise DataError(f"no tables for version {version!r} (found {versions})", dataroot)
+        if sweeps < 1:
+            raise ValueError(f"sweeps must be >= 1, got {sweeps}")
+        self.version, self.sweeps, self.nonfinite = version, sweeps, nonfinite
+        try:
+            self.nusc = NuScenes(version=version, dataroot=str(dataroot), verbose=False)
+        except (KeyError, json.JSONDecodeError, AssertionError, FileNotFoundError) as exc:
+            raise DataError(f"nuscenes-devkit cannot load version {version}: {type(exc).__name__}: {exc}",
+                            dataroot) from exc
+        self.split = split
+        scenes = self._split_scenes(split)
+        samples = [s for s in self.nusc.sample if scenes is None or
+                   self.nusc.get("scene", s["scene_token"])["name"] in scenes]
+        scene_order = {s["token"]: i for i, s in enumerate(self.nusc.scene)}
+        samples.sort(key=lambda s: (scene_order[s["scene_token"]], s["timestamp"]))
+        self._ids = [s["token"] for s in samples]
+        self._id_set = set(self._ids)
+
+    def _split_scenes(self, split: str | None) -> set[str] | None:
+        if split is None:
+            return None
+        from nuscenes.utils.splits import create_splits_scenes
+
+        predefined = create_splits_scenes()
+        if split in predefined:
+            return set(predefined[split])
+        path = self.root / self.version / "splits.json"
+        if path.is_file():
+            custom = json.loads(path.read_text())
+            if split in custom:
+                return set(custom[split])
+            raise DataError(f"split {split!r} is not in {sorted(custom)} nor a predefined split", path)
+        raise DataError(f"unknown split {split!r} (no {path} with custom splits)", self.root)
+
+    def frame_ids(self) -> list[str]:
+        return list(self._ids)
+
+    def camera_names(self) -> list[str]:
+        if not self._ids:
+            return []
+        data = self.nusc.get("sample", self._ids[0])["data"]
+        return [c for c in data if self.nusc.get("sample_data", data[c])["sensor_modality"] == "camera"]
+
+    def _sample(self, frame_id: str) -> dict:
+        if frame_id not in self._id_set:
+            raise DataError(f"no sample {frame_id!r} in {self.version}"
+                            + (f" split {self.split}" if self.split else ""), self.root)
+        return self.nusc.get("sample", frame_id)
+
+    def point_file(self, frame_id: str) -> Path:
+        sd = self.nusc.get("sample_data", self._sample(frame_id)["data"][LIDAR_CHANNEL])
+        return self.root / sd["filename"]
+
+    def _sensor2global(self, sd: dict) -> np.ndarray:
+        cs = self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
+        ep = self.nusc.get("ego_pose", sd["ego_pose_token"])
+        return pose_matrix(ep["translation"], ep["rotation"]) @ pose_matrix(cs["translation"], cs["rotation"])
+
+    def annotations(self, frame_id: str) -> Annotations:
+        from nuscenes.eval.detection.utils import category_to_detection_name
+
+        sample = self._sample(frame_id)
+        sd = self.nusc.get("sample_data", sample["data"][LIDAR_CHANNEL])
+        anns = [self.nusc.get("sample_annotation", a) for a in sample["anns"]]
+        boxes = boxes_from_nuscenes([self.nusc.get_box(a["token"]) for a in anns],
+                                    invert_rigid(self._sensor2global(sd)))
+        names = tuple(category_to_detection_name(a["category_name"]) or a["category_name"] for a in anns)
+        num = np.array([a["num_lidar_pts"] for a in anns], dtype=np.int64)
+        return Annotations(boxes, names, num)
+
+    def _points(self, sample: dict, frame_id: str) -> tuple[np.ndarray, tuple[str, ...]]:
+        sd = self.nusc.get("sample_data", sample["data"][LIDAR_CHANNEL])
+        points = read_point_file(self.root / sd["filename"], 5, frame_id, self.nonfinite)
+        if self.sweeps == 1:
+            return points, POINT_CHANNELS
+        key2global = self._sensor2global(sd)
+        global2key = invert_rigid(key2global)
+        stacked = [np.concatenate([points, np.zeros((len(points), 1), np.float32)], axis=1)]
+        prev = sd["prev"]
+        while prev and len(stacked) < self.sweeps:
+            sweep = self.nusc.get("sample_data", prev)
+            prev = sweep["prev"]
+            try:
+                pts = read_point_file(self.root / sweep["filename"], 5, frame_id, self.nonfinite)
+            except DataError as exc:
+                log.warning("skipping sweep: %s", exc)
+                continue
+            to_key = global2key @ self._sensor2global(sweep)
+            xyz = pts[:, :3].astype(np.float64) @ to_key[:3, :3].T + to_key[:3, 3]
+            lag = np.full((len(pts), 1), (sd["timestamp"] - sweep["timestamp"]) / 1e6, np.float32)
+            stacked.append(np.concatenate([xyz.astype(np.float32), pts[:, 3:], lag], axis=1))
+        return np.concatenate(stacked), POINT_CHANNELS + ("time_lag",)
+
+    def _cameras(self, sample: dict, lidar2global: np.ndarray, frame_id: str) -> dict[str, Camera]:
+        cams = {}
+        for channel, token in sample["data"].items():
+            sd = self.nusc.get("sample_data", token)
+            if sd["sensor_modality"] != "camera":
+                continue
+            cs = self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
+            lidar2cam = invert_rigid(self._sensor2global(sd)) @ lidar2global
+            try:
+                cams[channel] = Camera(channel, np.asarray(cs["camera_intrinsic"]), lidar2cam,
+                                       (sd["width"], sd["height"]), self.root / sd["filename"])
+            except ValueError as exc:
+                raise DataError(f"bad calibration: {exc}", self.root / self.version / "calibrated_sensor.json",
+                                frame_id) from exc
+        return cams
+
+    def load_frame(self, frame_id: str) -> Frame:
+        sample = self._sample(frame_id)
+        sd = self.nusc.get("sample_data", sample["data"][LIDAR_CHANNEL])
+        lidar2global = self._sensor2global(sd)
+        points, channels = self._points(sample, frame_id)
+        ann = self.annotations(frame_id)
+        scene = self.nusc.get("scene", sample["scene_token"])
+        return Frame(
+            frame_id=frame_id, points=points, point_channels=channels,
+            cameras=self._cameras(sample, lidar2global, frame_id),
+            gt_boxes=ann.boxes, gt_names=ann.names, gt_num_points=ann.num_points,
+            lidar2global=lidar2global, timestamp=sample["timestamp"] / 1e6,
+            source=str(self.root / sd["filename"]), dataset=self.kind,
+            meta={"scene": scene["name"], "ann_tokens": list(sample["anns"]), "lidar_token": sd["token"]},
+        )
+
+    def summary(self) -> DatasetSummary:
+        out = super().summary()
+        out.details = {"version": self.version, "scenes": len({self.nusc.get("sample", t)["scene_token"]
+                                                               for t in self._ids}),
+                       "split": self.split or "all scenes", "sweeps": self.sweeps}
+        return out

@@ -1,0 +1,319 @@
+"""The one box convention of hqov3d, and its conversions at the edges.
+
+A box array has shape ``(N, 7)``: ``[x, y, z, l, w, h, yaw]`` in the LiDAR frame.
+
+* ``x, y, z``  the box's geometric centre (``z`` is the *vertical centre*, not the bottom);
+* ``l``        extent along the box's heading (its local +x axis);
+* ``w``        extent across the heading (local +y);
+* ``h``        vertical extent (local +z, the LiDAR frame's +z);
+* ``yaw``      rotation about +z from the frame's +x axis to the heading, radians, counter-clockwise seen
+  from above, wrapped to ``[-pi, pi)``.
+
+This is OpenPCDet's and mmdetection3d (>= 1.0) LiDAR convention with the centre moved to mid-height. Every
+loader converts into it and every writer converts out of it; nothing in between sees another convention.
+Corner order (``box_corners``): bottom face 0-3, top face 4-7, each face counter-clockwise from the
+front-left corner: ``(+l/2, +w/2), (-l/2, +w/2), (-l/2, -w/2), (+l/2, -w/2)``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+BOX_DIM = 7
+
+#: Unit corner offsets in the box frame, shape (8, 3); multiply by (l, w, h).
+_UNIT_CORNERS = np.array(
+    [
+        [0.5, 0.5, -0.5], [-0.5, 0.5, -0.5], [-0.5, -0.5, -0.5], [0.5, -0.5, -0.5],
+        [0.5, 0.5, 0.5], [-0.5, 0.5, 0.5], [-0.5, -0.5, 0.5], [0.5, -0.5, 0.5],
+    ]
+)
+#: The 12 edges of a box as pairs of corner indices, shape (12, 2).
+BOX_EDGES = np.array(
+    [[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]]
+)
+#: The 6 faces as corner indices, counter-clockwise seen from outside, shape (6, 4).
+BOX_FACES = np.array(
+    [[0, 3, 2, 1], [4, 5, 6, 7], [0, 4, 7, 3], [1, 2, 6, 5], [0, 1, 5, 4], [3, 7, 6, 2]]
+)
+
+
+def as_boxes(boxes: np.ndarray, name: str = "boxes", allow_empty: bool = True) -> np.ndarray:
+    """Validate and return boxes as a float64 array.
+
+    Args:
+        boxes: array-like of shape (N, 7) (a single (7,) box is promoted to (1, 7)).
+        name: what to call the array in error messages.
+        allow_empty: whether N = 0 is accepted.
+
+    Returns:
+        (N, 7) float64 array.
+
+    Raises:
+        ValueError: wrong shape, non-finite values or non-positive sizes.
+    """
+    arr = np.asarray(boxes, dtype=np.float64)
+    if arr.ndim == 1 and arr.shape[0] == BOX_DIM:
+        arr = arr[None]
+    if arr.ndim == 1 and arr.size == 0:
+        arr = arr.reshape(0, BOX_DIM)
+    if arr.ndim != 2 or arr.shape[1] != BOX_DIM:
+        raise ValueError(f"{name} must have shape (N, 7) [x, y, z, l, w, h, yaw], got {arr.shape}")
+    if not allow_empty and arr.shape[0] == 0:
+        raise ValueError(f"{name} is empty")
+    if not np.all(np.isfinite(arr)):
+        bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1))
+        raise ValueError(f"{name} has non-finite values in rows {bad[:10].tolist()}")
+    if np.any(arr[:, 3:6] <= 0):
+        bad = np.flatnonzero(np.any(arr[:, 3:6] <= 0, axis=1))
+        raise ValueError(f"{name} has non-positive sizes in rows {bad[:10].tolist()}")
+    return arr
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Wrap angles (any shape) to ``[-pi, pi)``."""
+    return (np.asarray(angle, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
+
+
+def yaw_rotation(yaw: np.ndarray) -> np.ndarray:
+    """Rotation matrices about +z.
+
+    Args:
+        yaw: (N,) angles in radians.
+
+    Returns:
+        (N, 3, 3) rotation matrices.
+    """
+    yaw = np.asarray(yaw, dtype=np.float64)
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.zeros(yaw.shape + (3, 3))
+    rot[..., 0, 0], rot[..., 0, 1] = c, -s
+    rot[..., 1, 0], rot[..., 1, 1] = s, c
+    rot[..., 2, 2] = 1.0
+    return rot
+
+
+def box_corners(boxes: np.ndarray) -> np.ndarray:
+    """Corners of boxes in the boxes' frame.
+
+    Args:
+        boxes: (N, 7) boxes.
+
+    Returns:
+        (N, 8, 3) corners in the order documented in the module docstring.
+    """
+    boxes = as_boxes(boxes)
+    local = _UNIT_CORNERS[None] * boxes[:, None, 3:6]
+    return np.einsum("nij,nkj->nki", yaw_rotation(boxes[:, 6]), local) + boxes[:, None, :3]
+
+
+def bev_corners(boxes: np.ndarray) -> np.ndarray:
+    """Bird's-eye-view footprint corners, counter-clockwise.
+
+    Args:
+        boxes: (N, 7) boxes.
+
+    Returns:
+        (N, 4, 2) xy corners.
+    """
+    return box_corners(boxes)[:, :4, :2]
+
+
+def points_in_boxes(points: np.ndarray, boxes: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """Which points lie inside which boxes (boundary included).
+
+    Args:
+        points: (P, >=3) points; only x, y, z are used.
+        boxes: (M, 7) boxes in the same frame.
+        margin: metres added to every half-extent (may be negative).
+
+    Returns:
+        (P, M) boolean matrix.
+    """
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] < 3:
+        raise ValueError(f"points must have shape (P, >=3), got {points.shape}")
+    boxes = as_boxes(boxes)
+    xyz = points[:, :3].astype(np.float64, copy=False)
+    out = np.zeros((xyz.shape[0], boxes.shape[0]), dtype=bool)
+    if boxes.shape[0] == 0 or xyz.shape[0] == 0:
+        return out
+    half = boxes[:, 3:6] / 2.0 + margin
+    c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+    # Chunk over boxes so that P x M temporaries stay small for large clouds.
+    chunk = max(1, int(4e6 // max(xyz.shape[0], 1)))
+    for start in range(0, boxes.shape[0], chunk):
+        sl = slice(start, start + chunk)
+        dx = xyz[:, 0:1] - boxes[None, sl, 0]
+        dy = xyz[:, 1:2] - boxes[None, sl, 1]
+        dz = xyz[:, 2:3] - boxes[None, sl, 2]
+        local_x = dx * c[None, sl] + dy * s[None, sl]
+        local_y = -dx * s[None, sl] + dy * c[None, sl]
+        out[:, sl] = (
+            (np.abs(local_x) <= half[None, sl, 0])
+            & (np.abs(local_y) <= half[None, sl, 1])
+            & (np.abs(dz) <= half[None, sl, 2])
+        )
+    return out
+
+
+def count_points_in_boxes(points: np.ndarray, boxes: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """Number of points inside each box.
+
+    Args:
+        points: (P, >=3) points.
+        boxes: (M, 7) boxes.
+        margin: see ``points_in_boxes``.
+
+    Returns:
+        (M,) int64 counts.
+    """
+    return points_in_boxes(points, boxes, margin).sum(axis=0).astype(np.int64)
+
+
+def transform_boxes(boxes: np.ndarray, transform: np.ndarray) -> np.ndarray:
+    """Apply a rigid transform to boxes.
+
+    The heading vector is rotated and projected onto the new xy plane, so a transform with a little roll or
+    pitch (a LiDAR mounted slightly tilted) still gives the heading an upright box would have.
+
+    Args:
+        boxes: (N, 7) boxes in frame A.
+        transform: (4, 4) rigid transform from frame A to frame B.
+
+    Returns:
+        (N, 7) boxes in frame B.
+    """
+    boxes = as_boxes(boxes)
+    transform = np.asarray(transform, dtype=np.float64)
+    if transform.shape != (4, 4):
+        raise ValueError(f"transform must be (4, 4), got {transform.shape}")
+    rot, trans = transform[:3, :3], transform[:3, 3]
+    out = boxes.copy()
+    out[:, :3] = boxes[:, :3] @ rot.T + trans
+    heading = np.stack([np.cos(boxes[:, 6]), np.sin(boxes[:, 6]), np.zeros(len(boxes))], axis=1) @ rot.T
+    out[:, 6] = wrap_angle(np.arctan2(heading[:, 1], heading[:, 0]))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# nuScenes: devkit Box objects, global frame, size as (w, l, h), orientation as a quaternion.
+# ----------------------------------------------------------------------------------------------------------
+def boxes_to_nuscenes(
+    boxes: np.ndarray,
+    lidar2global: np.ndarray,
+    names: list[str] | None = None,
+    scores: np.ndarray | None = None,
+    velocities: np.ndarray | None = None,
+) -> list:
+    """Convert LiDAR-frame boxes to nuscenes-devkit ``Box`` objects in the global frame.
+
+    Args:
+        boxes: (N, 7) boxes in the LiDAR frame.
+        lidar2global: (4, 4) rigid LiDAR-to-global transform (``ego2global @ lidar2ego``).
+        names: N class names (default ``""``).
+        scores: (N,) scores (default NaN, as the devkit does).
+        velocities: (N, 2) or (N, 3) velocities in the LiDAR frame, rotated into the global frame.
+
+    Returns:
+        N ``nuscenes.utils.data_classes.Box`` objects (centre, ``wlh``, ``orientation``) in the global frame.
+    """
+    from nuscenes.utils.data_classes import Box
+    from pyquaternion import Quaternion
+
+    boxes = as_boxes(boxes)
+    lidar2global = np.asarray(lidar2global, dtype=np.float64)
+    rot = Quaternion(matrix=lidar2global[:3, :3], rtol=1e-4, atol=1e-4)
+    out = []
+    for i, b in enumerate(boxes):
+        vel = (np.nan, np.nan, np.nan)
+        if velocities is not None:
+            v = np.zeros(3)
+            v[: np.shape(velocities)[1]] = velocities[i]
+            vel = tuple(lidar2global[:3, :3] @ v)
+        box = Box(
+            center=b[:3].tolist(),
+            size=[b[4], b[3], b[5]],
+            orientation=Quaternion(axis=[0.0, 0.0, 1.0], angle=float(b[6])),
+            label=np.nan,
+            score=float(scores[i]) if scores is not None else np.nan,
+            velocity=vel,
+            name=names[i] if names is not None else "",
+        )
+        box.rotate(rot)
+        box.translate(lidar2global[:3, 3])
+        out.append(box)
+    return out
+
+
+def boxes_from_nuscenes(nusc_boxes: list, global2lidar: np.ndarray) -> np.ndarray:
+    """Convert nuscenes-devkit ``Box`` objects in the global frame to LiDAR-frame boxes.
+
+    Args:
+        nusc_boxes: N ``Box`` objects (centre, ``wlh``, ``orientation``) in the global frame.
+        global2lidar: (4, 4) rigid global-to-LiDAR transform.
+
+    Returns:
+        (N, 7) boxes.
+    """
+    if len(nusc_boxes) == 0:
+        return np.zeros((0, BOX_DIM))
+    centers = np.array([b.center for b in nusc_boxes], dtype=np.float64)
+    wlh = np.array([b.wlh for b in nusc_boxes], dtype=np.float64)
+    rot_mats = np.array([b.orientation.rotation_matrix for b in nusc_boxes])
+    yaw_global = np.arctan2(rot_mats[:, 1, 0], rot_mats[:, 0, 0])
+    in_global = np.concatenate([centers, wlh[:, [1, 0, 2]], yaw_global[:, None]], axis=1)
+    return transform_boxes(in_global, global2lidar)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# KITTI: rectified camera-0 frame (x right, y down, z forward), bottom centre, (h, w, l), rotation_y.
+# ----------------------------------------------------------------------------------------------------------
+def boxes_to_kitti(boxes: np.ndarray, rect_from_lidar: np.ndarray) -> np.ndarray:
+    """Convert LiDAR-frame boxes to KITTI label geometry.
+
+    Args:
+        boxes: (N, 7) boxes in the LiDAR (velodyne) frame.
+        rect_from_lidar: (4, 4) rigid transform velodyne -> rectified camera 0 (``R0_rect @ Tr_velo_to_cam``).
+
+    Returns:
+        (N, 8) ``[h, w, l, x, y, z, rotation_y, alpha]``: location is the bottom centre in the rectified
+        camera frame, ``alpha`` the observation angle ``rotation_y - atan2(x, z)`` wrapped to [-pi, pi).
+    """
+    boxes = as_boxes(boxes)
+    rect_from_lidar = np.asarray(rect_from_lidar, dtype=np.float64)
+    rot, trans = rect_from_lidar[:3, :3], rect_from_lidar[:3, 3]
+    loc = boxes[:, :3] @ rot.T + trans
+    loc[:, 1] += boxes[:, 5] / 2.0  # camera y points down: KITTI locates the bottom centre
+    heading = np.stack([np.cos(boxes[:, 6]), np.sin(boxes[:, 6]), np.zeros(len(boxes))], axis=1) @ rot.T
+    # KITTI's heading vector in the camera frame is (cos ry, 0, -sin ry).
+    rotation_y = wrap_angle(np.arctan2(-heading[:, 2], heading[:, 0]))
+    alpha = wrap_angle(rotation_y - np.arctan2(loc[:, 0], loc[:, 2]))
+    return np.concatenate(
+        [boxes[:, [5, 4, 3]], loc, rotation_y[:, None], alpha[:, None]], axis=1
+    )
+
+
+def boxes_from_kitti(kitti: np.ndarray, rect_from_lidar: np.ndarray) -> np.ndarray:
+    """Convert KITTI label geometry to LiDAR-frame boxes.
+
+    Args:
+        kitti: (N, 7) ``[h, w, l, x, y, z, rotation_y]`` (bottom centre in the rectified camera-0 frame);
+            extra columns are ignored.
+        rect_from_lidar: (4, 4) rigid transform velodyne -> rectified camera 0.
+
+    Returns:
+        (N, 7) boxes in the LiDAR frame.
+    """
+    kitti = np.asarray(kitti, dtype=np.float64)
+    if kitti.ndim != 2 or kitti.shape[1] < 7:
+        raise ValueError(f"KITTI boxes must have shape (N, >=7) [h, w, l, x, y, z, ry], got {kitti.shape}")
+    lidar_from_rect = np.linalg.inv(np.asarray(rect_from_lidar, dtype=np.float64))
+    rot, trans = lidar_from_rect[:3, :3], lidar_from_rect[:3, 3]
+    h, w, length = kitti[:, 0], kitti[:, 1], kitti[:, 2]
+    centre_rect = kitti[:, 3:6].copy()
+    centre_rect[:, 1] -= h / 2.0  # camera y points down: the vertical centre is above the bottom
+    centre = centre_rect @ rot.T + trans
+    ry = kitti[:, 6]
+    heading = np.stack([np.cos(ry), np.zeros_like(ry), -np.sin(ry)], axis=1) @ rot.T
+    yaw = wrap_angle(np.arctan2(heading[:, 1], heading[:, 0]))
+    return np.concatenate([centre, np.stack([length, w, h], axis=1), yaw[:, None]], axis=1)

@@ -1,0 +1,204 @@
+"""Pinhole projection of points and boxes.
+
+Pixel coordinates are continuous: the image spans ``[0, W] x [0, H]`` and pixel ``(i, j)`` covers
+``[i, i + 1) x [j, j + 1)``. Camera frames are OpenCV-style (x right, y down, z forward).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from hqov3d.geometry.boxes import BOX_EDGES, as_boxes, box_corners
+
+#: Depth (m) of the near clipping plane used for boxes partly behind a camera.
+NEAR_PLANE = 0.1
+_CHUNK = 2048
+
+
+class ProjectedPoints(NamedTuple):
+    """Points projected into one image.
+
+    Attributes:
+        uv: (N, 2) pixel coordinates (undefined where ``depth <= 0``).
+        depth: (N,) depth along the optical axis in metres.
+        in_image: (N,) points in front of the camera (depth > min_depth) that land inside the image.
+    """
+
+    uv: np.ndarray
+    depth: np.ndarray
+    in_image: np.ndarray
+
+
+def transform_points(points: np.ndarray, transform: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 homogeneous transform.
+
+    Args:
+        points: (N, >=3) points; only x, y, z are used.
+        transform: (4, 4) transform.
+
+    Returns:
+        (N, 3) float64 transformed points.
+    """
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] < 3:
+        raise ValueError(f"points must have shape (N, >=3), got {points.shape}")
+    transform = np.asarray(transform, dtype=np.float64)
+    if transform.shape != (4, 4):
+        raise ValueError(f"transform must be (4, 4), got {transform.shape}")
+    return points[:, :3].astype(np.float64, copy=False) @ transform[:3, :3].T + transform[:3, 3]
+
+
+def _pixels(points_cam: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
+    """(..., 3) camera-frame points with z > 0 -> (..., 2) pixels."""
+    proj = points_cam @ np.asarray(intrinsics, dtype=np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return proj[..., :2] / proj[..., 2:3]
+
+
+def project_points(
+    points: np.ndarray,
+    intrinsics: np.ndarray,
+    lidar2cam: np.ndarray,
+    image_size: tuple[int, int],
+    min_depth: float = NEAR_PLANE,
+) -> ProjectedPoints:
+    """Project LiDAR-frame points into an image.
+
+    Args:
+        points: (N, >=3) points in the LiDAR frame.
+        intrinsics: (3, 3) camera matrix.
+        lidar2cam: (4, 4) LiDAR -> camera transform.
+        image_size: (width, height) in pixels.
+        min_depth: points at or below this depth are never ``in_image``.
+
+    Returns:
+        ``ProjectedPoints`` with (N, 2) uv, (N,) depth and (N,) in-image mask.
+    """
+    cam = transform_points(points, lidar2cam)
+    depth = cam[:, 2]
+    uv = _pixels(cam, intrinsics)
+    width, height = image_size
+    in_front = depth > min_depth
+    uv = np.where(in_front[:, None], uv, np.nan)
+    with np.errstate(invalid="ignore"):
+        in_image = in_front & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
+    return ProjectedPoints(uv, depth, in_image)
+
+
+def clip_boxes_to_near_plane(corners_cam: np.ndarray, near: float = NEAR_PLANE) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices of boxes cut by the plane ``z = near``: the corners in front plus the edge crossings.
+
+    The convex hull of the returned vertices is the part of each box in front of the plane.
+
+    Args:
+        corners_cam: (M, 8, 3) box corners in a camera frame.
+        near: depth of the clipping plane.
+
+    Returns:
+        vertices (M, 20, 3) and their validity mask (M, 20): 8 corners then 12 edge crossings.
+    """
+    z = corners_cam[..., 2]
+    corner_ok = z >= near
+    p0 = corners_cam[:, BOX_EDGES[:, 0]]
+    p1 = corners_cam[:, BOX_EDGES[:, 1]]
+    z0, z1 = p0[..., 2], p1[..., 2]
+    crosses = (z0 - near) * (z1 - near) < 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(crosses, (near - z0) / (z1 - z0), 0.0)
+    crossing = p0 + t[..., None] * (p1 - p0)
+    crossing[..., 2] = np.where(crosses, near, crossing[..., 2])
+    return np.concatenate([corners_cam, crossing], axis=1), np.concatenate([corner_ok, crosses], axis=1)
+
+
+def _convex_extent_on_line(
+    along: np.ndarray, across: np.ndarray, valid: np.ndarray, line: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Extent of ``conv(points)`` on the line ``along == line``, per row.
+
+    Every point of a convex hull's intersection with a line lies on a segment between two of the points that
+    straddle it, so the extent is the min/max over straddling pairs of the interpolated ``across`` value.
+
+    Args:
+        along, across: (M, K) coordinates of K points per row.
+        valid: (M, K) which points exist.
+        line: position of the line on the ``along`` axis.
+
+    Returns:
+        lo, hi: (M,) extent on the ``across`` axis (lo > hi where the line misses the hull).
+    """
+    a_i, a_j = along[:, :, None], along[:, None, :]
+    c_i, c_j = across[:, :, None], across[:, None, :]
+    pair_ok = valid[:, :, None] & valid[:, None, :] & ((a_i - line) * (a_j - line) <= 0)
+    denom = a_j - a_i
+    safe = np.abs(denom) > 1e-12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        value = np.where(safe, c_i + (line - a_i) / np.where(safe, denom, 1.0) * (c_j - c_i), c_i)
+    lo = np.where(pair_ok, value, np.inf).min(axis=(1, 2))
+    hi = np.where(pair_ok, value, -np.inf).max(axis=(1, 2))
+    return lo, hi
+
+
+def project_boxes(
+    boxes: np.ndarray,
+    intrinsics: np.ndarray,
+    lidar2cam: np.ndarray,
+    image_size: tuple[int, int],
+    near: float = NEAR_PLANE,
+) -> tuple[np.ndarray, np.ndarray]:
+    """2D boxes of the visible part of 3D boxes: the box is cut at the near plane, projected, and the
+    projected polygon is intersected with the image rectangle before taking its extent.
+
+    Args:
+        boxes: (M, 7) boxes in the LiDAR frame.
+        intrinsics: (3, 3) camera matrix.
+        lidar2cam: (4, 4) LiDAR -> camera transform.
+        image_size: (width, height) in pixels.
+        near: depth of the near clipping plane in metres.
+
+    Returns:
+        boxes2d: (M, 4) ``[x1, y1, x2, y2]`` pixels (zeros where not visible);
+        visible: (M,) whether any part of the box with positive area lands in the image.
+    """
+    boxes = as_boxes(boxes)
+    if boxes.shape[0] > _CHUNK:  # bound the (M, 20, 20) pair temporaries
+        parts = [project_boxes(boxes[i : i + _CHUNK], intrinsics, lidar2cam, image_size, near)
+                 for i in range(0, boxes.shape[0], _CHUNK)]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+    width, height = float(image_size[0]), float(image_size[1])
+    m = boxes.shape[0]
+    out = np.zeros((m, 4))
+    if m == 0:
+        return out, np.zeros(0, dtype=bool)
+    corners = transform_points(box_corners(boxes).reshape(-1, 3), lidar2cam).reshape(m, 8, 3)
+    verts, valid = clip_boxes_to_near_plane(corners, near)
+    uv = _pixels(verts, intrinsics)
+    uv = np.where(valid[..., None], uv, 0.0)
+    u, v = uv[..., 0], uv[..., 1]
+
+    inside = valid & (u >= 0) & (u <= width) & (v >= 0) & (v <= height)
+    x1 = np.where(inside, u, np.inf).min(axis=1)
+    x2 = np.where(inside, u, -np.inf).max(axis=1)
+    y1 = np.where(inside, v, np.inf).min(axis=1)
+    y2 = np.where(inside, v, -np.inf).max(axis=1)
+    # Where the polygon crosses an image border, the crossing segment (clipped to the border) adds extent.
+    for along, across, line, limit, is_u in (
+        (u, v, 0.0, height, True), (u, v, width, height, True),
+        (v, u, 0.0, width, False), (v, u, height, width, False),
+    ):
+        lo, hi = _convex_extent_on_line(along, across, valid, line)
+        lo, hi = np.maximum(lo, 0.0), np.minimum(hi, limit)
+        hit = lo <= hi
+        if is_u:
+            x1 = np.where(hit, np.minimum(x1, line), x1)
+            x2 = np.where(hit, np.maximum(x2, line), x2)
+            y1 = np.where(hit, np.minimum(y1, lo), y1)
+            y2 = np.where(hit, np.maximum(y2, hi), y2)
+        else:
+            y1 = np.where(hit, np.minimum(y1, line), y1)
+            y2 = np.where(hit, np.maximum(y2, line), y2)
+            x1 = np.where(hit, np.minimum(x1, lo), x1)
+            x2 = np.where(hit, np.maximum(x2, hi), x2)
+    visible = np.isfinite(x1) & np.isfinite(y1) & (x2 > x1) & (y2 > y1)
+    out[visible] = np.stack([x1, y1, x2, y2], axis=1)[visible]
+    return out, visible
