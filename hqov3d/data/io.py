@@ -27,6 +27,10 @@ _SAFE_BUILTINS = {"set", "frozenset", "slice", "range", "complex", "bytearray", 
                   "int", "float", "str", "bytes", "bool"}
 
 
+class UnsafePickleError(pickle.UnpicklingError):
+    """A pickle referenced a global outside the allowed numpy/builtin set."""
+
+
 class _RestrictedUnpickler(pickle.Unpickler):
     def find_class(self, module: str, name: str):
         if (module, name) in _SAFE_GLOBALS or (module == "builtins" and name in _SAFE_BUILTINS):
@@ -36,7 +40,7 @@ class _RestrictedUnpickler(pickle.Unpickler):
         if module == "numpy" and hasattr(np, name) and isinstance(getattr(np, name), type) \
                 and issubclass(getattr(np, name), np.generic):
             return getattr(np, name)  # numpy scalar types such as numpy.float64
-        raise pickle.UnpicklingError(f"refusing to load {module}.{name}: only numpy arrays and builtin "
+        raise UnsafePickleError(f"refusing to load {module}.{name}: only numpy arrays and builtin "
                                      "containers are allowed in info files")
 
 
@@ -53,9 +57,9 @@ def load_pickle_safely(path: str | Path):
     try:
         with open(path, "rb") as f:
             return _RestrictedUnpickler(f).load()
-    except pickle.UnpicklingError as exc:
-        raise DataError(f"unsafe or corrupt pickle: {exc}", path) from exc
-    except (EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError, ImportError) as exc:
+    except UnsafePickleError as exc:
+        raise DataError(f"unsafe pickle: {exc}", path) from exc
+    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError, ImportError) as exc:
         raise DataError(f"truncated or corrupt pickle: {type(exc).__name__}: {exc}", path) from exc
 
 

@@ -184,7 +184,8 @@ class NuScenesDataset(Dataset):
             gt_boxes=ann.boxes, gt_names=ann.names, gt_num_points=ann.num_points,
             lidar2global=lidar2global, timestamp=sample["timestamp"] / 1e6,
             source=str(self.root / sd["filename"]), dataset=self.kind,
-            meta={"scene": scene["name"], "ann_tokens": list(sample["anns"]), "lidar_token": sd["token"]},
+            meta={"scene": scene["name"], "ann_tokens": list(sample["anns"]), "lidar_token": sd["token"],
+                  "camera_tokens": {c: t for c, t in sample["data"].items() if c != LIDAR_CHANNEL}},
         )
 
     def summary(self) -> DatasetSummary:

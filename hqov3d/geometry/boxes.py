@@ -257,12 +257,14 @@ def boxes_from_nuscenes(nusc_boxes: list, global2lidar: np.ndarray) -> np.ndarra
     """
     if len(nusc_boxes) == 0:
         return np.zeros((0, BOX_DIM))
-    centers = np.array([b.center for b in nusc_boxes], dtype=np.float64)
+    global2lidar = np.asarray(global2lidar, dtype=np.float64)
+    rot, trans = global2lidar[:3, :3], global2lidar[:3, 3]
+    centers = np.array([b.center for b in nusc_boxes], dtype=np.float64) @ rot.T + trans
     wlh = np.array([b.wlh for b in nusc_boxes], dtype=np.float64)
-    rot_mats = np.array([b.orientation.rotation_matrix for b in nusc_boxes])
-    yaw_global = np.arctan2(rot_mats[:, 1, 0], rot_mats[:, 0, 0])
-    in_global = np.concatenate([centers, wlh[:, [1, 0, 2]], yaw_global[:, None]], axis=1)
-    return transform_boxes(in_global, global2lidar)
+    # The box's own x axis (its heading, possibly tilted) expressed in the LiDAR frame.
+    heading = np.array([b.orientation.rotation_matrix[:, 0] for b in nusc_boxes]) @ rot.T
+    yaw = wrap_angle(np.arctan2(heading[:, 1], heading[:, 0]))
+    return np.concatenate([centers, wlh[:, [1, 0, 2]], yaw[:, None]], axis=1)
 
 
 # ----------------------------------------------------------------------------------------------------------
