@@ -11,9 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 from hqov3d.synth.rig import LidarSpec
-from hqov3d.synth.shapes import BOX, CONE, POROSITY, REFLECTIVITY, SPHEROID, Primitives
+from hqov3d.synth.shapes import BOX, CONE, POROSITY, SPECULARITY, SPHEROID, Primitives, reflectivity
 
 GROUND_REFLECTIVITY = 0.10
+GROUND_SPECULARITY = 0.5
 
 
 def _intersect_boxes(o, d, center, size, yaw):
@@ -184,10 +185,12 @@ def scan(prims: Primitives, lidar2world: np.ndarray, spec: LidarSpec, rng: np.ra
     best_prim = np.where(ground, -1, best_prim)
     best_n[ground] = [0.0, 0.0, 1.0]
 
-    refl = np.where(best_prim >= 0, REFLECTIVITY[prims.material[np.maximum(best_prim, 0)]], GROUND_REFLECTIVITY)
+    hit_prim = np.maximum(best_prim, 0)
+    refl = np.where(best_prim >= 0, reflectivity(prims.material[hit_prim], prims.color[hit_prim]), GROUND_REFLECTIVITY)
     refl = refl * rng.uniform(0.8, 1.2, n_rays)
     cos_inc = np.abs((best_n * dirs).sum(1))
-    strength = refl * (0.3 + 0.7 * cos_inc) * (spec.reference_range / np.maximum(best_t, 1e-3)) ** 2
+    gloss = np.where(best_prim >= 0, SPECULARITY[prims.material[hit_prim]], GROUND_SPECULARITY)
+    strength = refl * cos_inc ** gloss * (spec.reference_range / np.maximum(best_t, 1e-3)) ** 2
     returned = (np.isfinite(best_t) & (best_t >= spec.min_range) & (best_t <= spec.max_range)
                 & (strength > rng.random(n_rays) * 0.5) & (rng.random(n_rays) >= spec.dropout))
     r = best_t[returned] + rng.normal(0, spec.range_noise, int(returned.sum()))

@@ -54,7 +54,7 @@ class LidarSpec:
     min_range: float = 1.0
     max_range: float = 80.0
     range_noise: float = 0.02
-    dropout: float = 0.02
+    dropout: float = 0.01
     reference_range: float = 45.0
 
     def directions(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -17,26 +17,38 @@ import numpy as np
 
 BOX, CONE, SPHEROID = 0, 1, 2
 
-# material id -> (LiDAR reflectivity, porosity (share of rays that pass), RGB colour or None = instance colour)
-MATERIALS: dict[str, tuple[float, float, tuple[int, int, int] | None]] = {
-    "paint": (0.45, 0.0, None),
-    "glass": (0.08, 0.35, (40, 50, 60)),
-    "tyre": (0.06, 0.0, (25, 25, 25)),
-    "metal": (0.35, 0.0, (120, 120, 125)),
-    "cloth": (0.30, 0.0, None),
-    "skin": (0.35, 0.0, (200, 160, 130)),
-    "cone": (0.85, 0.0, (250, 110, 20)),
-    "concrete": (0.40, 0.0, (175, 175, 165)),
-    "foliage": (0.18, 0.45, (60, 110, 45)),
-    "bark": (0.20, 0.0, (90, 65, 40)),
-    "building": (0.30, 0.0, None),
-    "pole": (0.50, 0.0, (150, 150, 150)),
-    "kerb": (0.25, 0.0, (150, 150, 145)),
-    "ground": (0.10, 0.0, (85, 85, 90)),
+# material -> (LiDAR reflectivity, porosity (share of rays that pass), RGB colour or None = instance colour,
+#              specularity: the return falls off as cos(incidence) ** specularity; glossy car paint and glass
+#              send grazing rays away, matte cloth and concrete scatter them back)
+MATERIALS: dict[str, tuple[float, float, tuple[int, int, int] | None, float]] = {
+    "paint": (0.45, 0.0, None, 3.0),
+    "glass": (0.08, 0.35, (40, 50, 60), 4.0),
+    "tyre": (0.06, 0.0, (25, 25, 25), 1.0),
+    "metal": (0.35, 0.0, (120, 120, 125), 2.0),
+    "cloth": (0.30, 0.0, None, 0.5),
+    "skin": (0.35, 0.0, (200, 160, 130), 0.5),
+    "cone": (0.85, 0.0, (250, 110, 20), 0.5),
+    "concrete": (0.40, 0.0, (175, 175, 165), 0.5),
+    "foliage": (0.18, 0.45, (60, 110, 45), 0.3),
+    "bark": (0.20, 0.0, (90, 65, 40), 0.5),
+    "building": (0.30, 0.0, None, 0.5),
+    "pole": (0.50, 0.0, (150, 150, 150), 0.5),
+    "kerb": (0.25, 0.0, (150, 150, 145), 0.5),
+    "ground": (0.10, 0.0, (85, 85, 90), 0.5),
 }
 MATERIAL_IDS = {name: i for i, name in enumerate(MATERIALS)}
 REFLECTIVITY = np.array([m[0] for m in MATERIALS.values()])
 POROSITY = np.array([m[1] for m in MATERIALS.values()])
+SPECULARITY = np.array([m[3] for m in MATERIALS.values()])
+#: Materials whose colour varies per instance (paint, cloth, facades): their reflectivity follows the colour's
+#: brightness, so a black car returns far fewer LiDAR points at range than a white one, as real ones do.
+TINTED = np.array([m[2] is None for m in MATERIALS.values()])
+
+
+def reflectivity(material: np.ndarray, color: np.ndarray) -> np.ndarray:
+    """(K,) LiDAR reflectivity of surfaces with (K,) material ids and (K, 3) uint8 colours."""
+    luminance = color.astype(np.float64) @ np.array([0.299, 0.587, 0.114]) / 255.0
+    return REFLECTIVITY[material] * np.where(TINTED[material], 0.25 + 1.5 * luminance, 1.0)
 
 
 @dataclass
