@@ -107,6 +107,45 @@ def show(
         typer.echo(str(path))
 
 
+@app.command()
+def propose(
+    data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl or KITTI root.")],
+    out: Annotated[Path, typer.Option("--out", help="Output folder (resumable).")],
+    classes: Annotated[Optional[str], typer.Option(help="Comma-separated classes (default: the paper's novel "
+                                                        "classes truck,bus,motorcycle,traffic_cone).")] = None,
+    method: Annotated[Optional[str], typer.Option(help="imcv (HQ-OV3D) or baseline (Find n' Propagate).")] = None,
+    seeker: Annotated[Optional[str], typer.Option(help="gt2d, file, grounding-dino or owlv2.")] = None,
+    masks: Annotated[Optional[str], typer.Option(help="box, sam or oracle (synthetic instance masks).")] = None,
+    detections: Annotated[Optional[Path], typer.Option(help="Detections file for --seeker file.")] = None,
+    model_dir: Annotated[Optional[Path], typer.Option(help="Local weights of the 2D detector.")] = None,
+    sam_dir: Annotated[Optional[Path], typer.Option(help="Local SAM weights.")] = None,
+    device: Annotated[Optional[str], typer.Option(help="Torch device for 2D models (cpu, cuda).")] = None,
+    workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 1,
+    limit: Annotated[Optional[int], typer.Option(min=1, help="Only the first N frames.")] = None,
+    fmt: FormatOpt = "auto", version: VersionOpt = None, split: SplitOpt = None, sweeps: SweepsOpt = 1,
+    data_root: DataRootOpt = None, box_convention: ConventionOpt = "auto", nonfinite: NonfiniteOpt = "error",
+    config: ConfigOpt = None, set_: SetOpt = None,
+) -> None:
+    """3D box proposals for the requested classes from 2D boxes (IMCV or the baseline)."""
+    from hqov3d.config import load_config
+    from hqov3d.data import DatasetSpec
+    from hqov3d.pipeline.propose import ProposeConfig
+    from hqov3d.pipeline.runner import run_propose
+
+    seeker_opts = {k: v for k, v in {"seeker": seeker, "masks": masks, "detections": detections and str(detections),
+                                     "model_dir": model_dir and str(model_dir), "sam_dir": sam_dir and str(sam_dir),
+                                     "device": device}.items() if v is not None}
+    extra = {"seeker": seeker_opts} if seeker_opts else {}
+    cfg = load_config(ProposeConfig, "propose", config, set_, method=method,
+                      classes=classes.split(",") if classes else None, **extra)
+    spec = DatasetSpec(str(data), fmt, version, split, sweeps, data_root and str(data_root), box_convention, nonfinite)
+    summary = run_propose(spec, cfg, out, workers=workers, limit=limit)
+    t = summary["mean_ms_per_frame"]
+    typer.echo(f"{summary['proposals']} proposals from {summary['detections']} detections in "
+               f"{summary['frames'] - len(summary['failed'])}/{summary['frames']} frames -> {out} "
+               f"({t.get('total', 0):.0f} ms/frame; {len(summary['failed'])} failed)")
+
+
 def main() -> None:
     try:
         app()

@@ -1,6 +1,7 @@
 """Data model and loaders: every loader yields :class:`~hqov3d.data.frame.Frame` objects."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
@@ -72,5 +73,25 @@ def open_dataset(
     return KittiDataset(path, split=split or "training", fov_only=kitti_fov_only, nonfinite=nonfinite)
 
 
-__all__ = ["Annotations", "Camera", "DataError", "Dataset", "DatasetSummary", "FORMATS", "Frame",
+@dataclass(frozen=True)
+class DatasetSpec:
+    """How to open a dataset; picklable, so worker processes open their own copy."""
+
+    path: str
+    format: str = "auto"
+    version: str | None = None
+    split: str | None = None
+    sweeps: int = 1
+    data_root: str | None = None
+    box_convention: str = "auto"
+    nonfinite: str = "error"
+    kitti_fov_only: bool = True
+
+    def open(self) -> Dataset:
+        return open_dataset(self.path, self.format, version=self.version, split=self.split, sweeps=self.sweeps,
+                            data_root=self.data_root, box_convention=self.box_convention, nonfinite=self.nonfinite,
+                            kitti_fov_only=self.kitti_fov_only)
+
+
+__all__ = ["DatasetSpec", "Annotations", "Camera", "DataError", "Dataset", "DatasetSummary", "FORMATS", "Frame",
            "detect_format", "open_dataset"]

@@ -171,7 +171,34 @@ def project_boxes(
     if m == 0:
         return out, np.zeros(0, dtype=bool)
     corners = transform_points(box_corners(boxes).reshape(-1, 3), lidar2cam).reshape(m, 8, 3)
-    verts, valid = clip_boxes_to_near_plane(corners, near)
+    # Fast path: a box wholly in front of the near plane whose corners all land in the image projects to the
+    # extent of its corners; only the others need the clipping below.
+    front = (corners[..., 2] >= near).all(axis=1)
+    uvc = _pixels(corners[front], intrinsics)
+    in_img = ((uvc[..., 0] >= 0) & (uvc[..., 0] <= width) & (uvc[..., 1] >= 0) & (uvc[..., 1] <= height)).all(axis=1)
+    easy = np.flatnonzero(front)[in_img]
+    out[easy] = np.concatenate([uvc[in_img].min(axis=1), uvc[in_img].max(axis=1)], axis=1)
+    visible_easy = np.zeros(m, dtype=bool)
+    visible_easy[easy] = (out[easy, 2] > out[easy, 0]) & (out[easy, 3] > out[easy, 1])
+    # Boxes in front but crossing the image border: clip the hull of their 8 corners (28 pairs per line).
+    border = np.flatnonzero(front)[~in_img]
+    if len(border):
+        out[border], visible_easy[border] = _extent_in_image(
+            corners[border], np.ones((len(border), 8), bool), intrinsics, width, height)
+    # Boxes crossing the near plane: their clipped solid has up to 20 vertices.
+    cut = np.flatnonzero(~front)
+    if len(cut):
+        verts, valid = clip_boxes_to_near_plane(corners[cut], near)
+        out[cut], visible_easy[cut] = _extent_in_image(verts, valid, intrinsics, width, height)
+    return out, visible_easy
+
+
+def _extent_in_image(verts: np.ndarray, valid: np.ndarray, intrinsics: np.ndarray, width: float, height: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Extent of ``conv(projected vertices) & image`` for (M, K, 3) camera-frame vertices in front of the camera,
+    with (M, K) validity; returns (M, 4) extents and (M,) whether the intersection has area."""
+    m = verts.shape[0]
+    out = np.zeros((m, 4))
     uv = _pixels(verts, intrinsics)
     uv = np.where(valid[..., None], uv, 0.0)
     u, v = uv[..., 0], uv[..., 1]

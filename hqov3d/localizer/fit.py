@@ -1,0 +1,44 @@
+"""FitBox of Algorithm 1: the tightest upright box around a point cluster.
+
+The footprint is the minimum-area rectangle of the cluster's bird's-eye-view convex hull, searched over headings in
+1-degree steps on [0, 90) (a rectangle repeats every 90 degrees); the height spans the points' z. ``l`` is the
+longer side and ``yaw`` points along it. Sizes are floored at ``min_size`` so one- or two-point clusters still give
+a box.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+_ANGLES = np.deg2rad(np.arange(0.0, 90.0, 1.0))
+_COS, _SIN = np.cos(_ANGLES), np.sin(_ANGLES)
+
+
+def _hull_points(xy: np.ndarray) -> np.ndarray:
+    if len(xy) <= 8:
+        return xy
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        return xy[ConvexHull(xy).vertices]
+    except (QhullError, ValueError):  # collinear or duplicated points
+        return xy
+
+
+def fit_box(points: np.ndarray, min_size: float = 0.1) -> np.ndarray:
+    """Minimum-area upright box around (P, >=3) points (P >= 1); returns (7,) ``[x, y, z, l, w, h, yaw]``."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[0] == 0 or pts.shape[1] < 3:
+        raise ValueError(f"fit_box needs (P >= 1, >=3) points, got {pts.shape}")
+    hull = _hull_points(pts[:, :2])
+    u = hull[:, 0:1] * _COS + hull[:, 1:2] * _SIN  # (H, A) coordinate along each heading
+    v = -hull[:, 0:1] * _SIN + hull[:, 1:2] * _COS
+    du, dv = u.max(0) - u.min(0), v.max(0) - v.min(0)
+    k = int(np.argmin(np.maximum(du, min_size) * np.maximum(dv, min_size)))
+    cu, cv = (u[:, k].max() + u[:, k].min()) / 2, (v[:, k].max() + v[:, k].min()) / 2
+    cx, cy = cu * _COS[k] - cv * _SIN[k], cu * _SIN[k] + cv * _COS[k]
+    length, width, yaw = du[k], dv[k], _ANGLES[k]
+    if width > length:
+        length, width, yaw = width, length, yaw + np.pi / 2
+    z0, z1 = pts[:, 2].min(), pts[:, 2].max()
+    return np.array([cx, cy, (z0 + z1) / 2, max(length, min_size), max(width, min_size), max(z1 - z0, min_size),
+                     (yaw + np.pi) % (2 * np.pi) - np.pi])

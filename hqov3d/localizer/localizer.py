@@ -1,0 +1,178 @@
+"""Object Localizer: from the LiDAR points inside one 2D mask to a merged cluster and its box (paper, Algorithm 1).
+
+1. Candidate points: non-ground points projecting into the mask (the caller removes ground, see ``ground.py``).
+2. Geometry score per point (paper eq. 2): ``Normalized(1 - sqrt((x'^2 + y'^2 + r'^2) / 3))`` with ``x', y'`` the
+   offsets from the 2D box centre divided by its half width / height and ``r'`` the LiDAR range min-max normalised
+   over the candidates; ``Normalized`` rescales to [0, 1].
+3. DBSCAN (eps 0.5 m, min_samples 1) on the candidates' xyz; cluster score ``S_geo`` = share of the total geometry
+   score (eq. 3).
+4. Greedy merge in descending ``S_geo`` (Algorithm 1): a cluster joins when the refitted box's projection overlaps
+   the 2D box better (``S_IoU`` rises) and the box stays within ``size_tolerance`` x the class prior
+   (``thresh_dim = 1.2 x dim_prior``; the two horizontal sizes are compared longest-to-longest).
+Only the ``max_clusters`` best clusters are tried: the tail is single background points with no weight.
+The best-scored cluster is sometimes an occluder in front of the object; when the selected box then projects
+badly onto the 2D box (below the selector's ``min_iou``), the merge restarts from the next cluster, up to
+``seed_attempts`` seeds (an extension of Algorithm 1; ``seed_attempts = 1`` is the paper's).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import sklearn
+from sklearn.cluster import DBSCAN
+
+from hqov3d.data.frame import Camera
+from hqov3d.geometry.iou import iou_2d_paired
+from hqov3d.localizer.fit import fit_box
+
+
+@dataclass
+class LocalizerConfig:
+    """Paper Appendix defaults: DBSCAN eps 0.50, min_samples 1; thresh_dim = 1.2 x the size prior."""
+
+    dbscan_eps: float = 0.5
+    dbscan_min_samples: int = 1
+    size_tolerance: float = 1.2
+    max_clusters: int = 50
+    seed_attempts: int = 3
+    merge: bool = True  # False: keep the best cluster alone (the "without cluster merging" ablation)
+
+
+@dataclass
+class Localized:
+    """The localizer's result for one detection.
+
+    Attributes:
+        points: (K, 3) points of the merged cluster.
+        box: (7,) box fitted to them.
+        s_geo: summed geometry confidence of the merged clusters.
+        s_iou: IoU of the box's projection with the 2D box.
+        candidates: points in the mask.
+        clusters: DBSCAN clusters found; merged: clusters in the result.
+    """
+
+    points: np.ndarray
+    box: np.ndarray
+    s_geo: float
+    s_iou: float
+    candidates: int
+    clusters: int
+    merged: int
+
+
+def geometry_scores(uv: np.ndarray, ranges: np.ndarray, box2d: np.ndarray) -> np.ndarray:
+    """Paper eq. 2 for (N, 2) pixels and (N,) ranges of the points in one 2D box; returns (N,) in [0, 1]."""
+    cx, cy = (box2d[0] + box2d[2]) / 2, (box2d[1] + box2d[3]) / 2
+    hw, hh = max((box2d[2] - box2d[0]) / 2, 1e-6), max((box2d[3] - box2d[1]) / 2, 1e-6)
+    x = np.clip((uv[:, 0] - cx) / hw, -1, 1)
+    y = np.clip((uv[:, 1] - cy) / hh, -1, 1)
+    span = ranges.max() - ranges.min() if len(ranges) else 0.0
+    r = (ranges - ranges.min()) / span if span > 1e-9 else np.zeros_like(ranges)
+    raw = 1 - np.sqrt((x * x + y * y + r * r) / 3)
+    lo, hi = raw.min(), raw.max()
+    return (raw - lo) / (hi - lo) if hi - lo > 1e-9 else np.ones_like(raw)
+
+
+def projected_iou(box: np.ndarray, camera: Camera, box2d: np.ndarray) -> float:
+    """S_IoU: IoU of a 3D box's projection (visible part) with a 2D box."""
+    proj, visible = camera.project_boxes(box[None])
+    return float(iou_2d_paired(proj[0], box2d)) if visible[0] else 0.0
+
+
+def _fits_prior(box: np.ndarray, limit: np.ndarray) -> bool:
+    horiz = sorted(box[3:5], reverse=True)
+    return horiz[0] <= limit[0] and horiz[1] <= limit[1] and box[5] <= limit[2]
+
+
+@dataclass
+class Clusters:
+    """DBSCAN clusters of one detection's candidate points, best ``S_geo`` first.
+
+    Attributes:
+        points: (N, 3) candidate points; labels: (N,) cluster of each; s_geo: (K,) cluster scores;
+        order: cluster indices by descending ``S_geo`` (at most ``max_clusters``).
+    """
+
+    points: np.ndarray
+    labels: np.ndarray
+    s_geo: np.ndarray
+    order: np.ndarray
+
+    def members(self, k: int) -> np.ndarray:
+        return self.points[self.labels == k]
+
+
+def cluster_candidates(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, cfg: LocalizerConfig
+                       ) -> Clusters | None:
+    """Steps 2-3: geometry scores, DBSCAN and ``S_geo`` for (N, 3) points with pixels (N, 2) in one 2D box."""
+    if len(points) == 0:
+        return None
+    s = geometry_scores(uv, np.linalg.norm(points, axis=1), box2d)
+    # Inputs are finite and parameters fixed: skip sklearn's per-call validation (most of its cost on the small
+    # point sets of one mask), and use brute-force neighbours where that is cheaper than building a tree.
+    with sklearn.config_context(skip_parameter_validation=True, assume_finite=True):
+        labels = DBSCAN(eps=cfg.dbscan_eps, min_samples=cfg.dbscan_min_samples,
+                        algorithm="brute" if len(points) <= 400 else "kd_tree").fit_predict(points)
+    keep = labels >= 0  # min_samples > 1 marks noise as -1
+    if not keep.any():
+        return None
+    points, s, labels = points[keep], s[keep], labels[keep]
+    s_geo = np.bincount(labels, weights=s, minlength=int(labels.max()) + 1) / max(float(s.sum()), 1e-12)
+    return Clusters(points, labels, s_geo, np.argsort(-s_geo, kind="stable")[: cfg.max_clusters])
+
+
+def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Camera, prior: np.ndarray,
+                   cfg: LocalizerConfig) -> Localized:
+    """Algorithm 1 from the ``seed``-th best cluster: greedy merge in descending ``S_geo``."""
+    order = clusters.order
+    first = order[seed]
+    merged = clusters.members(first)
+    box = fit_box(merged)
+    s_iou = projected_iou(box, camera, box2d)
+    geo, count = float(clusters.s_geo[first]), 1
+    limit = np.array([max(prior[0], prior[1]), min(prior[0], prior[1]), prior[2]]) * cfg.size_tolerance
+    if cfg.merge:
+        diagonal = float(np.hypot(limit[0], limit[1])) * 1.0001
+        lo, hi = merged.min(0), merged.max(0)
+        for k in order:
+            if k == first:
+                continue
+            pts = clusters.members(k)
+            new_lo, new_hi = np.minimum(lo, pts.min(0)), np.maximum(hi, pts.max(0))
+            ext = new_hi - new_lo
+            # A rectangle's diagonal bounds its extent along any axis: a cheap early no before refitting.
+            if max(ext[0], ext[1]) > diagonal or ext[2] > limit[2] * 1.0001:
+                continue
+            trial = np.concatenate([merged, pts])
+            trial_box = fit_box(trial)
+            if not _fits_prior(trial_box, limit):
+                continue
+            trial_iou = projected_iou(trial_box, camera, box2d)
+            if trial_iou > s_iou:
+                merged, box, s_iou, lo, hi = trial, trial_box, trial_iou, new_lo, new_hi
+                geo += float(clusters.s_geo[k])
+                count += 1
+    return Localized(merged, box, geo, s_iou, int(len(clusters.points)), int(len(clusters.s_geo)), count)
+
+
+def localize(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, camera: Camera, prior: np.ndarray,
+             cfg: LocalizerConfig, seed: int = 0) -> Localized | None:
+    """Localize one detection (steps 2-4 of the module docstring).
+
+    Args:
+        points: (N, 3) non-ground LiDAR points projecting into the detection's mask.
+        uv: (N, 2) their pixels.
+        box2d: (4,) the 2D box.
+        camera: the detection's camera.
+        prior: (3,) class size prior (l, w, h).
+        cfg: settings.
+        seed: start the merge from the ``seed``-th best cluster (0 = the paper's).
+
+    Returns:
+        the merged cluster and its box, or None when there are no points (or fewer clusters than ``seed + 1``).
+    """
+    clusters = cluster_candidates(points, uv, box2d, cfg)
+    if clusters is None or seed >= len(clusters.order):
+        return None
+    return merge_clusters(clusters, seed, box2d, camera, prior, cfg)

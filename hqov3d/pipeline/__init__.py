@@ -1,0 +1,1 @@
+"""Pipelines: the components wired together per frame, and the runners that execute them over a dataset."""

@@ -1,0 +1,181 @@
+"""Running ``propose`` over a dataset: worker processes, progress, resumption, outputs.
+
+Output layout (``OUT``)::
+
+    frames/<frame id>.json   one record per frame: proposals with provenance, skipped detections and why,
+                             per-stage timings; written atomically, so a killed run leaves no partial file
+    results_nusc.json        nuScenes detection results (global frame, wlh, quaternion) for nuScenes-like data,
+                             with every frame's sample token present
+    kitti/<frame id>.txt     KITTI label_2 files with a score column, for KITTI data
+    summary.json             config, counts, mean stage timings, failed frames
+
+A frame whose record exists with the same configuration fingerprint is not processed again; a frame that failed
+(bad input) is retried on the next run. One frame's failure is logged and recorded; the run goes on.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+from hqov3d.data import DatasetSpec
+from hqov3d.data.errors import DataError
+from hqov3d.data.io import write_atomic
+from hqov3d.data.writers import kitti_label_lines, nuscenes_result_boxes, write_nuscenes_results
+from hqov3d.pipeline.propose import ProposeConfig, propose_frame
+from hqov3d.seeker import detections_for_frame, make_mask_source, make_seeker
+
+log = logging.getLogger(__name__)
+_STATE: dict = {}
+
+
+def fingerprint(spec: DatasetSpec, cfg: ProposeConfig) -> str:
+    blob = json.dumps({"spec": dataclasses.asdict(spec), "cfg": dataclasses.asdict(cfg)}, sort_keys=True, default=str)
+    return hashlib.md5(blob.encode()).hexdigest()
+
+
+def safe_name(frame_id: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in frame_id)
+
+
+def record_path(out: Path, frame_id: str) -> Path:
+    return out / "frames" / f"{safe_name(frame_id)}.json"
+
+
+def _init(spec: DatasetSpec, cfg: ProposeConfig, out: str) -> None:
+    dataset = spec.open()
+    _STATE.update(dataset=dataset, cfg=cfg, out=Path(out), fp=fingerprint(spec, cfg),
+                  seeker=make_seeker(cfg.seeker, dataset.root), masks=make_mask_source(cfg.seeker, dataset.root),
+                  classes={c: c for c in cfg.classes})
+
+
+def _proposal_json(p) -> dict:
+    return {"box": [round(float(v), 5) for v in p.box], "name": p.name, "score": round(float(p.score), 6),
+            "provenance": {k: (round(v, 5) if isinstance(v, float) else v) for k, v in p.provenance.items()}}
+
+
+def _process(frame_id: str) -> dict:
+    """Process one frame in this process and write its record; returns the record."""
+    st = _STATE
+    cfg: ProposeConfig = st["cfg"]
+    start = time.perf_counter()
+    rec = {"frame_id": frame_id, "fingerprint": st["fp"], "method": cfg.method, "status": "ok"}
+    try:
+        frame = st["dataset"].load_frame(frame_id)
+        t_load = time.perf_counter()
+        dets = detections_for_frame(st["seeker"], st["masks"], frame, st["classes"])
+        t_seek = time.perf_counter()
+        result = propose_frame(frame, dets, cfg)
+        timings = {"load": (t_load - start) * 1e3, "seeker": (t_seek - t_load) * 1e3, **result["timings_ms"]}
+        timings["total"] = (time.perf_counter() - start) * 1e3
+        rec.update(
+            dataset=frame.dataset, detections=result["detections"],
+            lidar2global=None if frame.lidar2global is None else frame.lidar2global.tolist(),
+            proposals=[_proposal_json(p) for p in result["proposals"]], skipped=result["skipped"],
+            timings_ms={k: round(v, 3) for k, v in timings.items()})
+        if frame.dataset == "kitti":
+            _write_kitti(st["out"], frame, result["proposals"])
+    except DataError as exc:
+        log.warning("skipping frame %s: %s", frame_id, exc)
+        rec.update(status="failed", error=str(exc))
+    except Exception as exc:  # a bug must not lose the run: record it with its traceback and go on
+        log.error("frame %s failed: %s", frame_id, exc)
+        rec.update(status="failed", error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
+    write_atomic(record_path(st["out"], frame_id), json.dumps(rec))
+    return rec
+
+
+def _write_kitti(out: Path, frame, proposals) -> None:
+    cam = next(iter(frame.cameras.values()))
+    boxes = np.array([p.box for p in proposals]).reshape(-1, 7)
+    boxes2d = cam.project_boxes(boxes)[0] if len(boxes) else np.zeros((0, 4))
+    lines = kitti_label_lines(boxes, [p.name for p in proposals], np.array([p.score for p in proposals]),
+                              frame.meta["rect_from_lidar"], boxes2d)
+    write_atomic(out / "kitti" / f"{frame.frame_id}.txt", "".join(line + "\n" for line in lines))
+
+
+def _done(out: Path, frame_id: str, fp: str) -> dict | None:
+    path = record_path(out, frame_id)
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if rec.get("fingerprint") == fp and rec.get("status") == "ok" else None
+
+
+def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, workers: int = 1,
+                limit: int | None = None, progress: bool = True) -> dict:
+    """Propose boxes for every frame (or the first ``limit``) of a dataset; see the module docstring."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dataset = spec.open()
+    frame_ids = dataset.frame_ids()[:limit] if limit else dataset.frame_ids()
+    fp = fingerprint(spec, cfg)
+    if cfg.seeker.seeker == "file" and cfg.seeker.detections:
+        from hqov3d.seeker.detections_file import load_detections
+
+        unknown = set(load_detections(Path(cfg.seeker.detections), skip_invalid=True)) - set(dataset.frame_ids())
+        if unknown:
+            log.warning("%s: %d frames of the detections file are not in %s (e.g. %s)", cfg.seeker.detections,
+                        len(unknown), spec.path, sorted(unknown)[:3])
+    records = {f: r for f in frame_ids if (r := _done(out, f, fp)) is not None}
+    todo = [f for f in frame_ids if f not in records]
+    if records:
+        log.info("resuming: %d of %d frames already done", len(records), len(frame_ids))
+    start = time.perf_counter()
+    bar = tqdm(total=len(todo), desc=f"propose ({cfg.method})", unit="frame", disable=not progress)
+    if workers > 1 and len(todo) > 1:
+        with ProcessPoolExecutor(workers, initializer=_init, initargs=(spec, cfg, str(out))) as pool:
+            futures = {pool.submit(_process, f): f for f in todo}
+            for fut in as_completed(futures):
+                records[futures[fut]] = fut.result()
+                bar.update()
+    else:
+        _init(spec, cfg, str(out))
+        for f in todo:
+            records[f] = _process(f)
+            bar.update()
+    bar.close()
+    wall = time.perf_counter() - start
+    return _finish(out, dataset, frame_ids, records, spec, cfg, fp, wall, workers, len(todo))
+
+
+def _finish(out, dataset, frame_ids, records, spec, cfg, fp, wall, workers, processed) -> dict:
+    ok = [records[f] for f in frame_ids if records[f]["status"] == "ok"]
+    failed = {f: records[f]["error"] for f in frame_ids if records[f]["status"] != "ok"}
+    if all(r.get("lidar2global") is not None for r in ok) and ok:
+        results = {}
+        for f in frame_ids:
+            r = records[f]
+            props = r.get("proposals", [])
+            results[f] = nuscenes_result_boxes(
+                f, np.array([p["box"] for p in props]).reshape(-1, 7), [p["name"] for p in props],
+                np.array([p["score"] for p in props]), np.array(r["lidar2global"])) if props else []
+        write_nuscenes_results(out / "results_nusc.json", results, {"hqov3d_method": cfg.method})
+    skipped: dict[str, int] = {}
+    for r in ok:
+        for s in r["skipped"]:
+            skipped[s["reason"]] = skipped.get(s["reason"], 0) + 1
+    stages = sorted({k for r in ok for k in r["timings_ms"]})
+    timing = {k: float(np.mean([r["timings_ms"].get(k, 0.0) for r in ok])) for k in stages} if ok else {}
+    summary = {
+        "method": cfg.method, "dataset": dataclasses.asdict(spec), "fingerprint": fp, "frames": len(frame_ids),
+        "processed": processed, "failed": failed, "detections": int(sum(r["detections"] for r in ok)),
+        "proposals": int(sum(len(r["proposals"]) for r in ok)), "skipped_detections": skipped,
+        "mean_ms_per_frame": timing, "wall_seconds": wall, "workers": workers,
+        "frames_per_second": processed / wall if processed and wall > 0 else None,
+        "config": dataclasses.asdict(cfg)}
+    write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str))
+    if failed:
+        log.warning("%d of %d frames failed (see %s): %s", len(failed), len(frame_ids), out / "summary.json",
+                    next(iter(failed.values())))
+    return summary

@@ -1,0 +1,5 @@
+"""Object Seeker: 2D boxes per camera (from ground truth, a detections file or an open-vocabulary detector) and a
+foreground mask per box (the box itself, SAM, or the synthetic world's instance masks)."""
+from hqov3d.seeker.detection import Detection2D, SeekerConfig, detections_for_frame, make_mask_source, make_seeker
+
+__all__ = ["Detection2D", "SeekerConfig", "detections_for_frame", "make_mask_source", "make_seeker"]

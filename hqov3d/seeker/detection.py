@@ -1,0 +1,146 @@
+"""Detections, the seeker/mask-source interfaces and their factory."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from hqov3d.data.frame import Frame
+
+SEEKERS = ("gt2d", "file", "grounding-dino", "owlv2")
+MASKS = ("box", "sam", "oracle")
+
+
+@dataclass
+class Detection2D:
+    """One 2D detection in one camera.
+
+    Attributes:
+        camera: camera name.
+        box: (4,) ``[x1, y1, x2, y2]`` pixels, clipped to the image.
+        score: detector confidence in [0, 1] (1.0 for ground truth).
+        label: the detector's label text.
+        class_name: the class the label maps to (the key of its size prior).
+        mask: optional (h, w) bool foreground mask of the box's pixel crop ``[floor(y1):, floor(x1):]``.
+        gt_index: index of the ground-truth box it came from (GT2D only, for diagnostics), else -1.
+    """
+
+    camera: str
+    box: np.ndarray
+    score: float
+    label: str
+    class_name: str
+    mask: np.ndarray | None = None
+    gt_index: int = -1
+
+    @property
+    def origin(self) -> tuple[int, int]:
+        """(x, y) pixel of the mask crop's top-left corner."""
+        return int(np.floor(self.box[0])), int(np.floor(self.box[1]))
+
+    def contains(self, uv: np.ndarray) -> np.ndarray:
+        """(N,) which (N, 2) pixels fall in the box and, where there is one, the mask."""
+        x1, y1, x2, y2 = self.box
+        inside = (uv[:, 0] >= x1) & (uv[:, 0] < x2) & (uv[:, 1] >= y1) & (uv[:, 1] < y2)
+        if self.mask is None or not inside.any():
+            return inside
+        ox, oy = self.origin
+        idx = np.flatnonzero(inside)
+        col = np.clip(uv[idx, 0].astype(int) - ox, 0, self.mask.shape[1] - 1)
+        row = np.clip(uv[idx, 1].astype(int) - oy, 0, self.mask.shape[0] - 1)
+        inside[idx] = self.mask[row, col]
+        return inside
+
+
+@dataclass
+class SeekerConfig:
+    """Where 2D boxes and masks come from.
+
+    Attributes:
+        seeker: ``gt2d``, ``file``, ``grounding-dino`` or ``owlv2``.
+        masks: ``box`` (the whole box), ``sam`` or ``oracle`` (synthetic instance masks).
+        detections: the detections file (``file`` seeker).
+        model_dir: local weights of the open-vocabulary detector.
+        sam_dir: local SAM weights.
+        score_threshold: detections below are dropped.
+        text_threshold: GroundingDINO's phrase threshold.
+        min_box_pixels: boxes narrower or lower than this are dropped.
+        gt2d_min_points: GT2D only boxes of objects with at least this many LiDAR points (the devkit's
+            evaluation ignores the others too).
+        device: torch device for the models (``cpu`` or ``cuda``).
+        prompts: class -> prompt text for the open-vocabulary detectors (default: the class name with spaces).
+    """
+
+    seeker: str = "gt2d"
+    masks: str = "box"
+    detections: str | None = None
+    model_dir: str | None = None
+    sam_dir: str | None = None
+    score_threshold: float = 0.3
+    text_threshold: float = 0.25
+    min_box_pixels: float = 4.0
+    gt2d_min_points: int = 1
+    device: str = "cpu"
+    prompts: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.seeker not in SEEKERS:
+            raise ValueError(f"seeker must be one of {SEEKERS}, got {self.seeker!r}")
+        if self.masks not in MASKS:
+            raise ValueError(f"masks must be one of {MASKS}, got {self.masks!r}")
+
+
+class Seeker(Protocol):
+    def detect(self, frame: Frame, classes: dict[str, str]) -> list[Detection2D]:
+        """2D detections of the requested classes (label -> class name) in every camera of ``frame``."""
+
+
+class MaskSource(Protocol):
+    def attach(self, frame: Frame, detections: list[Detection2D]) -> None:
+        """Fill ``Detection2D.mask`` for each detection (in place)."""
+
+
+def make_seeker(cfg: SeekerConfig, dataset_root: Path | None = None) -> Seeker:
+    if cfg.seeker == "gt2d":
+        from hqov3d.seeker.gt2d import GroundTruthSeeker
+
+        return GroundTruthSeeker(cfg.min_box_pixels, cfg.gt2d_min_points)
+    if cfg.seeker == "file":
+        from hqov3d.seeker.detections_file import FileSeeker
+
+        if not cfg.detections:
+            raise ValueError("seeker 'file' needs a detections file (--detections FILE)")
+        return FileSeeker(Path(cfg.detections), cfg.score_threshold, cfg.min_box_pixels)
+    from hqov3d.seeker.open_vocabulary import OpenVocabularySeeker
+
+    if not cfg.model_dir:
+        raise ValueError(f"seeker {cfg.seeker!r} needs local weights (--model-dir DIR); nothing is downloaded")
+    return OpenVocabularySeeker(cfg.seeker, Path(cfg.model_dir), cfg.score_threshold, cfg.text_threshold,
+                                cfg.min_box_pixels, cfg.device, cfg.prompts)
+
+
+def make_mask_source(cfg: SeekerConfig, dataset_root: Path | None = None) -> MaskSource | None:
+    if cfg.masks == "box":
+        return None
+    if cfg.masks == "oracle":
+        from hqov3d.seeker.masks import OracleMasks
+
+        if dataset_root is None:
+            raise ValueError("oracle masks need a synthetic dataset root with masks/")
+        return OracleMasks(dataset_root)
+    from hqov3d.seeker.masks import SamMasks
+
+    if not cfg.sam_dir:
+        raise ValueError("masks 'sam' need local SAM weights (--sam-dir DIR); nothing is downloaded")
+    return SamMasks(Path(cfg.sam_dir), cfg.device)
+
+
+def detections_for_frame(seeker: Seeker, masks: MaskSource | None, frame: Frame,
+                         classes: dict[str, str]) -> list[Detection2D]:
+    """Run the seeker and the mask source on one frame."""
+    dets = seeker.detect(frame, classes)
+    if masks is not None and dets:
+        masks.attach(frame, dets)
+    return dets

@@ -1,0 +1,103 @@
+"""Proposal Selector.
+
+Candidates: ``N_b`` standard sizes (the class prior times ``size_scales``) x ``N_theta`` yaws evenly over [0, pi)
+(a box and its half-turn are the same solid), plus the fitted box's own yaw. Each candidate's centre is adjusted to
+the cluster's point boundary: along each of its axes, where the box is longer than the points' extent, the face on
+the sensor's side goes onto the nearest points and the box extends away from the sensor (LiDAR sees an object's
+near surface, the rest hides behind it). Real surfaces sit a little inside their boxes (a pedestrian's torso, a
+car's hood behind its bumper), so each such candidate also comes with its near face ``face_offsets`` metres in
+front of the nearest points, and the scores choose. (Projected IoU cannot tell a far box from a slightly nearer one,
+so the offsets stay small.) Where the box is not longer than the points, it is centred on them. The bottom sits on
+the ground model.
+
+Score (paper eq. 6): ``S_total = alpha_pts * S_pts + (1 - alpha_pts) * S_IoU`` with ``S_pts`` the share of the
+cluster's points inside the candidate (within ``points_margin``) and ``S_IoU`` the IoU of its projection with the
+2D box. The highest total wins. An object seen by several cameras is selected once from the union of its views'
+clusters, with ``S_IoU`` averaged over the views (each against its own 2D box).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hqov3d.data.frame import Camera
+from hqov3d.geometry.boxes import points_in_boxes, wrap_angle
+from hqov3d.geometry.iou import iou_2d_paired
+from hqov3d.localizer.ground import GroundModel
+
+
+@dataclass
+class SelectorConfig:
+    """Selector settings; ``alpha_pts`` weighs coverage against projected IoU (alpha_IoU = 1 - alpha_pts)."""
+
+    size_scales: tuple[float, ...] = (0.9, 1.0, 1.1)
+    num_yaws: int = 24
+    face_offsets: tuple[float, ...] = (0.0, 0.15, 0.3)
+    alpha_pts: float = 0.5
+    include_fitted_yaw: bool = True
+    points_margin: float = 0.05
+    min_iou: float = 0.3  # a winner projecting this badly onto its 2D box is not the detected object
+    enabled: bool = True  # False: keep the localizer's fitted box (the "without selector" ablation)
+
+
+@dataclass
+class Selection:
+    box: np.ndarray
+    s_pts: float
+    s_iou: float
+    s_total: float
+    candidates: int
+
+
+def candidate_boxes(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, sensor: np.ndarray,
+                    ground: GroundModel, cfg: SelectorConfig) -> np.ndarray:
+    """(K, 7) candidates for a cluster (N, 3) with fitted box (7,), prior (l, w, h) and sensor position (3,)."""
+    yaws = np.arange(cfg.num_yaws) * (np.pi / cfg.num_yaws)
+    if cfg.include_fitted_yaw:
+        yaws = np.append(yaws, fitted[6])
+    sizes = np.asarray(cfg.size_scales)[:, None] * np.asarray(prior)[None, :]  # (S, 3)
+    offsets = np.asarray(cfg.face_offsets, dtype=np.float64)
+    yaw = np.repeat(yaws, len(sizes) * len(offsets))
+    size = np.tile(np.repeat(sizes, len(offsets), axis=0), (len(yaws), 1))
+    offset = np.tile(offsets, len(yaws) * len(sizes))
+    c, s = np.cos(yaw), np.sin(yaw)
+    # Points and sensor in each candidate's axes: (K, N) and (K,).
+    px = points[None, :, 0] * c[:, None] + points[None, :, 1] * s[:, None]
+    py = -points[None, :, 0] * s[:, None] + points[None, :, 1] * c[:, None]
+    sx, sy = sensor[0] * c + sensor[1] * s, -sensor[0] * s + sensor[1] * c
+    centre = []
+    for lo, hi, sensor_coord, extent in ((px.min(1), px.max(1), sx, size[:, 0]), (py.min(1), py.max(1), sy, size[:, 1])):
+        mid = (lo + hi) / 2
+        longer = extent > hi - lo
+        near_lo = np.abs(sensor_coord - lo) < np.abs(sensor_coord - hi)
+        # Slide towards the sensor by the offset, but never so far that the far points leave the box.
+        slide = np.minimum(offset, extent - (hi - lo))
+        anchored = np.where(near_lo, lo - slide + extent / 2, hi + slide - extent / 2)
+        centre.append(np.where(longer, anchored, mid))
+    cu, cv = centre
+    cx, cy = cu * c - cv * s, cu * s + cv * c
+    cz = ground.ground_z(np.stack([cx, cy], 1)) + size[:, 2] / 2
+    return np.column_stack([cx, cy, cz, size, wrap_angle(yaw)])
+
+
+def select(points: np.ndarray, fitted: np.ndarray, views: list[tuple[np.ndarray, Camera]], prior: np.ndarray,
+           ground: GroundModel, cfg: SelectorConfig) -> Selection:
+    """Pick the best candidate for one localized cluster (see module docstring).
+
+    Args:
+        points: (N, 3) cluster points; fitted: (7,) their fitted box.
+        views: one or more (2D box (4,), camera) the object was detected in.
+        prior: (3,) class size prior; ground: the frame's ground model.
+    """
+    sensor = np.zeros(3)  # the points are LiDAR returns: their visible side faces the LiDAR
+    cands = candidate_boxes(points, fitted, prior, sensor, ground, cfg)
+    s_pts = points_in_boxes(points, cands, cfg.points_margin).mean(axis=0)
+    s_iou = np.zeros(len(cands))
+    for box2d, camera in views:
+        proj, visible = camera.project_boxes(cands)
+        s_iou += np.where(visible, iou_2d_paired(proj, np.asarray(box2d)[None]), 0.0)
+    s_iou /= len(views)
+    total = cfg.alpha_pts * s_pts + (1 - cfg.alpha_pts) * s_iou
+    k = int(np.argmax(total))
+    return Selection(cands[k], float(s_pts[k]), float(s_iou[k]), float(total[k]), len(cands))
