@@ -1,7 +1,8 @@
 """FitBox of Algorithm 1: the tightest upright box around a point cluster.
 
 The footprint is the minimum-area rectangle of the cluster's bird's-eye-view convex hull, searched over headings in
-1-degree steps on [0, 90) (a rectangle repeats every 90 degrees); the height spans the points' z. ``l`` is the
+1-degree steps on [0, 90) (a rectangle repeats every 90 degrees), then in 0.05-degree steps around the best; the
+height spans the points' z. ``l`` is the
 longer side and ``yaw`` points along it. Sizes are floored at ``min_size`` so one- or two-point clusters still give
 a box.
 """
@@ -9,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-_ANGLES = np.deg2rad(np.arange(0.0, 90.0, 1.0))
-_COS, _SIN = np.cos(_ANGLES), np.sin(_ANGLES)
+_COARSE = np.deg2rad(np.arange(0.0, 90.0, 1.0))
+_FINE = np.deg2rad(np.arange(-1.0, 1.0001, 0.05))
 
 
 def _hull_points(xy: np.ndarray) -> np.ndarray:
@@ -30,13 +31,20 @@ def fit_box(points: np.ndarray, min_size: float = 0.1) -> np.ndarray:
     if pts.ndim != 2 or pts.shape[0] == 0 or pts.shape[1] < 3:
         raise ValueError(f"fit_box needs (P >= 1, >=3) points, got {pts.shape}")
     hull = _hull_points(pts[:, :2])
-    u = hull[:, 0:1] * _COS + hull[:, 1:2] * _SIN  # (H, A) coordinate along each heading
-    v = -hull[:, 0:1] * _SIN + hull[:, 1:2] * _COS
-    du, dv = u.max(0) - u.min(0), v.max(0) - v.min(0)
-    k = int(np.argmin(np.maximum(du, min_size) * np.maximum(dv, min_size)))
+    angles = _COARSE
+    for refine in (False, True):
+        if refine:
+            angles = angles[k] + _FINE
+        cos, sin = np.cos(angles), np.sin(angles)
+        u = hull[:, 0:1] * cos + hull[:, 1:2] * sin  # (H, A) coordinate along each heading
+        v = -hull[:, 0:1] * sin + hull[:, 1:2] * cos
+        du, dv = u.max(0) - u.min(0), v.max(0) - v.min(0)
+        # Smallest area; among equal areas (collinear or single points: zero) the smallest perimeter, so a line
+        # of points gets the box along it.
+        k = int(np.argmin(du * dv + 1e-6 * (du + dv)))
     cu, cv = (u[:, k].max() + u[:, k].min()) / 2, (v[:, k].max() + v[:, k].min()) / 2
-    cx, cy = cu * _COS[k] - cv * _SIN[k], cu * _SIN[k] + cv * _COS[k]
-    length, width, yaw = du[k], dv[k], _ANGLES[k]
+    cx, cy = cu * cos[k] - cv * sin[k], cu * sin[k] + cv * cos[k]
+    length, width, yaw = du[k], dv[k], angles[k]
     if width > length:
         length, width, yaw = width, length, yaw + np.pi / 2
     z0, z1 = pts[:, 2].min(), pts[:, 2].max()

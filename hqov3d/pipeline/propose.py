@@ -27,7 +27,7 @@ class ProposeConfig:
     Attributes:
         classes: classes to propose boxes for; each needs a size prior.
         method: ``imcv`` (HQ-OV3D's generator) or ``baseline`` (Find n' Propagate-style).
-        priors: class -> (l, w, h) in metres (paper Appendix); add one for any class not listed.
+        priors: class -> (l, w, h) in metres; given entries add to or override the paper's (Appendix table).
         nms_iou: proposals of one class overlapping more than this in BEV are one object (seen by two cameras).
         imcv_score: IMCV confidence: ``2d`` (the detector's score, as the baseline) or ``2d_x_total``
             (2D score x S_total).
@@ -51,6 +51,7 @@ class ProposeConfig:
         if self.imcv_score not in ("2d", "2d_x_total"):
             raise ValueError(f"imcv_score must be '2d' or '2d_x_total', got {self.imcv_score!r}")
         self.classes = tuple(self.classes)
+        self.priors = {**SIZE_PRIORS, **{k: tuple(float(x) for x in v) for k, v in self.priors.items()}}
         for cls in self.classes:
             self.prior(cls)
 

@@ -18,6 +18,7 @@ import dataclasses
 import hashlib
 import json
 import logging
+import multiprocessing
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -134,7 +135,10 @@ def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, workers:
     start = time.perf_counter()
     bar = tqdm(total=len(todo), desc=f"propose ({cfg.method})", unit="frame", disable=not progress)
     if workers > 1 and len(todo) > 1:
-        with ProcessPoolExecutor(workers, initializer=_init, initargs=(spec, cfg, str(out))) as pool:
+        # spawn, not fork: the parent may hold OpenMP/BLAS thread pools (DBSCAN, torch) that a forked child
+        # would inherit locked
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
+                                 initargs=(spec, cfg, str(out))) as pool:
             futures = {pool.submit(_process, f): f for f in todo}
             for fut in as_completed(futures):
                 records[futures[fut]] = fut.result()

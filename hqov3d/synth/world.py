@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -291,7 +292,7 @@ def generate_world(out: str | Path, cfg: SynthConfig, progress: bool = True) -> 
     scene_seconds = []
     bar = tqdm(total=len(todo), desc="synth scenes", unit="scene", disable=not progress)
     if cfg.workers > 1 and len(todo) > 1:
-        with ProcessPoolExecutor(cfg.workers) as pool:
+        with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             for _, sec in pool.map(_run_scene, [(cfg, i, str(out)) for i in todo]):
                 scene_seconds.append(sec)
                 bar.update()
