@@ -21,7 +21,10 @@ demo: $(STAMP)
 	$(BIN)/hqov3d synth --out $(DEMO)/synth --scenes 4 --seed 0
 	$(BIN)/hqov3d info $(DEMO)/synth
 	$(BIN)/hqov3d show $(DEMO)/synth --frame 0 --out $(DEMO)/pictures
-	@echo "demo: synthetic nuScenes-format dataset in $(DEMO)/synth, pictures in $(DEMO)/pictures"
+	$(BIN)/hqov3d propose $(DEMO)/synth --split synth_val --seeker gt2d --method baseline --out $(DEMO)/baseline
+	$(BIN)/hqov3d propose $(DEMO)/synth --split synth_val --seeker gt2d --method imcv --out $(DEMO)/imcv
+	@echo "demo: synthetic nuScenes-format dataset in $(DEMO)/synth, pictures in $(DEMO)/pictures,"
+	@echo "      novel-class proposals (nuScenes results JSON + per-frame provenance) in $(DEMO)/baseline and $(DEMO)/imcv"
 
 clean:
 	rm -rf $(VENV) $(DEMO) .pytest_cache .hypothesis

@@ -95,15 +95,18 @@ def show(
     data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl or KITTI root.")],
     out: Annotated[Path, typer.Option("--out", help="Folder for the PNGs.")],
     frame: Annotated[str, typer.Option("--frame", help="Frame id / sample token, or an index.")] = "0",
+    predictions: Annotated[Optional[Path], typer.Option(help="A propose/refine output folder to overlay "
+                                                             "(dashed in BEV, white in the cameras).")] = None,
     fmt: FormatOpt = "auto", version: VersionOpt = None, split: SplitOpt = None, sweeps: SweepsOpt = 1,
     data_root: DataRootOpt = None, box_convention: ConventionOpt = "auto", nonfinite: NonfiniteOpt = "error",
 ) -> None:
-    """Bird's-eye view and camera pictures of one frame with its boxes."""
-    from hqov3d.viz import render_frame
+    """Bird's-eye view and camera pictures of one frame with its boxes (and predictions)."""
+    from hqov3d.viz import load_predictions, render_frame
 
     ds = _open(data, fmt, version, split, sweeps, data_root, box_convention, nonfinite)
     fr = ds.load_frame(ds.resolve_frame_id(frame))
-    for path in render_frame(fr, out):
+    boxes, names = load_predictions(predictions, fr.frame_id) if predictions else (None, None)
+    for path in render_frame(fr, out, boxes, names):
         typer.echo(str(path))
 
 

@@ -138,6 +138,22 @@ def render_camera(frame: Frame, camera_name: str, path: str | Path, pred_boxes: 
     return path
 
 
+def load_predictions(folder: str | Path, frame_id: str) -> tuple[np.ndarray, tuple[str, ...]]:
+    """(K, 7) boxes and K names of one frame from a ``propose`` output folder (empty if it has none)."""
+    import json
+
+    from hqov3d.data.errors import DataError
+    from hqov3d.pipeline.runner import record_path
+
+    path = record_path(Path(folder), frame_id)
+    if not Path(folder).is_dir():
+        raise DataError("predictions must be a propose/refine output folder", folder)
+    if not path.is_file():
+        return np.zeros((0, 7)), ()
+    props = json.loads(path.read_text()).get("proposals", [])
+    return np.array([p["box"] for p in props]).reshape(-1, 7), tuple(p["name"] for p in props)
+
+
 def render_frame(frame: Frame, out_dir: str | Path, pred_boxes: np.ndarray | None = None,
                  pred_names: tuple[str, ...] | None = None) -> list[Path]:
     """BEV plus one picture per camera, into ``out_dir``; returns the written paths."""

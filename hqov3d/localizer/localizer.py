@@ -45,6 +45,7 @@ class Localized:
 
     Attributes:
         points: (K, 3) points of the merged cluster.
+        indices: (K,) their indices in the caller's point array (see ``cluster_candidates``).
         box: (7,) box fitted to them.
         s_geo: summed geometry confidence of the merged clusters.
         s_iou: IoU of the box's projection with the 2D box.
@@ -53,6 +54,7 @@ class Localized:
     """
 
     points: np.ndarray
+    indices: np.ndarray
     box: np.ndarray
     s_geo: float
     s_iou: float
@@ -90,22 +92,27 @@ class Clusters:
     """DBSCAN clusters of one detection's candidate points, best ``S_geo`` first.
 
     Attributes:
-        points: (N, 3) candidate points; labels: (N,) cluster of each; s_geo: (K,) cluster scores;
-        order: cluster indices by descending ``S_geo`` (at most ``max_clusters``).
+        points: (N, 3) candidate points; indices: (N,) their indices in the caller's array; labels: (N,) cluster
+        of each; s_geo: (K,) cluster scores; order: cluster indices by descending ``S_geo`` (at most
+        ``max_clusters``).
     """
 
     points: np.ndarray
+    indices: np.ndarray
     labels: np.ndarray
     s_geo: np.ndarray
     order: np.ndarray
 
     def members(self, k: int) -> np.ndarray:
-        return self.points[self.labels == k]
+        """Indices (into ``points``) of cluster ``k``."""
+        return np.flatnonzero(self.labels == k)
 
 
-def cluster_candidates(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, cfg: LocalizerConfig
-                       ) -> Clusters | None:
-    """Steps 2-3: geometry scores, DBSCAN and ``S_geo`` for (N, 3) points with pixels (N, 2) in one 2D box."""
+def cluster_candidates(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, cfg: LocalizerConfig,
+                       indices: np.ndarray | None = None) -> Clusters | None:
+    """Steps 2-3: geometry scores, DBSCAN and ``S_geo`` for (N, 3) points with pixels (N, 2) in one 2D box;
+    ``indices`` (N,) says where the points sit in the caller's array (default 0..N-1)."""
+    indices = np.arange(len(points)) if indices is None else np.asarray(indices)
     if len(points) == 0:
         return None
     s = geometry_scores(uv, np.linalg.norm(points, axis=1), box2d)
@@ -117,9 +124,9 @@ def cluster_candidates(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, cf
     keep = labels >= 0  # min_samples > 1 marks noise as -1
     if not keep.any():
         return None
-    points, s, labels = points[keep], s[keep], labels[keep]
+    points, s, labels, indices = points[keep], s[keep], labels[keep], indices[keep]
     s_geo = np.bincount(labels, weights=s, minlength=int(labels.max()) + 1) / max(float(s.sum()), 1e-12)
-    return Clusters(points, labels, s_geo, np.argsort(-s_geo, kind="stable")[: cfg.max_clusters])
+    return Clusters(points, indices, labels, s_geo, np.argsort(-s_geo, kind="stable")[: cfg.max_clusters])
 
 
 def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Camera, prior: np.ndarray,
@@ -127,7 +134,8 @@ def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Cam
     """Algorithm 1 from the ``seed``-th best cluster: greedy merge in descending ``S_geo``."""
     order = clusters.order
     first = order[seed]
-    merged = clusters.members(first)
+    rows = clusters.members(first)
+    merged = clusters.points[rows]
     box = fit_box(merged)
     s_iou = projected_iou(box, camera, box2d)
     geo, count = float(clusters.s_geo[first]), 1
@@ -138,7 +146,8 @@ def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Cam
         for k in order:
             if k == first:
                 continue
-            pts = clusters.members(k)
+            new_rows = clusters.members(k)
+            pts = clusters.points[new_rows]
             new_lo, new_hi = np.minimum(lo, pts.min(0)), np.maximum(hi, pts.max(0))
             ext = new_hi - new_lo
             # A rectangle's diagonal bounds its extent along any axis: a cheap early no before refitting.
@@ -151,9 +160,11 @@ def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Cam
             trial_iou = projected_iou(trial_box, camera, box2d)
             if trial_iou > s_iou:
                 merged, box, s_iou, lo, hi = trial, trial_box, trial_iou, new_lo, new_hi
+                rows = np.concatenate([rows, new_rows])
                 geo += float(clusters.s_geo[k])
                 count += 1
-    return Localized(merged, box, geo, s_iou, int(len(clusters.points)), int(len(clusters.s_geo)), count)
+    return Localized(merged, clusters.indices[rows], box, geo, s_iou, int(len(clusters.points)),
+                     int(len(clusters.s_geo)), count)
 
 
 def localize(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, camera: Camera, prior: np.ndarray,

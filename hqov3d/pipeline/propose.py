@@ -119,7 +119,7 @@ def propose_frame(frame: Frame, detections: list[Detection2D], cfg: ProposeConfi
         else:
             found.append(item)
     t = _timer()
-    kept = _fuse_views(found, ground, cfg) if cfg.method == "imcv" else _nms(found, cfg.nms_iou)
+    kept = _fuse_views(found, points, ground, cfg) if cfg.method == "imcv" else _nms(found, cfg.nms_iou)
     timings["nms"] = t()
     return {"proposals": kept, "skipped": skipped, "timings_ms": timings, "detections": len(detections)}
 
@@ -130,14 +130,14 @@ class _Found:
 
     proposal: Proposal
     rank: float
-    points: np.ndarray | None = None
+    points: np.ndarray | None = None  # indices into the frame's non-ground points (IMCV)
     views: list | None = None
 
 
 def _imcv(det, cam, proj, points, prior, ground, cfg: ProposeConfig, timings, base):
     t = _timer()
     inside = _points_in(proj, det, use_mask=True)
-    clusters = cluster_candidates(points[inside], proj.uv[inside], det.box, cfg.localizer)
+    clusters = cluster_candidates(points[inside], proj.uv[inside], det.box, cfg.localizer, indices=inside)
     timings["localizer"] += t()
     if clusters is None:
         return None, "no LiDAR points in the mask"
@@ -166,7 +166,7 @@ def _imcv(det, cam, proj, points, prior, ground, cfg: ProposeConfig, timings, ba
             "seed": seed, **extra}
     score = det.score * (rank if cfg.imcv_score == "2d_x_total" else 1.0)
     prop = Proposal(np.asarray(box, dtype=np.float64), det.class_name, float(score), prov)
-    return _Found(prop, rank, loc.points, [(det.box, cam)]), None
+    return _Found(prop, rank, loc.indices, [(det.box, cam)]), None
 
 
 def _baseline(det, cam, proj, points, prior, cfg: ProposeConfig, timings, base):
@@ -211,7 +211,7 @@ def _nms(items: list[_Found], iou: float) -> list[Proposal]:
     return out
 
 
-def _fuse_views(items: list[_Found], ground: GroundModel, cfg: ProposeConfig) -> list[Proposal]:
+def _fuse_views(items: list[_Found], points: np.ndarray, ground: GroundModel, cfg: ProposeConfig) -> list[Proposal]:
     """One box per object: views of the same object are selected again from their joint points and 2D boxes."""
     out = []
     for group in _groups(items, cfg.nms_iou):
@@ -219,7 +219,7 @@ def _fuse_views(items: list[_Found], ground: GroundModel, cfg: ProposeConfig) ->
         prop = lead.proposal
         prop.provenance["views"] = len(group)
         if len(group) > 1 and cfg.selector.enabled:
-            pts = np.unique(np.concatenate([items[i].points for i in group]), axis=0)
+            pts = points[np.unique(np.concatenate([items[i].points for i in group]))]
             views = [v for i in group for v in items[i].views]
             prior = cfg.prior(prop.name)
             sel = select(pts, fit_box(pts), views, prior, ground, cfg.selector)

@@ -69,6 +69,7 @@ class SeekerConfig:
         min_box_pixels: boxes narrower or lower than this are dropped.
         gt2d_min_points: GT2D only boxes of objects with at least this many LiDAR points (the devkit's
             evaluation ignores the others too).
+        skip_invalid: ``file`` seeker: log and drop invalid records instead of stopping with the list of them.
         device: torch device for the models (``cpu`` or ``cuda``).
         prompts: class -> prompt text for the open-vocabulary detectors (default: the class name with spaces).
     """
@@ -82,6 +83,7 @@ class SeekerConfig:
     text_threshold: float = 0.25
     min_box_pixels: float = 4.0
     gt2d_min_points: int = 1
+    skip_invalid: bool = False
     device: str = "cpu"
     prompts: dict[str, str] = field(default_factory=dict)
 
@@ -112,7 +114,7 @@ def make_seeker(cfg: SeekerConfig, dataset_root: Path | None = None) -> Seeker:
 
         if not cfg.detections:
             raise ValueError("seeker 'file' needs a detections file (--detections FILE)")
-        return FileSeeker(Path(cfg.detections), cfg.score_threshold, cfg.min_box_pixels)
+        return FileSeeker(Path(cfg.detections), cfg.score_threshold, cfg.min_box_pixels, cfg.skip_invalid)
     from hqov3d.seeker.open_vocabulary import OpenVocabularySeeker
 
     if not cfg.model_dir:

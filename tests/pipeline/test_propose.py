@@ -155,3 +155,20 @@ def test_empty_detections_file(nuscenes_demo_info, tmp_path):
     assert summary["proposals"] == 0 and summary["failed"] == {}
     results = json.loads((tmp_path / "out" / "results_nusc.json").read_text())["results"]
     assert results == {"ca9a282c9e77460f8360f564131a8af5": []}
+
+
+def test_show_overlays_a_propose_output(synth_world, tmp_path):
+    from typer.testing import CliRunner
+
+    from hqov3d.cli import app
+    from hqov3d.viz import load_predictions
+
+    out = tmp_path / "props"
+    run_propose(DatasetSpec(str(synth_world)), ProposeConfig(classes=("car",)), out, limit=1, progress=False)
+    frame_id = open_dataset(synth_world).frame_ids()[0]
+    boxes, names = load_predictions(out, frame_id)
+    assert len(boxes) > 0 and set(names) == {"car"}
+    res = CliRunner().invoke(app, ["show", str(synth_world), "--frame", "0", "--predictions", str(out),
+                                   "--out", str(tmp_path / "pics")])
+    assert res.exit_code == 0, res.output
+    assert len(list((tmp_path / "pics").glob("*.png"))) == 7
