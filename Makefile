@@ -18,13 +18,17 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 demo: $(STAMP)
-	$(BIN)/hqov3d synth --out $(DEMO)/synth --scenes 4 --seed 0
+	$(BIN)/hqov3d synth --out $(DEMO)/synth --scenes 24 --samples-per-scene 5 --seed 0 --workers 2
 	$(BIN)/hqov3d info $(DEMO)/synth
 	$(BIN)/hqov3d show $(DEMO)/synth --frame 0 --out $(DEMO)/pictures
+	$(BIN)/hqov3d train-denoiser $(DEMO)/synth --split synth_train --out $(DEMO)/denoiser --config configs/denoiser_cpu.toml
 	$(BIN)/hqov3d propose $(DEMO)/synth --split synth_val --seeker gt2d --method baseline --out $(DEMO)/baseline
 	$(BIN)/hqov3d propose $(DEMO)/synth --split synth_val --seeker gt2d --method imcv --out $(DEMO)/imcv
-	@echo "demo: synthetic nuScenes-format dataset in $(DEMO)/synth, pictures in $(DEMO)/pictures,"
-	@echo "      novel-class proposals (nuScenes results JSON + per-frame provenance) in $(DEMO)/baseline and $(DEMO)/imcv"
+	$(BIN)/hqov3d refine $(DEMO)/baseline --data $(DEMO)/synth --split synth_val --checkpoint $(DEMO)/denoiser --out $(DEMO)/baseline+aca
+	$(BIN)/hqov3d refine $(DEMO)/imcv --data $(DEMO)/synth --split synth_val --checkpoint $(DEMO)/denoiser --out $(DEMO)/imcv+aca
+	$(BIN)/hqov3d show $(DEMO)/synth --split synth_val --frame 0 --predictions $(DEMO)/imcv+aca --out $(DEMO)/pictures/imcv+aca
+	@echo "demo: dataset $(DEMO)/synth, denoiser $(DEMO)/denoiser, novel-class pseudo-labels (nuScenes results JSON +"
+	@echo "      per-frame provenance) in $(DEMO)/{baseline,imcv}{,+aca}, pictures in $(DEMO)/pictures"
 
 clean:
 	rm -rf $(VENV) $(DEMO) .pytest_cache .hypothesis

@@ -149,6 +149,67 @@ def propose(
                f"({t.get('total', 0):.0f} ms/frame; {len(summary['failed'])} failed)")
 
 
+@app.command("train-denoiser")
+def train_denoiser_cmd(
+    data: Annotated[Path, typer.Argument(help="Training data (its base-class annotations only are read).")],
+    out: Annotated[Path, typer.Option("--out", help="Checkpoint folder (resumes when it holds one).")],
+    base_classes: Annotated[Optional[str], typer.Option(help="Comma-separated annotated classes (default: the "
+                                                             "paper's six).")] = None,
+    novel_classes: Annotated[Optional[str], typer.Option(help="Comma-separated unannotated classes.")] = None,
+    epochs: Annotated[Optional[int], typer.Option(help="Epochs.")] = None,
+    batch: Annotated[Optional[int], typer.Option(help="Frames per step (per process under torchrun).")] = None,
+    lr: Annotated[Optional[float], typer.Option(help="AdamW learning rate.")] = None,
+    device: Annotated[Optional[str], typer.Option(help="cpu or cuda.")] = None,
+    seed: Annotated[Optional[int], typer.Option(help="Seed.")] = None,
+    restart: Annotated[bool, typer.Option(help="Start over even if --out holds a checkpoint.")] = False,
+    fmt: FormatOpt = "auto", version: VersionOpt = None, split: SplitOpt = None, sweeps: SweepsOpt = 1,
+    data_root: DataRootOpt = None, box_convention: ConventionOpt = "auto", nonfinite: NonfiniteOpt = "error",
+    config: ConfigOpt = None, set_: SetOpt = None,
+) -> None:
+    """Train the ACA denoiser on base-class ground truth (multi-GPU: run it under torchrun)."""
+    from hqov3d.config import load_config
+    from hqov3d.data import DatasetSpec
+    from hqov3d.denoiser.config import DenoiserConfig
+    from hqov3d.denoiser.train import train_denoiser
+
+    train = {k: v for k, v in {"epochs": epochs, "batch_frames": batch, "lr": lr, "device": device,
+                               "seed": seed}.items() if v is not None}
+    cfg = load_config(DenoiserConfig, "denoiser", config, set_,
+                      base_classes=base_classes.split(",") if base_classes else None,
+                      novel_classes=novel_classes.split(",") if novel_classes else None,
+                      **({"train": train} if train else {}))
+    spec = DatasetSpec(str(data), fmt, version, split, sweeps, data_root and str(data_root), box_convention, nonfinite)
+    summary = train_denoiser(spec, cfg, out, restart=restart)
+    last = summary["history"][-1] if summary["history"] else {}
+    typer.echo(f"trained {summary['epochs']} epochs on {summary['frames']} frames -> {out} "
+               f"(last loss {last.get('loss') or float('nan'):.4f}, {last.get('steps_per_second') or 0:.1f} steps/s)")
+
+
+@app.command()
+def refine(
+    proposals: Annotated[Path, typer.Argument(help="A propose output folder.")],
+    data: Annotated[Path, typer.Option("--data", help="The dataset the proposals came from.")],
+    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="A train-denoiser folder.")],
+    out: Annotated[Path, typer.Option("--out", help="Output folder (resumable).")],
+    t_start: Annotated[Optional[int], typer.Option(help="DDIM start step (default: the checkpoint's).")] = None,
+    steps: Annotated[Optional[int], typer.Option(help="DDIM steps (default: the checkpoint's).")] = None,
+    iou_weight: Annotated[Optional[float], typer.Option(help="Fused score weight of the predicted IoU "
+                                                             "(default 0.6).")] = None,
+    device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
+    fmt: FormatOpt = "auto", version: VersionOpt = None, split: SplitOpt = None, sweeps: SweepsOpt = 1,
+    data_root: DataRootOpt = None, box_convention: ConventionOpt = "auto", nonfinite: NonfiniteOpt = "error",
+) -> None:
+    """Refine proposals with the ACA denoiser; scores become 0.6 IoU_pred + 0.4 score_2d."""
+    from hqov3d.data import DatasetSpec
+    from hqov3d.pipeline.refine import run_refine
+
+    spec = DatasetSpec(str(data), fmt, version, split, sweeps, data_root and str(data_root), box_convention, nonfinite)
+    summary = run_refine(proposals, spec, checkpoint, out, device, t_start, steps, iou_weight)
+    rate = summary.get("boxes_per_second")
+    typer.echo(f"refined {summary['proposals']} boxes in {summary['frames'] - len(summary['failed'])}/"
+               f"{summary['frames']} frames -> {out}" + (f" ({rate:.0f} boxes/s)" if rate else ""))
+
+
 def main() -> None:
     try:
         app()

@@ -82,7 +82,9 @@ def _process(frame_id: str) -> dict:
             proposals=[_proposal_json(p) for p in result["proposals"]], skipped=result["skipped"],
             timings_ms={k: round(v, 3) for k, v in timings.items()})
         if frame.dataset == "kitti":
-            _write_kitti(st["out"], frame, result["proposals"])
+            props = result["proposals"]
+            write_kitti(st["out"], frame, np.array([p.box for p in props]), [p.name for p in props],
+                        np.array([p.score for p in props]))
     except DataError as exc:
         log.warning("skipping frame %s: %s", frame_id, exc)
         rec.update(status="failed", error=str(exc))
@@ -93,12 +95,12 @@ def _process(frame_id: str) -> dict:
     return rec
 
 
-def _write_kitti(out: Path, frame, proposals) -> None:
+def write_kitti(out: Path, frame, boxes: np.ndarray, names: list[str], scores: np.ndarray) -> None:
+    """KITTI label file of one frame's boxes (LiDAR frame) with scores."""
     cam = next(iter(frame.cameras.values()))
-    boxes = np.array([p.box for p in proposals]).reshape(-1, 7)
+    boxes = np.asarray(boxes).reshape(-1, 7)
     boxes2d = cam.project_boxes(boxes)[0] if len(boxes) else np.zeros((0, 4))
-    lines = kitti_label_lines(boxes, [p.name for p in proposals], np.array([p.score for p in proposals]),
-                              frame.meta["rect_from_lidar"], boxes2d)
+    lines = kitti_label_lines(boxes, names, np.asarray(scores), frame.meta["rect_from_lidar"], boxes2d)
     write_atomic(out / "kitti" / f"{frame.frame_id}.txt", "".join(line + "\n" for line in lines))
 
 
@@ -150,10 +152,16 @@ def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, workers:
             bar.update()
     bar.close()
     wall = time.perf_counter() - start
-    return _finish(out, dataset, frame_ids, records, spec, cfg, fp, wall, workers, len(todo))
+    summary = write_outputs(out, frame_ids, records, cfg.method)
+    summary.update(dataset=dataclasses.asdict(spec), fingerprint=fp, processed=len(todo), wall_seconds=wall,
+                   workers=workers, frames_per_second=len(todo) / wall if todo and wall > 0 else None,
+                   config=dataclasses.asdict(cfg))
+    write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str))
+    return summary
 
 
-def _finish(out, dataset, frame_ids, records, spec, cfg, fp, wall, workers, processed) -> dict:
+def write_outputs(out: Path, frame_ids: list[str], records: dict[str, dict], method: str) -> dict:
+    """nuScenes results (when every frame has a global pose) and the counts/timings part of ``summary.json``."""
     ok = [records[f] for f in frame_ids if records[f]["status"] == "ok"]
     failed = {f: records[f]["error"] for f in frame_ids if records[f]["status"] != "ok"}
     if all(r.get("lidar2global") is not None for r in ok) and ok:
@@ -164,22 +172,17 @@ def _finish(out, dataset, frame_ids, records, spec, cfg, fp, wall, workers, proc
             results[f] = nuscenes_result_boxes(
                 f, np.array([p["box"] for p in props]).reshape(-1, 7), [p["name"] for p in props],
                 np.array([p["score"] for p in props]), np.array(r["lidar2global"])) if props else []
-        write_nuscenes_results(out / "results_nusc.json", results, {"hqov3d_method": cfg.method})
+        write_nuscenes_results(out / "results_nusc.json", results, {"hqov3d_method": method})
     skipped: dict[str, int] = {}
     for r in ok:
-        for s in r["skipped"]:
+        for s in r.get("skipped", []):
             skipped[s["reason"]] = skipped.get(s["reason"], 0) + 1
     stages = sorted({k for r in ok for k in r["timings_ms"]})
     timing = {k: float(np.mean([r["timings_ms"].get(k, 0.0) for r in ok])) for k in stages} if ok else {}
-    summary = {
-        "method": cfg.method, "dataset": dataclasses.asdict(spec), "fingerprint": fp, "frames": len(frame_ids),
-        "processed": processed, "failed": failed, "detections": int(sum(r["detections"] for r in ok)),
-        "proposals": int(sum(len(r["proposals"]) for r in ok)), "skipped_detections": skipped,
-        "mean_ms_per_frame": timing, "wall_seconds": wall, "workers": workers,
-        "frames_per_second": processed / wall if processed and wall > 0 else None,
-        "config": dataclasses.asdict(cfg)}
-    write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str))
     if failed:
         log.warning("%d of %d frames failed (see %s): %s", len(failed), len(frame_ids), out / "summary.json",
                     next(iter(failed.values())))
-    return summary
+    return {"method": method, "frames": len(frame_ids), "failed": failed,
+            "detections": int(sum(r.get("detections", 0) for r in ok)),
+            "proposals": int(sum(len(r["proposals"]) for r in ok)), "skipped_detections": skipped,
+            "mean_ms_per_frame": timing}

@@ -1,0 +1,126 @@
+"""Checkpoints: weights and optimizer state as safetensors, configuration and training state as JSON (no pickles).
+
+Folder layout::
+
+    model.safetensors       the network's state dict
+    optimizer.safetensors   AdamW moments per parameter and the torch RNG state
+    checkpoint.json         config, its fingerprint, epoch, step, loss history, numpy RNG state, classes trained on
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from hqov3d.config import build
+from hqov3d.data.errors import DataError
+from hqov3d.data.io import write_atomic
+from hqov3d.denoiser.config import DenoiserConfig
+
+#: Config sections that define the network or its inputs: a checkpoint only loads under the same values.
+ARCHITECTURE = ("bev", "model")
+
+
+def fingerprint(cfg: DenoiserConfig) -> str:
+    blob = json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str)
+    return hashlib.md5(blob.encode()).hexdigest()
+
+
+def _save_tensors(tensors: dict[str, torch.Tensor], path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tmp))
+    tmp.replace(path)
+
+
+def save_checkpoint(folder: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None, cfg: DenoiserConfig,
+                    state: dict) -> None:
+    """Write the three files; the JSON goes last, so a checkpoint is complete once its JSON exists."""
+    folder.mkdir(parents=True, exist_ok=True)
+    _save_tensors(model.state_dict(), folder / "model.safetensors")
+    if optimizer is not None:
+        opt = optimizer.state_dict()
+        tensors = {f"state.{idx}.{name}": (v if torch.is_tensor(v) else torch.tensor(v))
+                   for idx, st in opt["state"].items() for name, v in st.items()}
+        tensors["rng.torch"] = torch.get_rng_state()
+        _save_tensors(tensors, folder / "optimizer.safetensors")
+        state = {**state, "param_groups": opt["param_groups"]}
+    write_atomic(folder / "checkpoint.json", json.dumps(
+        {"config": dataclasses.asdict(cfg), "fingerprint": fingerprint(cfg), **state}, indent=1, default=list))
+
+
+def read_checkpoint_json(folder: Path) -> dict:
+    path = Path(folder) / "checkpoint.json"
+    if not path.is_file():
+        raise DataError("not a denoiser checkpoint (no checkpoint.json)", folder)
+    try:
+        return json.loads(path.read_text())
+    except ValueError as exc:
+        raise DataError(f"corrupt checkpoint.json: {exc}", path) from exc
+
+
+def config_of(meta: dict) -> DenoiserConfig:
+    return build(DenoiserConfig, meta["config"])
+
+
+def architecture_differences(a: DenoiserConfig, b: DenoiserConfig) -> list[str]:
+    """``section.key: a != b`` for every architecture setting that differs."""
+    out = []
+    for section in ARCHITECTURE:
+        da, db = dataclasses.asdict(getattr(a, section)), dataclasses.asdict(getattr(b, section))
+        out += [f"{section}.{k}: {da[k]!r} != {db[k]!r}" for k in da if da[k] != db[k]]
+    return out
+
+
+def load_model(folder: Path, device: str = "cpu", expect: DenoiserConfig | None = None):
+    """Load a trained denoiser.
+
+    Args:
+        folder: checkpoint folder.
+        device: torch device.
+        expect: a config the caller means to use; its architecture must match the checkpoint's.
+
+    Returns:
+        (model in eval mode, the checkpoint's config, its JSON metadata)
+
+    Raises:
+        DataError: missing files, a config other than the checkpoint's architecture, or weights that do not fit it.
+    """
+    from hqov3d.denoiser.model import AcaDenoiser
+
+    folder = Path(folder)
+    meta = read_checkpoint_json(folder)
+    cfg = config_of(meta)
+    if expect is not None:
+        diff = architecture_differences(expect, cfg)
+        if diff:
+            raise DataError("the checkpoint was trained with another architecture: " + "; ".join(diff), folder)
+    weights = folder / "model.safetensors"
+    if not weights.is_file():
+        raise DataError("checkpoint has no model.safetensors", folder)
+    model = AcaDenoiser(cfg)
+    state = load_file(str(weights))
+    missing = sorted(set(model.state_dict()) - set(state))
+    unexpected = sorted(set(state) - set(model.state_dict()))
+    wrong = sorted(k for k, v in model.state_dict().items() if k in state and state[k].shape != v.shape)
+    if missing or unexpected or wrong:
+        raise DataError(f"weights do not fit the checkpoint's config: missing {missing[:5]}, unexpected "
+                        f"{unexpected[:5]}, shape mismatch {wrong[:5]}", weights)
+    model.load_state_dict(state)
+    return model.to(device).eval(), cfg, meta
+
+
+def load_optimizer_state(folder: Path, optimizer: torch.optim.Optimizer, meta: dict) -> None:
+    """Restore AdamW moments and the torch RNG state saved by :func:`save_checkpoint`."""
+    tensors = load_file(str(Path(folder) / "optimizer.safetensors"))
+    state: dict[int, dict] = {}
+    for key, value in tensors.items():
+        if key == "rng.torch":
+            torch.set_rng_state(value)
+            continue
+        _, idx, name = key.split(".", 2)
+        state.setdefault(int(idx), {})[name] = value
+    optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})

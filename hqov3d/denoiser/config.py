@@ -1,0 +1,152 @@
+"""ACA Denoiser settings: model, diffusion, training and inference (paper defaults where it gives them)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hqov3d.classes import BASE_CLASSES, NOVEL_CLASSES, SUPER_CATEGORIES
+
+#: Number of super categories in the paper (0 car/truck/construction vehicle, 1 bus/trailer, 2 barrier,
+#: 3 motorcycle/bicycle, 4 pedestrian/traffic cone).
+NUM_SUPER = 5
+
+
+@dataclass
+class BevConfig:
+    """BEV grid over the LiDAR range: ``[-extent, extent]^2`` metres in ``cell``-metre cells, heights binned in
+    ``z_bins`` slices between ``z_min`` and ``z_max`` (LiDAR frame)."""
+
+    extent: float = 51.2
+    cell: float = 0.4
+    z_min: float = -3.0
+    z_max: float = 2.0
+    z_bins: int = 8
+
+    @property
+    def size(self) -> int:
+        return int(round(2 * self.extent / self.cell))
+
+    @property
+    def channels(self) -> int:
+        return self.z_bins + 3  # height-slice occupancy, log point count, mean intensity, max height
+
+
+@dataclass
+class ModelConfig:
+    """Network sizes. ``mode``: ``diffusion`` (HQ-OV3D) or ``direct`` (one-pass "Transformer-based refinement");
+    ``super_category``: condition on the super category (False: timestep only, the paper's HQ-OV3D* ablation)."""
+
+    channels: int = 32
+    d_model: int = 64
+    heads: int = 4
+    window: int = 9
+    window_scale: float = 1.6
+    window_margin: float = 1.0
+    mode: str = "diffusion"
+    super_category: bool = True
+
+
+@dataclass
+class DiffusionConfig:
+    """Cosine schedule with ``steps`` = T = 1000; noise at step t is ``sqrt(1 - alpha_bar_t)`` times
+    ``noise_scale`` (centre in prior sizes along / across the heading, bottom height in metres, log size, yaw
+    radians).
+    Inference: DDIM from the proposal at ``t_start`` in ``ddim_steps`` deterministic steps (150 / 2: chosen on
+    held-out synthetic scenes; ``bench/denoiser.py`` sweeps them)."""
+
+    steps: int = 1000
+    noise_scale: tuple[float, ...] = (0.5, 0.5, 0.15, 0.3, 0.3, 0.3, 0.6)
+    t_start: int = 150
+    ddim_steps: int = 2
+
+
+@dataclass
+class TrainConfig:
+    """Paper: AdamW, lr 1e-4, weight decay 0.01, 20 epochs, batch 4 (on nuScenes' 28k frames). A small dataset
+    needs a higher rate and more epochs: ``configs/denoiser_cpu.toml`` is the demo's.
+
+    ``t_max``: training steps are drawn from [1, t_max]; inference starts at ``diffusion.t_start`` below it, and
+    the noisiest steps would only teach the network to guess at boxes outside its window.
+    ``prior_jitter``: each training box sees its class prior scaled by ``exp(N(0, prior_jitter))`` per dimension.
+    Novel classes come with guessed priors (the paper's are GPT-4's, off by 10-40 % for some classes); a network
+    that could trust base-class priors would learn to pull every size to its prior instead of reading it off the
+    returns.
+    """
+
+    epochs: int = 20
+    batch_frames: int = 4
+    lr: float = 1e-4
+    weight_decay: float = 0.01
+    noisy_copies: int = 8
+    t_max: int = 600
+    augment: bool = True
+    augment_shift: float = 2.0
+    prior_jitter: float = 0.15
+    max_boxes_per_frame: int = 64
+    min_points: int = 3
+    iou_loss_weight: float = 1.0
+    grad_clip: float = 5.0
+    seed: int = 0
+    device: str = "cpu"
+    num_workers: int = 0
+
+
+@dataclass
+class DenoiserConfig:
+    """Everything the denoiser needs; the checkpoint stores it next to the weights.
+
+    Attributes:
+        base_classes: the annotated classes it learns from (paper split); novel_classes must not appear in them.
+        super_categories: class -> super category; classes not listed map by their size prior's nearest class.
+        iou_weight: fused score = iou_weight * predicted IoU + (1 - iou_weight) * 2D score (paper: 0.6).
+    """
+
+    base_classes: tuple[str, ...] = BASE_CLASSES
+    novel_classes: tuple[str, ...] = NOVEL_CLASSES
+    super_categories: dict[str, int] = field(default_factory=lambda: dict(SUPER_CATEGORIES))
+    priors: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    bev: BevConfig = field(default_factory=BevConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    iou_weight: float = 0.6
+
+    def __post_init__(self) -> None:
+        from hqov3d.classes import SIZE_PRIORS
+
+        self.base_classes, self.novel_classes = tuple(self.base_classes), tuple(self.novel_classes)
+        leak = set(self.base_classes) & set(self.novel_classes)
+        if leak:
+            raise ValueError(f"classes cannot be both base and novel: {sorted(leak)}")
+        if self.model.mode not in ("diffusion", "direct"):
+            raise ValueError(f"model.mode must be 'diffusion' or 'direct', got {self.model.mode!r}")
+        self.priors = {**SIZE_PRIORS, **{k: tuple(float(x) for x in v) for k, v in self.priors.items()}}
+        self.super_categories = {**SUPER_CATEGORIES, **{k: int(v) for k, v in self.super_categories.items()}}
+        bad = {k: v for k, v in self.super_categories.items() if not 0 <= v < NUM_SUPER}
+        if bad:
+            raise ValueError(f"super categories must lie in 0..{NUM_SUPER - 1}: {bad}")
+
+    def prior(self, cls: str):
+        import numpy as np
+
+        from hqov3d.classes import to_nuscenes_name
+
+        if cls in self.priors:
+            return np.asarray(self.priors[cls], dtype=np.float64)
+        nus = to_nuscenes_name(cls)
+        if nus in self.priors:
+            return np.asarray(self.priors[nus], dtype=np.float64)
+        raise ValueError(f"no size prior for class {cls!r}: known classes are {sorted(self.priors)}")
+
+    def super_category(self, cls: str) -> int:
+        """The class's super category; an unlisted class takes that of the class with the nearest size prior."""
+        import numpy as np
+
+        from hqov3d.classes import to_nuscenes_name
+
+        for key in (cls, to_nuscenes_name(cls)):
+            if key in self.super_categories:
+                return self.super_categories[key]
+        mine = np.log(self.prior(cls))
+        known = [(np.abs(np.log(self.prior(k)) - mine).sum(), v) for k, v in self.super_categories.items()
+                 if k in self.priors]
+        return min(known)[1]

@@ -1,0 +1,68 @@
+"""Inference: DDIM refinement of proposals and the IoU-aware fused confidence (paper eq. 10 and the Appendix)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hqov3d.denoiser.bev import frame_bev
+from hqov3d.denoiser.boxcodec import apply_tangent, residual_to_tangent, tangent_between
+from hqov3d.denoiser.checkpoint import load_model
+from hqov3d.denoiser.diffusion import cosine_alpha_bar, ddim_timesteps, noise_level
+
+
+class Refiner:
+    """A trained denoiser ready to refine boxes.
+
+    Args:
+        checkpoint: folder written by ``train-denoiser``.
+        device: torch device.
+        t_start, ddim_steps: override the checkpoint's inference schedule.
+        iou_weight: fused score = w * predicted IoU + (1 - w) * 2D score (paper: 0.6).
+    """
+
+    def __init__(self, checkpoint: str | Path, device: str = "cpu", t_start: int | None = None,
+                 ddim_steps: int | None = None, iou_weight: float | None = None):
+        self.model, self.cfg, self.meta = load_model(Path(checkpoint), device)
+        self.device = torch.device(device)
+        d = self.cfg.diffusion
+        self.t_start = d.t_start if t_start is None else int(t_start)
+        self.steps = 1 if self.cfg.model.mode == "direct" else (d.ddim_steps if ddim_steps is None else int(ddim_steps))
+        self.iou_weight = self.cfg.iou_weight if iou_weight is None else float(iou_weight)
+        if not 0.0 <= self.iou_weight <= 1.0:
+            raise ValueError(f"iou_weight must lie in [0, 1], got {self.iou_weight}")
+        self.alpha_bar = cosine_alpha_bar(d.steps).to(self.device)
+
+    @torch.no_grad()
+    def refine(self, frame, boxes: np.ndarray, names: list[str], scores_2d: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Refine one frame's (K, 7) boxes of classes ``names`` with 2D scores (K,).
+
+        Returns:
+            refined boxes (K, 7), predicted IoU (K,), fused confidence (K,).
+        """
+        if len(boxes) == 0:
+            return np.zeros((0, 7)), np.zeros(0), np.zeros(0)
+        dev = self.device
+        bev = torch.from_numpy(frame_bev(frame, self.cfg.bev))[None].to(dev)
+        feats = self.model.features(bev)
+        x = torch.as_tensor(np.asarray(boxes), dtype=torch.float32, device=dev)
+        priors = torch.as_tensor(np.array([self.cfg.prior(n) for n in names]), dtype=torch.float32, device=dev)
+        supers = torch.as_tensor([self.cfg.super_category(n) for n in names], dtype=torch.long, device=dev)
+        frame_idx = torch.zeros(len(x), dtype=torch.long, device=dev)
+        schedule = ddim_timesteps(self.t_start, self.steps)
+        iou_logit = torch.zeros(len(x), device=dev)
+        for t, t_next in zip(schedule[:-1], schedule[1:]):
+            steps = torch.full((len(x),), t, dtype=torch.long, device=dev)
+            residual, iou_logit = self.model(bev, frame_idx, x, priors, steps, supers, feats=feats)
+            x0 = apply_tangent(x, residual_to_tangent(residual), priors)
+            if t_next == 0:
+                x = x0
+            else:  # deterministic DDIM: keep the implied noise direction, shrink it to the next level
+                ratio = noise_level(self.alpha_bar, torch.tensor([t_next], device=dev)) / \
+                    noise_level(self.alpha_bar, torch.tensor([t], device=dev))
+                x = apply_tangent(x0, tangent_between(x0, x, priors) * ratio, priors)
+        iou = torch.sigmoid(iou_logit).cpu().numpy().astype(np.float64)
+        fused = self.iou_weight * iou + (1 - self.iou_weight) * np.asarray(scores_2d, dtype=np.float64)
+        return x.cpu().double().numpy(), iou, fused

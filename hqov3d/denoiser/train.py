@@ -1,0 +1,244 @@
+"""``hqov3d train-denoiser``: learn to pull noisy boxes onto objects from base-class ground truth only.
+
+Each step takes ``batch_frames`` frames; every base-class box with at least ``min_points`` LiDAR points (at most
+``max_boxes_per_frame``) gets ``noisy_copies`` perturbations at random diffusion steps; the network predicts the
+residual back to the box (L1) and the IoU its correction will reach (varifocal loss). Novel classes never enter:
+:func:`training_targets` keeps base classes only and asserts it.
+
+Training is seeded, shows a progress bar with the loss, writes a checkpoint after every epoch and resumes from the
+last one when run again with the same configuration. Under ``torchrun`` (``WORLD_SIZE > 1``) it runs as torch
+DistributedDataParallel (NCCL on CUDA, gloo on CPU): each rank takes its share of every epoch's frames, and rank 0
+writes checkpoints.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hqov3d.data import DatasetSpec
+from hqov3d.data.errors import DataError
+from hqov3d.denoiser.bev import bev_input
+from hqov3d.denoiser.boxcodec import apply_tangent, residual_to_tangent, tangent_between, tangent_to_residual
+from hqov3d.denoiser.checkpoint import (
+    architecture_differences, config_of, fingerprint, load_optimizer_state, read_checkpoint_json, save_checkpoint,
+)
+from hqov3d.denoiser.config import DenoiserConfig
+from hqov3d.denoiser.diffusion import cosine_alpha_bar, noise_level
+from hqov3d.denoiser.losses import residual_l1, varifocal
+from hqov3d.denoiser.model import AcaDenoiser
+from hqov3d.geometry.boxes import wrap_angle
+from hqov3d.geometry.iou import iou_3d_paired
+
+log = logging.getLogger(__name__)
+
+
+def training_targets(frame, cfg: DenoiserConfig) -> tuple[np.ndarray, list[str]]:
+    """The frame's base-class boxes with at least ``train.min_points`` points: (M, 7) and M names."""
+    names = np.array(frame.gt_names, dtype=object)
+    keep = np.isin(names, cfg.base_classes)
+    if frame.gt_num_points is not None:
+        keep &= frame.gt_num_points >= cfg.train.min_points
+    chosen = list(names[keep])
+    assert not set(chosen) & set(cfg.novel_classes), "novel-class ground truth must never reach training"
+    return frame.gt_boxes[keep], chosen
+
+
+class FrameSet(torch.utils.data.Dataset):
+    """Training frames as (BEV input, base boxes, priors, super categories, names).
+
+    With ``augment`` every access rotates the whole frame about the sensor by a random yaw, mirrors it across the
+    x axis half of the time and shifts it by up to ``augment_shift`` metres, then rasterises it: a small dataset
+    otherwise teaches the network its scenes by heart instead of how boxes sit on returns. The draw depends only on
+    (seed, epoch, frame), so it is the same whatever the worker count. Small datasets stay cached in memory.
+    """
+
+    def __init__(self, spec: DatasetSpec, cfg: DenoiserConfig, augment: bool = True, cache_limit: int = 2048):
+        self.spec, self.cfg, self.augment = spec, cfg, augment
+        self._dataset = None
+        self.ids = spec.open().frame_ids()
+        self.cache: dict[int, tuple] | None = {} if len(self.ids) <= cache_limit else None
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def _raw(self, i: int) -> tuple:
+        if self.cache is not None and i in self.cache:
+            return self.cache[i]
+        if self._dataset is None:
+            self._dataset = self.spec.open()
+        frame = self._dataset.load_frame(self.ids[i])
+        boxes, names = training_targets(frame, self.cfg)
+        intensity = frame.channel("intensity") if "intensity" in frame.point_channels else None
+        priors = np.array([self.cfg.prior(n) for n in names]).reshape(-1, 3)
+        supers = np.array([self.cfg.super_category(n) for n in names], dtype=np.int64)
+        raw = (frame.xyz.copy(), intensity, boxes, priors, supers, names)
+        if self.cache is not None:
+            self.cache[i] = raw
+        return raw
+
+    def __getitem__(self, i: int):
+        xyz, intensity, boxes, priors, supers, names = self._raw(i)
+        if self.augment:
+            rng = np.random.default_rng((self.cfg.train.seed, self.epoch, i))
+            yaw = rng.uniform(-np.pi, np.pi)
+            c, s = np.cos(yaw), np.sin(yaw)
+            shift = rng.uniform(-1, 1, 2) * self.cfg.train.augment_shift
+            flip = rng.random() < 0.5
+            xyz = xyz.astype(np.float64)
+            boxes = boxes.copy()
+            if flip:
+                xyz[:, 1] *= -1
+                boxes[:, 1] *= -1
+                boxes[:, 6] *= -1
+            xyz[:, :2] = xyz[:, :2] @ np.array([[c, s], [-s, c]]) + shift
+            boxes[:, :2] = boxes[:, :2] @ np.array([[c, s], [-s, c]]) + shift
+            boxes[:, 6] = wrap_angle(boxes[:, 6] + yaw)
+        bev = bev_input(xyz, intensity, self.cfg.bev)
+        return (torch.from_numpy(bev), torch.from_numpy(boxes).float(), torch.from_numpy(priors).float(),
+                torch.from_numpy(supers), names)
+
+
+def _distributed() -> tuple[int, int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, 0
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if torch.cuda.is_available() and os.environ.get(
+            "HQOV3D_DDP_BACKEND", "") != "gloo" else "gloo")
+    return dist.get_rank(), world, int(os.environ.get("LOCAL_RANK", "0"))
+
+
+def noisy_batch(boxes: torch.Tensor, priors: torch.Tensor, cfg: DenoiserConfig, alpha_bar: torch.Tensor,
+                generator: torch.Generator, t_max: int | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Perturb (B, 7) boxes at random steps in [1, t_max]: returns noisy boxes, steps (B,) and target residuals
+    (B, 8)."""
+    t_max = cfg.diffusion.steps if t_max is None else t_max
+    t = torch.randint(1, t_max + 1, (len(boxes),), generator=generator)
+    eps = torch.randn((len(boxes), 7), generator=generator)
+    scale = torch.tensor(cfg.diffusion.noise_scale, dtype=torch.float32)
+    noisy = apply_tangent(boxes, eps * scale * noise_level(alpha_bar, t)[:, None], priors)
+    target = tangent_to_residual(tangent_between(noisy, boxes, priors))
+    return noisy, t, target
+
+
+def train_denoiser(spec: DatasetSpec, cfg: DenoiserConfig, out: str | Path, progress: bool = True,
+                   restart: bool = False) -> dict:
+    """Train (or resume) and return the training summary (also in ``out/checkpoint.json``)."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    rank, world, local_rank = _distributed()
+    tc = cfg.train
+    device = torch.device(f"cuda:{local_rank}" if tc.device == "cuda" and world > 1 else tc.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError("train.device is cuda but no CUDA device is available")
+    torch.manual_seed(tc.seed)
+    gen = torch.Generator().manual_seed(tc.seed + rank)
+    model = AcaDenoiser(cfg).to(device)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    history: list[dict] = []
+    start_epoch = 0
+    if (out / "checkpoint.json").is_file() and not restart:
+        meta = read_checkpoint_json(out)
+        if meta["fingerprint"] != fingerprint(cfg):
+            diff = architecture_differences(cfg, config_of(meta)) or ["training settings differ"]
+            raise DataError("holds a checkpoint of another configuration (" + "; ".join(diff) +
+                            "); use another --out or --restart", out)
+        from safetensors.torch import load_file
+
+        model.load_state_dict(load_file(str(out / "model.safetensors")))
+        load_optimizer_state(out, optimizer, meta)
+        history, start_epoch = meta["history"], meta["epoch"]
+        gen.set_state(torch.tensor(meta["generator_state"], dtype=torch.uint8))
+        log.info("resuming %s after epoch %d", out, start_epoch)
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if device.type == "cuda" else None)
+    frames = FrameSet(spec, cfg, augment=tc.augment)
+    if len(frames) == 0:
+        raise DataError("no frames to train on", spec.path)
+    alpha_bar = cosine_alpha_bar(cfg.diffusion.steps)
+    order_rng = np.random.default_rng(tc.seed)
+    for _ in range(start_epoch):
+        order_rng.permutation(len(frames))  # replay the epochs already done, so resuming gives the same order
+    for epoch in range(start_epoch, tc.epochs):
+        frames.epoch = epoch
+        order = order_rng.permutation(len(frames))[rank::world].tolist()
+        # The loader only prefetches frames (rasterising in ``num_workers`` processes); batches keep the order.
+        loader = torch.utils.data.DataLoader(frames, batch_size=tc.batch_frames, sampler=order, collate_fn=list,
+                                             num_workers=tc.num_workers)
+        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{tc.epochs}", unit="step", disable=not progress or rank > 0)
+        losses, start = [], time.perf_counter()
+        net.train()
+        for items in bar:
+            loss, parts = _step(net, items, cfg, alpha_bar, gen, device)
+            if loss is None:
+                continue
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+            optimizer.step()
+            losses.append(parts)
+            bar.set_postfix(loss=f"{parts['loss']:.4f}", l1=f"{parts['l1']:.4f}", vfl=f"{parts['vfl']:.4f}")
+        seconds = time.perf_counter() - start
+        entry = {"epoch": epoch + 1, "steps": len(losses), "seconds": seconds,
+                 "steps_per_second": len(losses) / seconds if seconds > 0 else None,
+                 **{k: float(np.mean([p[k] for p in losses])) if losses else None for k in ("loss", "l1", "vfl")}}
+        history.append(entry)
+        if rank == 0:
+            counts: dict[str, int] = {}
+            if frames.cache is not None:
+                for item in frames.cache.values():
+                    for n in item[5]:
+                        counts[n] = counts.get(n, 0) + 1
+            save_checkpoint(out, model, optimizer, cfg, {
+                "epoch": epoch + 1, "history": history, "generator_state": gen.get_state().tolist(),
+                "trained_on": {"dataset": dataclasses.asdict(spec), "frames": len(frames), "box_counts": counts}})
+            log.info("epoch %d: loss %.4f (%d steps, %.1f steps/s)", epoch + 1, entry["loss"] or float("nan"),
+                     entry["steps"], entry["steps_per_second"] or 0.0)
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+    return {"out": str(out), "epochs": tc.epochs, "history": history, "frames": len(frames), "world_size": world}
+
+
+def _step(net, items: list, cfg: DenoiserConfig, alpha_bar: torch.Tensor, gen: torch.Generator,
+          device: torch.device):
+    """One optimisation step's loss on a list of FrameSet items (None when they hold no boxes)."""
+    tc = cfg.train
+    boxes, priors, supers, frame_idx = [], [], [], []
+    for f, (_, b, p, s, _) in enumerate(items):
+        if len(b) > tc.max_boxes_per_frame:
+            pick = torch.randperm(len(b), generator=gen)[: tc.max_boxes_per_frame]
+            b, p, s = b[pick], p[pick], s[pick]
+        boxes.append(b.repeat(tc.noisy_copies, 1))
+        priors.append(p.repeat(tc.noisy_copies, 1))
+        supers.append(s.repeat(tc.noisy_copies))
+        frame_idx.append(torch.full((len(b) * tc.noisy_copies,), f, dtype=torch.long))
+    gt = torch.cat(boxes)
+    if len(gt) == 0:
+        return None, None
+    priors, supers, frame_idx = torch.cat(priors), torch.cat(supers), torch.cat(frame_idx)
+    if tc.prior_jitter > 0:
+        priors = priors * torch.exp(torch.randn(priors.shape, generator=gen) * tc.prior_jitter)
+    noisy, t, target = noisy_batch(gt, priors, cfg, alpha_bar, gen, tc.t_max)
+    bev = torch.stack([it[0] for it in items]).to(device)
+    # the whole forward, backbone included, goes through ``net`` so DDP synchronises every gradient
+    pred, iou_logit = net(bev, frame_idx.to(device), noisy.to(device), priors.to(device), t.to(device),
+                          supers.to(device))
+    l1 = residual_l1(pred, target.to(device))
+    refined = apply_tangent(noisy.to(device), residual_to_tangent(pred.detach()), priors.to(device))
+    iou = torch.from_numpy(iou_3d_paired(refined.cpu().double().numpy(), gt.double().numpy())).float().to(device)
+    vfl = varifocal(iou_logit, iou)
+    loss = l1 + tc.iou_loss_weight * vfl
+    return loss, {"loss": float(loss.detach()), "l1": float(l1.detach()), "vfl": float(vfl.detach())}

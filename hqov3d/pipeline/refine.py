@@ -1,0 +1,115 @@
+"""``hqov3d refine``: run the trained ACA denoiser over a ``propose`` output folder.
+
+Writes the same layout as ``propose`` (``frames/``, ``results_nusc.json`` or ``kitti/``, ``summary.json``) with each
+box refined, its confidence replaced by the fused score ``w * IoU_pred + (1 - w) * score_2d`` and its provenance
+extended by ``box_before``, ``iou_pred`` and ``score_before``. Frames are resumable as in ``propose``. Proposals of
+frames that are not in DATA are recorded as failed with the reason; frames without proposals stay empty.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hqov3d.data import DatasetSpec
+from hqov3d.data.errors import DataError
+from hqov3d.data.io import write_atomic
+from hqov3d.pipeline.runner import record_path, write_kitti, write_outputs
+
+log = logging.getLogger(__name__)
+
+
+def _read_proposals(folder: Path) -> tuple[dict, dict[str, dict]]:
+    summary_path = folder / "summary.json"
+    if not summary_path.is_file():
+        raise DataError("not a propose output folder (no summary.json)", folder)
+    summary = json.loads(summary_path.read_text())
+    records = {}
+    for path in sorted((folder / "frames").glob("*.json")):
+        rec = json.loads(path.read_text())
+        records[rec["frame_id"]] = rec
+    return summary, records
+
+
+def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path, out: str | Path,
+               device: str = "cpu", t_start: int | None = None, ddim_steps: int | None = None,
+               iou_weight: float | None = None, progress: bool = True) -> dict:
+    """Refine every frame's proposals; returns the summary (also ``out/summary.json``)."""
+    from tqdm import tqdm
+
+    from hqov3d.denoiser.refine import Refiner
+
+    proposals, out = Path(proposals), Path(out)
+    src_summary, src = _read_proposals(proposals)
+    refiner = Refiner(checkpoint, device, t_start, ddim_steps, iou_weight)
+    dataset = spec.open()
+    known = set(dataset.frame_ids())
+    settings = {"checkpoint": refiner.meta["fingerprint"], "t_start": refiner.t_start, "steps": refiner.steps,
+                "iou_weight": refiner.iou_weight, "proposals": src_summary.get("fingerprint")}
+    fp = hashlib.md5(json.dumps(settings, sort_keys=True).encode()).hexdigest()
+    frame_ids = [f for f in src if src[f].get("status") == "ok"] + [f for f in src if src[f].get("status") != "ok"]
+    records: dict[str, dict] = {}
+    todo = []
+    for f in frame_ids:
+        try:
+            done = json.loads(record_path(out, f).read_text())
+            if done.get("fingerprint") == fp and done.get("status") == "ok":
+                records[f] = done
+                continue
+        except (OSError, ValueError):
+            pass
+        todo.append(f)
+    start = time.perf_counter()
+    boxes_done = 0
+    for f in tqdm(todo, desc="refine", unit="frame", disable=not progress):
+        rec = {"frame_id": f, "fingerprint": fp, "method": f"{src_summary.get('method', '?')}+aca", "status": "ok"}
+        source = src[f]
+        if source.get("status") != "ok":
+            rec.update(status="failed", error=f"proposals of this frame failed: {source.get('error')}")
+        elif f not in known:
+            rec.update(status="failed", error=f"frame {f} of the proposals is not in {spec.path}")
+            log.warning("skipping frame %s: not in %s", f, spec.path)
+        else:
+            try:
+                rec.update(_refine_frame(dataset, f, source, refiner, out))
+                boxes_done += len(rec["proposals"])
+            except DataError as exc:
+                log.warning("skipping frame %s: %s", f, exc)
+                rec.update(status="failed", error=str(exc))
+        records[f] = rec
+        write_atomic(record_path(out, f), json.dumps(rec))
+    wall = time.perf_counter() - start
+    summary = write_outputs(out, frame_ids, records, f"{src_summary.get('method', '?')}+aca")
+    summary.update(dataset=dataclasses.asdict(spec), fingerprint=fp, settings=settings, processed=len(todo),
+                   proposals_from=str(proposals), wall_seconds=wall,
+                   boxes_per_second=boxes_done / wall if boxes_done and wall > 0 else None)
+    write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str))
+    return summary
+
+
+def _refine_frame(dataset, frame_id: str, source: dict, refiner, out: Path) -> dict:
+    t0 = time.perf_counter()
+    frame = dataset.load_frame(frame_id)
+    t1 = time.perf_counter()
+    props = source.get("proposals", [])
+    boxes = np.array([p["box"] for p in props]).reshape(-1, 7)
+    names = [p["name"] for p in props]
+    scores_2d = np.array([p["provenance"].get("score_2d", p["score"]) for p in props])
+    refined, iou, fused = refiner.refine(frame, boxes, names, scores_2d)
+    t2 = time.perf_counter()
+    new = []
+    for p, b, q, s in zip(props, refined, iou, fused):
+        prov = {**p["provenance"], "box_before": p["box"], "score_before": p["score"], "iou_pred": round(float(q), 5)}
+        new.append({"box": [round(float(v), 5) for v in b], "name": p["name"], "score": round(float(s), 6),
+                    "provenance": prov})
+    if frame.dataset == "kitti":
+        write_kitti(out, frame, refined, names, fused)
+    return {"dataset": frame.dataset, "detections": source.get("detections", len(props)),
+            "lidar2global": None if frame.lidar2global is None else frame.lidar2global.tolist(),
+            "proposals": new, "skipped": source.get("skipped", []),
+            "timings_ms": {"load": (t1 - t0) * 1e3, "refine": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}}

@@ -1,0 +1,76 @@
+"""Denoiser building blocks: box codec, BEV raster, schedule, losses, config."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hqov3d.denoiser.bev import bev_input
+from hqov3d.denoiser.boxcodec import apply_tangent, residual_to_tangent, tangent_between, tangent_to_residual
+from hqov3d.denoiser.config import BevConfig, DenoiserConfig
+from hqov3d.denoiser.diffusion import cosine_alpha_bar, ddim_timesteps, noise_level
+from hqov3d.denoiser.losses import varifocal
+from tests.geometry.strategies import boxes
+
+
+@settings(max_examples=60, deadline=None)
+@given(boxes(), boxes())
+def test_tangent_round_trip(a, b):
+    n = min(len(a), len(b))
+    a, b = torch.tensor(a[:n], dtype=torch.float64), torch.tensor(b[:n], dtype=torch.float64)
+    priors = torch.tensor([[4.6, 1.9, 1.7]], dtype=torch.float64).expand(n, 3)
+    t = tangent_between(a, b, priors)
+    back = apply_tangent(a, t, priors)
+    np.testing.assert_allclose(back[:, :6].numpy(), b[:, :6].numpy(), atol=1e-9)
+    np.testing.assert_allclose(np.cos(back[:, 6] - b[:, 6]), 1.0, atol=1e-9)
+    np.testing.assert_allclose(residual_to_tangent(tangent_to_residual(t)).numpy(), t.numpy(), atol=1e-9)
+
+
+def test_bottom_moves_not_the_centre():
+    box = torch.tensor([[10.0, 0.0, 1.0, 4.0, 2.0, 2.0, 0.0]])
+    taller = apply_tangent(box, torch.tensor([[0, 0, 0, 0, 0, np.log(1.5), 0.0]]), torch.ones(1, 3))
+    assert float(taller[0, 2] - taller[0, 5] / 2) == pytest.approx(0.0)  # still standing on z = 0
+    lifted = apply_tangent(box, torch.tensor([[0, 0, 0.3, 0, 0, 0, 0.0]]), torch.full((1, 3), 5.0))
+    assert float(lifted[0, 2]) == pytest.approx(1.3)  # the bottom moves in metres, whatever the prior
+
+
+def test_bev_raster_and_sampling_agree():
+    cfg = BevConfig(extent=10.0, cell=0.5)
+    pts = np.array([[3.1, -2.2, 0.0], [3.2, -2.1, 1.5], [-9.9, 9.9, -1.0], [50.0, 0.0, 0.0]])
+    bev = bev_input(pts, np.array([100.0, 200.0, 0.0, 0.0]), cfg)
+    assert bev.shape == (cfg.channels, 40, 40)
+    row, col = int((-2.2 + 10) / 0.5), int((3.1 + 10) / 0.5)
+    assert bev[cfg.z_bins, row, col] == pytest.approx(np.log1p(2))
+    assert bev[cfg.z_bins + 1, row, col] == pytest.approx(150.0 / 255.0)
+    assert bev[: cfg.z_bins, row, col].sum() == 2  # two height slices occupied
+    grid = torch.tensor([[[[3.15 / 10.0, -2.15 / 10.0]]]], dtype=torch.float32)
+    sampled = torch.nn.functional.grid_sample(torch.from_numpy(bev)[None], grid, align_corners=False)
+    assert float(sampled[0, cfg.z_bins, 0, 0]) > 0.5  # grid_sample reads the cell the point was drawn in
+    assert bev[cfg.z_bins].sum() == pytest.approx(np.log1p(1) + np.log1p(2))  # the point at x = 50 m is outside
+
+
+def test_schedule_and_ddim_steps():
+    ab = cosine_alpha_bar(1000)
+    assert ab[0] == 1.0 and torch.all(ab[1:] < ab[:-1]) and float(ab[-1]) < 1e-3
+    assert 0 < float(noise_level(ab, torch.tensor([150]))) < float(noise_level(ab, torch.tensor([600])))
+    assert ddim_timesteps(150, 2) == [150, 75, 0] and ddim_timesteps(300, 1) == [300, 0]
+    with pytest.raises(ValueError):
+        ddim_timesteps(0, 2)
+
+
+def test_varifocal_prefers_the_right_iou():
+    target = torch.tensor([0.8, 0.0])
+    good = varifocal(torch.tensor([1.386, -4.0]), target)  # sigmoid(1.386) = 0.8
+    bad = varifocal(torch.tensor([-2.0, 3.0]), target)
+    assert float(good) < float(bad)
+
+
+def test_config_checks_and_super_categories():
+    with pytest.raises(ValueError, match="both base and novel"):
+        DenoiserConfig(base_classes=("car", "truck"))
+    cfg = DenoiserConfig(priors={"van": (5.0, 2.0, 2.1)})
+    assert cfg.super_category("truck") == 0 and cfg.super_category("traffic_cone") == 4
+    assert cfg.super_category("van") == 0  # nearest size prior: car
+    assert cfg.super_category("Pedestrian") == 4  # KITTI name via its nuScenes name

@@ -1,0 +1,159 @@
+"""Training on base classes only, checkpoints (safetensors + JSON), resumption, refinement outputs."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from hqov3d.classes import NOVEL_CLASSES
+from hqov3d.data import DataError, DatasetSpec, open_dataset
+from hqov3d.denoiser.checkpoint import load_model
+from hqov3d.denoiser.config import BevConfig, DenoiserConfig, ModelConfig, TrainConfig
+from hqov3d.denoiser.train import training_targets, train_denoiser
+from hqov3d.pipeline.propose import ProposeConfig
+from hqov3d.pipeline.refine import run_refine
+from hqov3d.pipeline.runner import run_propose
+from hqov3d.seeker import SeekerConfig
+
+
+def small(epochs=2, **model) -> DenoiserConfig:
+    return DenoiserConfig(bev=BevConfig(extent=40.0, cell=0.5), model=ModelConfig(channels=16, d_model=32, **model),
+                          train=TrainConfig(epochs=epochs, lr=1e-3, batch_frames=2, noisy_copies=2))
+
+
+@pytest.fixture(scope="module")
+def trained(synth_world, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ckpt")
+    summary = train_denoiser(DatasetSpec(str(synth_world), split="synth_train"), small(), out, progress=False)
+    return out, summary
+
+
+def test_novel_ground_truth_never_reaches_training(synth_world):
+    ds = open_dataset(synth_world)
+    cfg = DenoiserConfig()
+    seen, present = set(), set()
+    for fid in ds.frame_ids():
+        frame = ds.load_frame(fid)
+        present |= set(frame.gt_names)
+        boxes, names = training_targets(frame, cfg)
+        assert len(boxes) == len(names)
+        seen |= set(names)
+    assert present & set(NOVEL_CLASSES), "the world has novel objects to leave out"
+    assert seen and not seen & set(NOVEL_CLASSES) and seen <= set(cfg.base_classes)
+
+
+def test_checkpoint_files_and_trained_classes(trained):
+    out, summary = trained
+    assert {p.name for p in out.iterdir()} == {"model.safetensors", "optimizer.safetensors", "checkpoint.json"}
+    meta = json.loads((out / "checkpoint.json").read_text())
+    assert meta["epoch"] == 2 and len(meta["history"]) == 2
+    assert all(np.isfinite(h["loss"]) and h["steps"] > 0 for h in meta["history"])
+    assert set(meta["trained_on"]["box_counts"]) <= set(DenoiserConfig().base_classes)
+    assert load_file(str(out / "model.safetensors"))  # plain tensors, no pickle
+    model, cfg, _ = load_model(out)
+    assert cfg.model.d_model == 32 and not model.training
+
+
+def test_resume_continues_the_loss_curve_and_is_deterministic(synth_world, trained, tmp_path):
+    out, first = trained
+    spec = DatasetSpec(str(synth_world), split="synth_train")
+    copy = tmp_path / "resume"
+    train_denoiser(spec, small(epochs=1), copy, progress=False)
+    cfg3 = small(epochs=3)
+    with pytest.raises(DataError, match="another configuration"):
+        train_denoiser(spec, cfg3, copy, progress=False)  # epochs differ from the checkpoint's 1
+    straight = train_denoiser(spec, small(epochs=2), tmp_path / "straight", progress=False)
+    assert [h["loss"] for h in straight["history"]] == pytest.approx([h["loss"] for h in first["history"]], rel=1e-6)
+    w1 = load_file(str(out / "model.safetensors"))
+    w2 = load_file(str(tmp_path / "straight" / "model.safetensors"))
+    assert all(torch.equal(w1[k], w2[k]) for k in w1), "same seed, same weights"
+    restarted = train_denoiser(spec, cfg3, copy, progress=False, restart=True)
+    assert len(restarted["history"]) == 3
+
+
+def test_wrong_architecture_and_corrupt_weights(trained, tmp_path):
+    out, _ = trained
+    with pytest.raises(DataError, match=r"another architecture: model.channels: 32 != 16"):
+        load_model(out, expect=DenoiserConfig(bev=BevConfig(extent=40.0, cell=0.5), model=ModelConfig(d_model=32)))
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    meta = json.loads((out / "checkpoint.json").read_text())
+    meta["config"]["model"]["d_model"] = 48
+    (bad / "checkpoint.json").write_text(json.dumps(meta))
+    (bad / "model.safetensors").write_bytes((out / "model.safetensors").read_bytes())
+    with pytest.raises(DataError, match="weights do not fit the checkpoint's config"):
+        load_model(bad)
+    with pytest.raises(DataError, match="not a denoiser checkpoint"):
+        load_model(tmp_path)
+
+
+def test_refine_writes_the_propose_formats(synth_world, trained, tmp_path):
+    out, _ = trained
+    spec = DatasetSpec(str(synth_world), split="synth_val")
+    props = tmp_path / "props"
+    run_propose(spec, ProposeConfig(classes=("truck", "car", "pedestrian", "traffic_cone")), props, progress=False)
+    refined = tmp_path / "refined"
+    summary = run_refine(props, spec, out, refined, progress=False)
+    assert summary["failed"] == {} and summary["proposals"] > 0
+    for rec_path in (refined / "frames").glob("*.json"):
+        rec = json.loads(rec_path.read_text())
+        for p in rec["proposals"]:
+            prov = p["provenance"]
+            assert {"box_before", "iou_pred", "score_before"} <= set(prov)
+            assert p["score"] == pytest.approx(0.6 * prov["iou_pred"] + 0.4 * prov["score_2d"], abs=1e-5)
+            assert 0.0 <= prov["iou_pred"] <= 1.0
+    results = json.loads((refined / "results_nusc.json").read_text())["results"]
+    assert set(results) == {json.loads(p.read_text())["frame_id"] for p in (props / "frames").glob("*.json")}
+    again = run_refine(props, spec, out, refined, progress=False)
+    assert again["processed"] == 0  # resumable
+
+
+def test_refine_bad_input(synth_world, trained, tmp_path):
+    out, _ = trained
+    val = DatasetSpec(str(synth_world), split="synth_val")
+    props = tmp_path / "props"
+    run_propose(DatasetSpec(str(synth_world), split="synth_train"), ProposeConfig(classes=("car",)), props,
+                progress=False)
+    summary = run_refine(props, val, out, tmp_path / "r", progress=False)  # frames of another split
+    assert len(summary["failed"]) == 4 and all("is not in" in e for e in summary["failed"].values())
+    none = tmp_path / "none"
+    run_propose(val, ProposeConfig(classes=("bus",), seeker=SeekerConfig(gt2d_min_points=10**6)), none,
+                progress=False)
+    empty = run_refine(none, val, out, tmp_path / "r2", progress=False)
+    assert empty["proposals"] == 0 and empty["failed"] == {}
+    with pytest.raises(DataError, match="not a propose output folder"):
+        run_refine(tmp_path, val, out, tmp_path / "r3", progress=False)
+
+
+def test_ablation_modes_train_and_refine(synth_world, tmp_path):
+    spec = DatasetSpec(str(synth_world), split="synth_train")
+    for name, kw in (("direct", {"mode": "direct"}), ("nosuper", {"super_category": False})):
+        cfg = small(epochs=1, **kw)
+        train_denoiser(spec, cfg, tmp_path / name, progress=False)
+        from hqov3d.denoiser.refine import Refiner
+
+        refiner = Refiner(tmp_path / name)
+        frame = open_dataset(synth_world).load_frame(open_dataset(synth_world).frame_ids()[0])
+        boxes = frame.gt_boxes[:3]
+        refined, iou, fused = refiner.refine(frame, boxes, list(frame.gt_names[:3]), np.ones(3))
+        assert refined.shape == (3, 7) and np.all(np.isfinite(refined))
+        assert refiner.steps == (1 if name == "direct" else 2)
+
+
+def test_torchrun_ddp_on_cpu(synth_world, tmp_path):
+    """Two gloo processes under torchrun train without code changes and write one checkpoint."""
+    cfg = tmp_path / "small.toml"
+    cfg.write_text("[denoiser.bev]\nextent = 40.0\ncell = 0.5\n[denoiser.model]\nchannels = 16\nd_model = 32\n"
+                   "[denoiser.train]\nepochs = 1\nbatch_frames = 1\nnoisy_copies = 2\n")
+    proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+                           "--master_port", "29517", "-m", "hqov3d.cli", "train-denoiser", str(synth_world),
+                           "--split", "synth_train", "--out", str(tmp_path / "ddp"), "--config", str(cfg)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    meta = json.loads((tmp_path / "ddp" / "checkpoint.json").read_text())
+    assert meta["epoch"] == 1 and meta["history"][0]["steps"] == 2  # 4 frames over 2 ranks, 1 frame per step
