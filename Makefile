@@ -24,11 +24,15 @@ demo: $(STAMP)
 	$(BIN)/hqov3d train-denoiser $(DEMO)/synth --split synth_train --out $(DEMO)/denoiser --config configs/denoiser_cpu.toml
 	$(BIN)/hqov3d propose $(DEMO)/synth --split synth_val --seeker gt2d --method baseline --out $(DEMO)/baseline
 	$(BIN)/hqov3d propose $(DEMO)/synth --split synth_val --seeker gt2d --method imcv --out $(DEMO)/imcv
-	$(BIN)/hqov3d refine $(DEMO)/baseline --data $(DEMO)/synth --split synth_val --checkpoint $(DEMO)/denoiser --out $(DEMO)/baseline+aca
 	$(BIN)/hqov3d refine $(DEMO)/imcv --data $(DEMO)/synth --split synth_val --checkpoint $(DEMO)/denoiser --out $(DEMO)/imcv+aca
+	for run in baseline imcv imcv+aca; do \
+	  $(BIN)/hqov3d evaluate $(DEMO)/$$run --data $(DEMO)/synth --split synth_val --out $(DEMO)/eval/$$run || exit 1; done
 	$(BIN)/hqov3d show $(DEMO)/synth --split synth_val --frame 0 --predictions $(DEMO)/imcv+aca --out $(DEMO)/pictures/imcv+aca
-	@echo "demo: dataset $(DEMO)/synth, denoiser $(DEMO)/denoiser, novel-class pseudo-labels (nuScenes results JSON +"
-	@echo "      per-frame provenance) in $(DEMO)/{baseline,imcv}{,+aca}, pictures in $(DEMO)/pictures"
+	@echo "Novel classes on the held-out synthetic scenes (same GT2D boxes for every row):"
+	@$(BIN)/hqov3d compare "Find n' (baseline)=$(DEMO)/eval/baseline" "HQ-OV3D* (IMCV)=$(DEMO)/eval/imcv" \
+	  "HQ-OV3D (IMCV + ACA)=$(DEMO)/eval/imcv+aca"
+	@echo "demo done: results in $(DEMO)/{baseline,imcv,imcv+aca} (nuScenes results JSON + per-frame provenance),"
+	@echo "           reports in $(DEMO)/eval/*/report.md, pictures in $(DEMO)/pictures and $(DEMO)/eval/*/*.png"
 
 clean:
 	rm -rf $(VENV) $(DEMO) .pytest_cache .hypothesis

@@ -95,8 +95,8 @@ def show(
     data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl or KITTI root.")],
     out: Annotated[Path, typer.Option("--out", help="Folder for the PNGs.")],
     frame: Annotated[str, typer.Option("--frame", help="Frame id / sample token, or an index.")] = "0",
-    predictions: Annotated[Optional[Path], typer.Option(help="A propose/refine output folder to overlay "
-                                                             "(dashed in BEV, white in the cameras).")] = None,
+    predictions: Annotated[Optional[Path], typer.Option(help="A propose/refine output folder or a nuScenes results "
+                                                             "JSON to overlay (dashed in BEV, white in cameras).")] = None,
     fmt: FormatOpt = "auto", version: VersionOpt = None, split: SplitOpt = None, sweeps: SweepsOpt = 1,
     data_root: DataRootOpt = None, box_convention: ConventionOpt = "auto", nonfinite: NonfiniteOpt = "error",
 ) -> None:
@@ -105,7 +105,7 @@ def show(
 
     ds = _open(data, fmt, version, split, sweeps, data_root, box_convention, nonfinite)
     fr = ds.load_frame(ds.resolve_frame_id(frame))
-    boxes, names = load_predictions(predictions, fr.frame_id) if predictions else (None, None)
+    boxes, names = load_predictions(predictions, fr.frame_id, ds) if predictions else (None, None)
     for path in render_frame(fr, out, boxes, names):
         typer.echo(str(path))
 
@@ -208,6 +208,58 @@ def refine(
     rate = summary.get("boxes_per_second")
     typer.echo(f"refined {summary['proposals']} boxes in {summary['frames'] - len(summary['failed'])}/"
                f"{summary['frames']} frames -> {out}" + (f" ({rate:.0f} boxes/s)" if rate else ""))
+
+
+@app.command()
+def evaluate(
+    pred: Annotated[Path, typer.Argument(help="A propose/refine output folder, or a nuScenes results JSON.")],
+    data: Annotated[Path, typer.Option("--data", help="The dataset the predictions are for.")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for metrics.json, report.md and the plots.")],
+    classes: Annotated[Optional[str], typer.Option(help="Comma-separated classes (default: the run's).")] = None,
+    base: Annotated[Optional[str], typer.Option(help="Base classes (default: the paper's among --classes).")] = None,
+    novel: Annotated[Optional[str], typer.Option(help="Novel classes (default: the paper's among --classes).")] = None,
+    min_points: Annotated[int, typer.Option(help="Ground truth with fewer LiDAR points is left out.")] = 1,
+    fmt: FormatOpt = "auto", version: VersionOpt = None, split: SplitOpt = None, sweeps: SweepsOpt = 1,
+    data_root: DataRootOpt = None, box_convention: ConventionOpt = "auto", nonfinite: NonfiniteOpt = "error",
+) -> None:
+    """nuScenes metrics (devkit) and pseudo-label quality of a run, base vs novel."""
+    from hqov3d.evaluation.report import evaluate as run_evaluate
+
+    ds = _open(data, fmt, version, split, sweeps, data_root, box_convention, nonfinite)
+    if classes is None:
+        summary = pred / "summary.json"
+        if not summary.is_file():
+            raise typer.BadParameter("give --classes (the predictions carry no summary.json)")
+        cls = json.loads(summary.read_text()).get("config", {}).get("classes")
+        if not cls:
+            raise typer.BadParameter(f"{summary} names no classes; give --classes")
+    else:
+        cls = classes.split(",")
+    report = run_evaluate(ds, pred, list(cls), out, base.split(",") if base else None,
+                          novel.split(",") if novel else None, split, min_points)
+    for name, s in report["detection"]["subsets"].items():
+        q = report["quality"]["subsets"][name]
+        typer.echo(f"{name:<6} mAP {s['mAP']:.3f}  NDS {s['NDS']:.3f}  |  mean BEV IoU {q['mean_bev_iou']:.3f}  "
+                   f"recall BEV@0.5 {q['recall_bev@0.5']:.3f}  recall 3D@0.5 {q['recall_3d@0.5']:.3f}  "
+                   f"({q['gt']} GT, {q['pred']} pred)")
+    typer.echo(f"report: {out / 'report.md'}")
+
+
+@app.command()
+def compare(
+    runs: Annotated[list[str], typer.Argument(help="NAME=EVALUATION_DIR pairs (folders written by evaluate).")],
+    subset: Annotated[str, typer.Option(help="all, base or novel.")] = "novel",
+) -> None:
+    """Print evaluations side by side, shaped like the paper's tables (AP per class, mAP, NDS, box quality)."""
+    from hqov3d.evaluation.report import comparison_table
+
+    pairs = []
+    for item in runs:
+        name, sep, folder = item.partition("=")
+        if not sep:
+            raise typer.BadParameter(f"expected NAME=EVALUATION_DIR, got {item!r}")
+        pairs.append((name, json.loads((Path(folder) / "metrics.json").read_text())))
+    typer.echo(comparison_table(pairs, subset))
 
 
 def main() -> None:

@@ -138,16 +138,32 @@ def render_camera(frame: Frame, camera_name: str, path: str | Path, pred_boxes: 
     return path
 
 
-def load_predictions(folder: str | Path, frame_id: str) -> tuple[np.ndarray, tuple[str, ...]]:
-    """(K, 7) boxes and K names of one frame from a ``propose`` output folder (empty if it has none)."""
+def load_predictions(source: str | Path, frame_id: str, dataset=None) -> tuple[np.ndarray, tuple[str, ...]]:
+    """(K, 7) LiDAR-frame boxes and K names of one frame from a ``propose``/``refine`` output folder, or from a
+    nuScenes results JSON (converted through ``dataset``'s pose of the frame)."""
     import json
 
     from hqov3d.data.errors import DataError
     from hqov3d.pipeline.runner import record_path
 
-    path = record_path(Path(folder), frame_id)
-    if not Path(folder).is_dir():
-        raise DataError("predictions must be a propose/refine output folder", folder)
+    source = Path(source)
+    if source.is_file():
+        from nuscenes.utils.data_classes import Box
+        from pyquaternion import Quaternion
+
+        from hqov3d.geometry.boxes import boxes_from_nuscenes
+        from hqov3d.geometry.transforms import invert_rigid
+
+        entries = json.loads(source.read_text()).get("results", {}).get(frame_id, [])
+        pose = dataset.lidar2global(frame_id) if dataset is not None else None
+        if pose is None:
+            raise DataError("a results JSON needs a dataset with poses to be drawn", source)
+        boxes = boxes_from_nuscenes([Box(e["translation"], e["size"], Quaternion(e["rotation"])) for e in entries],
+                                    invert_rigid(pose))
+        return boxes.reshape(-1, 7), tuple(e["detection_name"] for e in entries)
+    if not source.is_dir():
+        raise DataError("predictions must be a propose/refine output folder or a results JSON", source)
+    path = record_path(source, frame_id)
     if not path.is_file():
         return np.zeros((0, 7)), ()
     props = json.loads(path.read_text()).get("proposals", [])

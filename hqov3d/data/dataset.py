@@ -89,6 +89,10 @@ class Dataset(abc.ABC):
     def point_file(self, frame_id: str) -> Path:
         """The keyframe point file of a frame (it may not exist)."""
 
+    def lidar2global(self, frame_id: str) -> np.ndarray | None:
+        """(4, 4) LiDAR -> global pose of a frame without reading its sensor files, where the data has one."""
+        return None
+
     def __len__(self) -> int:
         return len(self.frame_ids())
 

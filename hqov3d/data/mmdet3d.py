@@ -198,6 +198,12 @@ class Mmdet3dInfoDataset(Dataset):
             return invert_rigid(np.asarray(entry["ref_from_car"]) @ np.asarray(entry["car_from_global"]))
         return None
 
+    def lidar2global(self, frame_id: str) -> np.ndarray | None:
+        try:
+            return self._lidar2global(self._entry(frame_id))
+        except (KeyError, ValueError) as exc:
+            raise DataError(f"bad pose: {exc}", self.root, frame_id) from exc
+
     def _cameras(self, entry: dict, frame_id: str) -> dict[str, Camera]:
         cams: dict[str, Camera] = {}
         records = entry.get("images", entry.get("cams", {})) or {}

@@ -120,6 +120,9 @@ class NuScenesDataset(Dataset):
         ep = self.nusc.get("ego_pose", sd["ego_pose_token"])
         return pose_matrix(ep["translation"], ep["rotation"]) @ pose_matrix(cs["translation"], cs["rotation"])
 
+    def lidar2global(self, frame_id: str) -> np.ndarray:
+        return self._sensor2global(self.nusc.get("sample_data", self._sample(frame_id)["data"][LIDAR_CHANNEL]))
+
     def annotations(self, frame_id: str) -> Annotations:
         from nuscenes.eval.detection.utils import category_to_detection_name
 

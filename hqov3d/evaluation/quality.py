@@ -15,6 +15,8 @@ import numpy as np
 from hqov3d.geometry.iou import bev_iou, iou_3d_paired
 
 THRESHOLDS = (0.25, 0.5)
+RANGE_BINS = (0, 10, 20, 30, 40, 50, np.inf)
+POINT_BINS = (0, 1, 5, 20, 100, np.inf)
 
 
 def match_boxes(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -40,16 +42,27 @@ class QualityAccumulator:
         self.n_gt: dict[str, int] = defaultdict(int)
         self.n_pred: dict[str, int] = defaultdict(int)
         self.pairs: dict[str, list[np.ndarray]] = defaultdict(list)  # rows: bev, 3d, centre, size, yaw, range
+        self.per_gt: dict[str, list[np.ndarray]] = defaultdict(list)  # rows: range, points, matched BEV IoU
+        self.frames: list[dict] = []
 
-    def add(self, pred: np.ndarray, pred_names: list[str], gt: np.ndarray, gt_names: list[str]) -> None:
-        """Add one frame: (P, 7) predictions and (G, 7) ground truth with class names (same vocabulary)."""
+    def add(self, pred: np.ndarray, pred_names: list[str], gt: np.ndarray, gt_names: list[str],
+            gt_points: np.ndarray | None = None, frame_id: str = "") -> None:
+        """Add one frame: (P, 7) predictions and (G, 7) ground truth with class names (same vocabulary), and the
+        ground truth's (G,) LiDAR point counts where known."""
         pred, gt = np.asarray(pred).reshape(-1, 7), np.asarray(gt).reshape(-1, 7)
         pred_names, gt_names = np.asarray(pred_names, dtype=object), np.asarray(gt_names, dtype=object)
+        points = np.full(len(gt), -1.0) if gt_points is None else np.asarray(gt_points, dtype=np.float64)
+        frame_ious, frame_missed = [], 0
         for cls in set(pred_names.tolist()) | set(gt_names.tolist()):
             p, g = pred[pred_names == cls], gt[gt_names == cls]
             self.n_pred[cls] += len(p)
             self.n_gt[cls] += len(g)
             pi, gi, bev = match_boxes(p, g)
+            best = np.zeros(len(g))
+            best[gi] = bev
+            self.per_gt[cls].append(np.stack([np.hypot(g[:, 0], g[:, 1]), points[gt_names == cls], best], 1))
+            frame_ious += bev.tolist()
+            frame_missed += int(len(g) - len(pi))
             if len(pi) == 0:
                 continue
             a, b = p[pi], g[gi]
@@ -59,6 +72,8 @@ class QualityAccumulator:
             dyaw = np.abs((a[:, 6] - b[:, 6] + np.pi / 2) % np.pi - np.pi / 2)
             rng = np.hypot(b[:, 0], b[:, 1])
             self.pairs[cls].append(np.stack([bev, iou3, centre, size, dyaw, rng], axis=1))
+        self.frames.append({"frame_id": frame_id, "gt": int(len(gt)), "pred": int(len(pred)), "missed": frame_missed,
+                            "mean_bev_iou": float(np.mean(frame_ious)) if frame_ious else 0.0})
 
     def _metrics(self, classes: list[str]) -> dict:
         n_gt = sum(self.n_gt[c] for c in classes)
@@ -78,6 +93,30 @@ class QualityAccumulator:
                 out[f"precision_{tag}@{t}"] = hits / n_pred if n_pred else 0.0
         return out
 
+    def breakdown(self, classes: list[str]) -> dict:
+        """Recall at BEV IoU 0.5 and mean matched BEV IoU by ground-truth range and by LiDAR point count."""
+        rows = [r for c in classes for r in self.per_gt.get(c, [])]
+        m = np.concatenate(rows) if rows else np.zeros((0, 3))
+        out = {}
+        for key, col, bins in (("by_range_m", 0, RANGE_BINS), ("by_points", 1, POINT_BINS)):
+            out[key] = []
+            for lo, hi in zip(bins[:-1], bins[1:]):
+                sel = (m[:, col] >= lo) & (m[:, col] < hi)
+                hit = m[sel, 2]
+                out[key].append({"bin": f"{lo:g}-{hi:g}", "gt": int(sel.sum()),
+                                 "recall_bev@0.5": float((hit >= 0.5).mean()) if len(hit) else None,
+                                 "mean_matched_bev_iou": float(hit[hit > 0].mean()) if (hit > 0).any() else None})
+        return out
+
     def summary(self) -> dict:
         classes = sorted(set(self.n_gt) | set(self.n_pred))
-        return {"classes": {c: self._metrics([c]) for c in classes}, "all": self._metrics(classes)}
+        return {"classes": {c: self._metrics([c]) for c in classes}, "all": self._metrics(classes),
+                "breakdown": self.breakdown(classes)}
+
+    def summary_of(self, classes: list[str]) -> dict:
+        """Metrics over a subset of classes (e.g. the novel ones)."""
+        return {**self._metrics(list(classes)), "breakdown": self.breakdown(list(classes))}
+
+    def matched_bev_ious(self, classes: list[str]) -> np.ndarray:
+        rows = [r for c in classes for r in self.pairs.get(c, [])]
+        return np.concatenate(rows)[:, 0] if rows else np.zeros(0)

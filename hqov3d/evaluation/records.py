@@ -34,5 +34,6 @@ def evaluate_output(dataset: Dataset, out: str | Path, classes: tuple[str, ...],
             rec = {}
         props = rec.get("proposals", [])
         acc.add(np.array([p["box"] for p in props]).reshape(-1, 7), [p["name"] for p in props], ann.boxes[keep],
-                list(np.array(ann.names, dtype=object)[keep]))
+                list(np.array(ann.names, dtype=object)[keep]),
+                None if ann.num_points is None else ann.num_points[keep], fid)
     return {**acc.summary(), "frames": len(ids)}

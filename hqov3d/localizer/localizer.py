@@ -8,7 +8,11 @@
    score (eq. 3).
 4. Greedy merge in descending ``S_geo`` (Algorithm 1): a cluster joins when the refitted box's projection overlaps
    the 2D box better (``S_IoU`` rises) and the box stays within ``size_tolerance`` x the class prior
-   (``thresh_dim = 1.2 x dim_prior``; the two horizontal sizes are compared longest-to-longest).
+   (``thresh_dim = 1.2 x dim_prior``; the two horizontal sizes are compared longest-to-longest), and (our addition)
+   when it comes within ``merge_gap`` metres of the merged points. Without that test almost any cluster in the
+   frustum raises the IoU of a partial cluster's too-small box, so walls and neighbours behind the object get
+   merged: on every dataset we measured (BENCHMARKS.md) the paper's unconstrained merge gave worse boxes than no
+   merge at all. ``merge_gap = inf`` is the paper's rule; ``merge = False`` turns merging off.
 Only the ``max_clusters`` best clusters are tried: the tail is single background points with no weight.
 The best-scored cluster is sometimes an occluder in front of the object; when the selected box then projects
 badly onto the 2D box (below the selector's ``min_iou``), the merge restarts from the next cluster, up to
@@ -36,7 +40,8 @@ class LocalizerConfig:
     size_tolerance: float = 1.2
     max_clusters: int = 50
     seed_attempts: int = 3
-    merge: bool = True  # False: keep the best cluster alone (the "without cluster merging" ablation)
+    merge: bool = True
+    merge_gap: float = 1.0  # False: keep the best cluster alone (the "without cluster merging" ablation)
 
 
 @dataclass
@@ -153,6 +158,12 @@ def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Cam
             # A rectangle's diagonal bounds its extent along any axis: a cheap early no before refitting.
             if max(ext[0], ext[1]) > diagonal or ext[2] > limit[2] * 1.0001:
                 continue
+            if np.isfinite(cfg.merge_gap):
+                # Fragments of one object lie close together (the rings of a distant car, split by the beam
+                # spacing); a wall or a car behind it does not, even when its points fall inside the same 2D box.
+                gap = np.sqrt(((pts[:, None, :] - merged[None, :, :]) ** 2).sum(-1).min())
+                if gap > cfg.merge_gap:
+                    continue
             trial = np.concatenate([merged, pts])
             trial_box = fit_box(trial)
             if not _fits_prior(trial_box, limit):

@@ -86,7 +86,8 @@ def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path,
     wall = time.perf_counter() - start
     summary = write_outputs(out, frame_ids, records, f"{src_summary.get('method', '?')}+aca")
     summary.update(dataset=dataclasses.asdict(spec), fingerprint=fp, settings=settings, processed=len(todo),
-                   proposals_from=str(proposals), wall_seconds=wall,
+                   proposals_from=str(proposals.resolve()), wall_seconds=wall,
+                   config={"classes": src_summary.get("config", {}).get("classes", [])},
                    boxes_per_second=boxes_done / wall if boxes_done and wall > 0 else None)
     write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str))
     return summary

@@ -172,3 +172,14 @@ def test_show_overlays_a_propose_output(synth_world, tmp_path):
                                    "--out", str(tmp_path / "pics")])
     assert res.exit_code == 0, res.output
     assert len(list((tmp_path / "pics").glob("*.png"))) == 7
+
+
+def test_detections_without_points_are_skipped_with_a_reason(nuscenes_demo_info, tmp_path):
+    token = "ca9a282c9e77460f8360f564131a8af5"
+    sky = {"frame": token, "camera": "CAM_FRONT", "box": [700, 5, 760, 40], "score": 0.9, "label": "bus"}
+    (tmp_path / "d.jsonl").write_text(json.dumps(sky) + "\n")
+    for method, reason in (("imcv", "no LiDAR points in the mask"), ("baseline", "no LiDAR points in the box")):
+        cfg = ProposeConfig(method=method, seeker=SeekerConfig(seeker="file", detections=str(tmp_path / "d.jsonl")))
+        run_propose(DatasetSpec(str(nuscenes_demo_info)), cfg, tmp_path / method, progress=False)
+        rec = json.loads((tmp_path / method / "frames" / f"{token}.json").read_text())
+        assert rec["proposals"] == [] and [s["reason"] for s in rec["skipped"]] == [reason]

@@ -1,0 +1,175 @@
+"""nuScenes detection metrics through nuscenes-devkit, for any dataset.
+
+Where DATA is a devkit dataset (a nuScenes release or ``hqov3d synth`` output) and a split is given, the devkit's own
+``DetectionEval`` runs on the results JSON. Otherwise (mmdet3d infos, KITTI, a devkit dataset without a split) the
+devkit's ``accumulate`` / ``calc_ap`` / ``calc_tp`` run on ``EvalBoxes`` built from the loader's ground truth, with
+the config's class ranges and the "no LiDAR point" filter applied as ``filter_eval_boxes`` does. KITTI and other
+vocabularies map onto nuScenes names (``hqov3d.classes.to_nuscenes_name``: Car/Van -> car, Pedestrian/
+Person_sitting -> pedestrian, Cyclist -> bicycle, Truck -> truck, Tram -> bus); classes with no nuScenes name are
+left out of these metrics (the pseudo-label quality still covers them). Outside DetectionEval the ground truth has
+no velocities or attributes to score, so NDS is computed over the three geometric TP errors (ATE, ASE, AOE), and
+the report says which was used.
+"""
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from hqov3d.classes import NUSCENES_CLASSES, to_nuscenes_name
+from hqov3d.data.dataset import Dataset
+from hqov3d.geometry.boxes import boxes_to_nuscenes
+
+TP_GEOMETRIC = ("trans_err", "scale_err", "orient_err")
+
+
+def _config():
+    from nuscenes.eval.detection.config import config_factory
+
+    return config_factory("detection_cvpr_2019")
+
+
+def _detection_boxes(sample_token: str, boxes: np.ndarray, names: list[str], scores: np.ndarray | None,
+                     lidar2global: np.ndarray | None, num_pts: np.ndarray | None = None) -> list:
+    """DetectionBox objects (global frame where there is a pose, else the LiDAR frame with the ego at its origin)."""
+    from nuscenes.eval.detection.data_classes import DetectionBox
+
+    from hqov3d.data.writers import DEFAULT_ATTRIBUTES
+
+    keep = [i for i, n in enumerate(names) if to_nuscenes_name(n) is not None]
+    if not keep:
+        return []
+    pose = np.eye(4) if lidar2global is None else np.asarray(lidar2global)
+    nusc = boxes_to_nuscenes(np.asarray(boxes)[keep], pose)
+    out = []
+    for i, b in zip(keep, nusc):
+        name = to_nuscenes_name(names[i])
+        ego = np.asarray(b.center) - pose[:3, 3]
+        out.append(DetectionBox(
+            sample_token=sample_token, translation=tuple(float(v) for v in b.center),
+            size=tuple(float(v) for v in b.wlh), rotation=tuple(float(v) for v in b.orientation.elements),
+            velocity=(0.0, 0.0), ego_translation=tuple(float(v) for v in ego),
+            num_pts=int(num_pts[i]) if num_pts is not None else -1, detection_name=name,
+            detection_score=float(scores[i]) if scores is not None else -1.0,
+            attribute_name=DEFAULT_ATTRIBUTES[name] if scores is not None else ""))
+    return out
+
+
+def _filter(boxes, cfg, is_gt: bool):
+    """The devkit's class-range and no-point filters (``filter_eval_boxes``, without the bike-rack rule)."""
+    from nuscenes.eval.common.data_classes import EvalBoxes
+
+    out = EvalBoxes()
+    for token in boxes.sample_tokens:
+        kept = [b for b in boxes[token] if b.ego_dist < cfg.class_range[b.detection_name]
+                and (not is_gt or b.num_pts != 0)]
+        out.add_boxes(token, kept)
+    return out
+
+
+def _metrics(gt, pred, cfg, geometric_only: bool):
+    from nuscenes.eval.detection.algo import accumulate, calc_ap, calc_tp
+    from nuscenes.eval.detection.constants import TP_METRICS
+    from nuscenes.eval.detection.data_classes import DetectionMetricDataList, DetectionMetrics
+
+    mdl = DetectionMetricDataList()
+    for cls in cfg.class_names:
+        for th in cfg.dist_ths:
+            mdl.set(cls, th, accumulate(gt, pred, cls, cfg.dist_fcn_callable, th))
+    metrics = DetectionMetrics(cfg)
+    for cls in cfg.class_names:
+        for th in cfg.dist_ths:
+            metrics.add_label_ap(cls, th, calc_ap(mdl[(cls, th)], cfg.min_recall, cfg.min_precision))
+        for metric in TP_METRICS:
+            md = mdl[(cls, cfg.dist_th_tp)]
+            skip = (cls == "traffic_cone" and metric in ("attr_err", "vel_err", "orient_err")) or \
+                (cls == "barrier" and metric in ("attr_err", "vel_err")) or \
+                (geometric_only and metric not in TP_GEOMETRIC)
+            metrics.add_label_tp(cls, metric, np.nan if skip else calc_tp(md, cfg.min_recall, metric))
+    return metrics, mdl
+
+
+def detection_metrics(dataset: Dataset, records: dict[str, dict], results_json: Path | None = None,
+                      split: str | None = None) -> tuple[dict, object]:
+    """Per-class AP and TP errors for proposals of a dataset.
+
+    Args:
+        dataset: the ground truth.
+        records: frame id -> propose/refine record (LiDAR-frame boxes, ``lidar2global``).
+        results_json: the run's nuScenes results file (used with the devkit's DetectionEval).
+        split: the devkit split the run covered (DetectionEval needs it).
+
+    Returns:
+        (per-class metrics ``{cls: {"ap", "ap_by_distance", "trans_err", "scale_err", "orient_err",
+        "vel_err", "attr_err"}}`` plus ``"evaluator"``, the devkit's DetectionMetricDataList for curves).
+    """
+    cfg = _config()
+    devkit = getattr(dataset, "nusc", None)
+    if devkit is not None and split is not None and results_json is not None and results_json.is_file():
+        from nuscenes.eval.detection.evaluate import DetectionEval
+
+        with tempfile.TemporaryDirectory() as tmp:
+            ev = DetectionEval(devkit, cfg, str(results_json), split, tmp, verbose=False)
+            metrics, mdl = ev.evaluate()
+        geometric_only = False
+        evaluator = "nuscenes-devkit DetectionEval"
+    else:
+        from nuscenes.eval.common.data_classes import EvalBoxes
+
+        gt, pred = EvalBoxes(), EvalBoxes()
+        for fid in records:
+            ann = dataset.annotations(fid)
+            rec = records[fid]
+            pose = rec.get("lidar2global")
+            num = ann.num_points
+            if num is None:  # KITTI labels do not say; count the returns (the devkit drops empty boxes)
+                from hqov3d.geometry.boxes import count_points_in_boxes
+
+                num = count_points_in_boxes(dataset.load_frame(fid).xyz, ann.boxes)
+            gt.add_boxes(fid, _detection_boxes(fid, ann.boxes, list(ann.names), None, pose, num))
+            props = rec.get("proposals", [])
+            pred.add_boxes(fid, _detection_boxes(fid, np.array([p["box"] for p in props]).reshape(-1, 7),
+                                                 [p["name"] for p in props], np.array([p["score"] for p in props]),
+                                                 pose))
+        geometric_only = True  # loader ground truth carries no velocities or attributes to score
+        metrics, mdl = _metrics(_filter(gt, cfg, True), _filter(pred, cfg, False), cfg, geometric_only)
+        evaluator = "nuscenes-devkit accumulate/calc_ap/calc_tp (NDS over ATE, ASE, AOE)"
+    per_class = {}
+    for cls in NUSCENES_CLASSES:
+        per_class[cls] = {"ap": float(np.mean([metrics.get_label_ap(cls, th) for th in cfg.dist_ths])),
+            "ap_by_distance": {str(th): float(metrics.get_label_ap(cls, th)) for th in cfg.dist_ths},
+            **{m: _nan_to_none(metrics.get_label_tp(cls, m)) for m in
+               ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")}}
+    return {"classes": per_class, "evaluator": evaluator, "geometric_only": geometric_only,
+            "mean_ap_weight": cfg.mean_ap_weight}, mdl
+
+
+def _nan_to_none(v) -> float | None:
+    v = float(v)
+    return None if np.isnan(v) else v
+
+
+def summarise(per_class: dict, classes: list[str], mean_ap_weight: float, geometric_only: bool) -> dict:
+    """mAP, mean TP errors and NDS over a subset of classes (the devkit's formulas)."""
+    names = [c for c in classes if c in per_class]
+    if not names:
+        return {"mAP": None, "NDS": None, "classes": []}
+    m_ap = float(np.mean([per_class[c]["ap"] for c in names]))
+    tp_names = TP_GEOMETRIC if geometric_only else ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
+    errors = {}
+    for m in tp_names:
+        vals = [per_class[c][m] for c in names if per_class[c][m] is not None]
+        errors[m] = float(np.mean(vals)) if vals else 1.0  # the devkit scores a missing error as 1
+    nds = (mean_ap_weight * m_ap + sum(max(1.0 - e, 0.0) for e in errors.values())) / (mean_ap_weight + len(errors))
+    return {"mAP": m_ap, "NDS": float(nds), **{f"m{k}": v for k, v in errors.items()}, "classes": names}
+
+
+def load_records(pred: Path) -> dict[str, dict]:
+    """Records of a propose/refine output folder, by frame id."""
+    records = {}
+    for path in sorted((Path(pred) / "frames").glob("*.json")):
+        rec = json.loads(path.read_text())
+        records[rec["frame_id"]] = rec
+    return records

@@ -1,0 +1,202 @@
+"""``hqov3d evaluate``: nuScenes metrics and pseudo-label quality of a run, as JSON, markdown and pictures.
+
+PRED is a ``propose`` / ``refine`` output folder, or a nuScenes results JSON for a dataset with poses (its global
+boxes are brought back into each frame's LiDAR frame). Outputs in ``OUT``: ``metrics.json``, ``report.md``,
+``pr_curves.png`` (precision-recall per class at the devkit's 2 m centre-distance threshold),
+``iou_histogram.png`` (BEV IoU of matched boxes) and ``worst/<frame>_bev.png`` (GT vs prediction for the frames
+with the most missed boxes).
+"""
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from hqov3d.classes import BASE_CLASSES, NOVEL_CLASSES, to_nuscenes_name
+from hqov3d.data.dataset import Dataset
+from hqov3d.data.errors import DataError
+from hqov3d.data.io import write_atomic
+from hqov3d.evaluation.detection import detection_metrics, load_records, summarise
+from hqov3d.evaluation.quality import QualityAccumulator
+
+log = logging.getLogger(__name__)
+
+
+def records_from_results(path: Path, dataset: Dataset) -> dict[str, dict]:
+    """Records (LiDAR-frame boxes) from a nuScenes results JSON, through the dataset's poses."""
+    from nuscenes.utils.data_classes import Box
+    from pyquaternion import Quaternion
+
+    from hqov3d.geometry.boxes import boxes_from_nuscenes
+    from hqov3d.geometry.transforms import invert_rigid
+
+    data = json.loads(Path(path).read_text())
+    if "results" not in data:
+        raise DataError("not a nuScenes results file (no 'results')", path)
+    known = set(dataset.frame_ids())
+    missing = known - set(data["results"])
+    if missing:
+        raise DataError(f"results miss {len(missing)} of the dataset's {len(known)} samples (e.g. "
+                        f"{sorted(missing)[:3]}); the nuScenes evaluation needs every sample", path)
+    records = {}
+    for token, entries in data["results"].items():
+        if token not in known:
+            raise DataError(f"results hold sample {token}, which is not in {dataset.root}", path)
+        pose = dataset.lidar2global(token)
+        if pose is None:
+            raise DataError("a results JSON needs a dataset with poses; pass the propose output folder", path)
+        boxes = [Box(e["translation"], e["size"], Quaternion(e["rotation"])) for e in entries]
+        lidar = boxes_from_nuscenes(boxes, invert_rigid(pose))
+        records[token] = {"frame_id": token, "status": "ok", "lidar2global": pose.tolist(), "proposals": [
+            {"box": b.tolist(), "name": e["detection_name"], "score": e["detection_score"]}
+            for b, e in zip(lidar, entries)]}
+    return records
+
+
+def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: list[str] | None = None,
+             novel: list[str] | None = None, split: str | None = None, min_points: int = 1,
+             pictures: bool = True) -> dict:
+    """Evaluate a run (see the module docstring); returns what ``metrics.json`` holds."""
+    pred, out = Path(pred), Path(out)
+    if pred.is_dir():
+        records = load_records(pred)
+        results_json = pred / "results_nusc.json"
+    else:
+        records, results_json = records_from_results(pred, dataset), pred
+    if not records:
+        raise DataError("no frame records to evaluate", pred)
+    known = set(dataset.frame_ids())
+    unknown = sorted(set(records) - known)
+    if unknown:
+        raise DataError(f"{len(unknown)} frames of the predictions are not in {dataset.root} (e.g. {unknown[:3]}); "
+                        "pass the dataset and split the run used", pred)
+    base = [c for c in (base if base is not None else BASE_CLASSES) if c in classes or to_nuscenes_name(c) in
+            {to_nuscenes_name(x) for x in classes}]
+    novel = [c for c in (novel if novel is not None else NOVEL_CLASSES) if c in classes or to_nuscenes_name(c) in
+             {to_nuscenes_name(x) for x in classes}]
+    acc = QualityAccumulator()
+    for fid in sorted(records):
+        ann = dataset.annotations(fid)
+        names = np.array(ann.names, dtype=object)
+        keep = np.isin(names, classes)
+        if ann.num_points is not None:
+            keep &= ann.num_points >= min_points
+        props = records[fid].get("proposals", [])
+        acc.add(np.array([p["box"] for p in props]).reshape(-1, 7), [p["name"] for p in props], ann.boxes[keep],
+                list(names[keep]), None if ann.num_points is None else ann.num_points[keep], fid)
+    quality = acc.summary()
+    subsets = {"all": list(classes), "base": base, "novel": novel}
+    quality["subsets"] = {k: acc.summary_of(v) for k, v in subsets.items() if v}
+    det, mdl = detection_metrics(dataset, records, results_json, split)
+    nus = {k: sorted({to_nuscenes_name(c) for c in v} - {None}) for k, v in subsets.items()}
+    det["subsets"] = {k: summarise(det["classes"], v, det["mean_ap_weight"], det["geometric_only"])
+                      for k, v in nus.items() if v}
+    det["classes"] = {c: v for c, v in det["classes"].items() if c in set(nus["all"])}
+    report = {"pred": str(pred), "dataset": str(dataset.root), "frames": len(records), "classes": list(classes),
+              "subsets": subsets, "detection": det, "quality": quality, "worst_frames": _worst(acc.frames)}
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(out / "metrics.json", json.dumps(report, indent=1))
+    write_atomic(out / "report.md", markdown(report))
+    if pictures:
+        _plots(out, mdl, det, acc, list(classes))
+        _worst_pictures(out, dataset, records, report["worst_frames"])
+    return report
+
+
+def _worst(frames: list[dict], n: int = 3) -> list[dict]:
+    ranked = sorted((f for f in frames if f["gt"]), key=lambda f: (-f["missed"], f["mean_bev_iou"]))
+    return ranked[:n]
+
+
+def _fmt(v, digits: int = 3) -> str:
+    return "-" if v is None else (f"{v:.{digits}f}" if isinstance(v, float) else str(v))
+
+
+def markdown(report: dict) -> str:
+    det, q = report["detection"], report["quality"]
+    lines = [f"# Evaluation of `{report['pred']}`", "", f"{report['frames']} frames of `{report['dataset']}`; "
+             f"metrics by {det['evaluator']}.", "", "## nuScenes detection metrics", "",
+             "| class | AP | ATE | ASE | AOE |", "| --- | --- | --- | --- | --- |"]
+    for cls, m in det["classes"].items():
+        lines.append(f"| {cls} | {_fmt(m['ap'])} | {_fmt(m['trans_err'])} | {_fmt(m['scale_err'])} | "
+                     f"{_fmt(m['orient_err'])} |")
+    lines += ["", "| subset | classes | mAP | NDS |", "| --- | --- | --- | --- |"]
+    for name, s in det["subsets"].items():
+        lines.append(f"| {name} | {', '.join(s['classes'])} | {_fmt(s['mAP'])} | {_fmt(s['NDS'])} |")
+    cols = ["gt", "pred", "mean_bev_iou", "mean_3d_iou", "recall_bev@0.25", "recall_bev@0.5", "recall_3d@0.5",
+            "precision_bev@0.5", "centre_error_m", "size_error", "orientation_error_rad"]
+    lines += ["", "## Pseudo-label quality", "", "| class | " + " | ".join(cols) + " |",
+              "| --- " * (len(cols) + 1) + "|"]
+    for cls, m in list(q["classes"].items()) + [(f"**{k}**", v) for k, v in q["subsets"].items()]:
+        lines.append(f"| {cls} | " + " | ".join(_fmt(m[c]) for c in cols) + " |")
+    for key, title in (("by_range_m", "range (m)"), ("by_points", "LiDAR points")):
+        lines += ["", f"Recall at BEV IoU 0.5 and mean matched BEV IoU by {title} (all classes)", "",
+                  f"| {title} | GT | recall BEV@0.5 | mean matched BEV IoU |", "| --- | --- | --- | --- |"]
+        for b in q["breakdown"][key]:
+            lines.append(f"| {b['bin']} | {b['gt']} | {_fmt(b['recall_bev@0.5'])} | {_fmt(b['mean_matched_bev_iou'])} |")
+    lines += ["", "Worst frames (most missed boxes): " + ", ".join(
+        f"`{f['frame_id']}` ({f['missed']} of {f['gt']} missed)" for f in report["worst_frames"]), ""]
+    return "\n".join(lines)
+
+
+def comparison_table(runs: list[tuple[str, dict]], subset: str = "novel") -> str:
+    """A markdown table of several ``metrics.json`` (name, report) over one subset of classes."""
+    first = runs[0][1]["detection"]["subsets"].get(subset) or runs[0][1]["detection"]["subsets"]["all"]
+    classes = first["classes"]
+    head = "| method | " + " | ".join(classes) + " | mAP | NDS | mean BEV IoU | R BEV@0.5 | R 3D@0.5 |"
+    lines = [head, "| --- " * (len(classes) + 6) + "|"]
+    for name, rep in runs:
+        det = rep["detection"]
+        s = det["subsets"].get(subset) or det["subsets"]["all"]
+        q = rep["quality"]["subsets"].get(subset) or rep["quality"]["subsets"]["all"]
+        aps = " | ".join(_fmt(det["classes"].get(c, {}).get("ap")) for c in classes)
+        lines.append(f"| {name} | {aps} | {_fmt(s['mAP'])} | {_fmt(s['NDS'])} | {_fmt(q['mean_bev_iou'])} | "
+                     f"{_fmt(q['recall_bev@0.5'])} | {_fmt(q['recall_3d@0.5'])} |")
+    return "\n".join(lines)
+
+
+def _plots(out: Path, mdl, det: dict, acc: QualityAccumulator, classes: list[str]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 5), dpi=100)
+    for cls in det["classes"]:
+        md = mdl[(cls, 2.0)]
+        if md is not None and np.any(md.precision > 0):
+            ax.plot(md.recall, md.precision, label=f"{cls} (AP@2m {det['classes'][cls]['ap_by_distance']['2.0']:.2f})")
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.05)
+    ax.set_title("precision-recall at 2 m centre distance")
+    if ax.lines:
+        ax.legend(fontsize=8)
+    fig.savefig(out / "pr_curves.png", bbox_inches="tight")
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
+    ious = acc.matched_bev_ious(classes)
+    ax.hist(ious, bins=np.linspace(0, 1, 21), color="tab:blue")
+    ax.set_xlabel("BEV IoU of matched boxes")
+    ax.set_ylabel("boxes")
+    ax.set_title(f"{len(ious)} matched boxes, mean {ious.mean() if len(ious) else 0:.3f}")
+    fig.savefig(out / "iou_histogram.png", bbox_inches="tight")
+    plt.close(fig)
+
+
+def _worst_pictures(out: Path, dataset: Dataset, records: dict, worst: list[dict]) -> None:
+    from hqov3d.viz import render_bev
+
+    for f in worst:
+        try:
+            frame = dataset.load_frame(f["frame_id"])
+        except DataError as exc:
+            log.warning("no picture of frame %s: %s", f["frame_id"], exc)
+            continue
+        props = records[f["frame_id"]].get("proposals", [])
+        safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in f["frame_id"])
+        render_bev(frame, out / "worst" / f"{safe}_bev.png", np.array([p["box"] for p in props]).reshape(-1, 7),
+                   tuple(p["name"] for p in props))

@@ -1,0 +1,134 @@
+"""``hqov3d evaluate``: devkit metrics on every dataset kind, pseudo-label quality, report files."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from hqov3d.cli import app
+from hqov3d.data import DataError, DatasetSpec, open_dataset
+from hqov3d.evaluation.quality import QualityAccumulator
+from hqov3d.evaluation.report import evaluate
+from hqov3d.pipeline.propose import ProposeConfig
+from hqov3d.pipeline.runner import run_propose
+
+
+def _gt_records(ds, classes, jitter=0.0):
+    """Records whose proposals are the ground truth itself (optionally shifted), for metrics with known answers."""
+    recs = {}
+    for fid in ds.frame_ids():
+        ann = ds.annotations(fid)
+        keep = np.isin(ann.names, classes) & ((ann.num_points > 0) if ann.num_points is not None else True)
+        boxes = ann.boxes[keep].copy()
+        boxes[:, 0] += jitter
+        recs[fid] = {"frame_id": fid, "status": "ok", "lidar2global": None if ds.lidar2global(fid) is None
+                     else ds.lidar2global(fid).tolist(),
+                     "proposals": [{"box": b.tolist(), "name": n, "score": 0.9} for b, n in
+                                   zip(boxes, np.array(ann.names)[keep])]}
+    return recs
+
+
+def _write(folder, recs, classes):
+    (folder / "frames").mkdir(parents=True)
+    for fid, rec in recs.items():
+        (folder / "frames" / f"{fid}.json").write_text(json.dumps(rec))
+    (folder / "summary.json").write_text(json.dumps({"config": {"classes": list(classes)}}))
+
+
+def test_ground_truth_scores_perfectly_with_the_devkit(synth_world, tmp_path):
+    ds = open_dataset(synth_world, split="synth_val")
+    classes = ["car", "pedestrian"]
+    _write(tmp_path / "gt", _gt_records(ds, classes), classes)
+    report = evaluate(ds, tmp_path / "gt", classes, tmp_path / "out", split=None)
+    assert report["detection"]["evaluator"].startswith("nuscenes-devkit accumulate")
+    for cls in classes:
+        assert report["detection"]["classes"][cls]["ap"] == pytest.approx(1.0)
+        assert report["detection"]["classes"][cls]["trans_err"] == pytest.approx(0.0, abs=1e-6)
+    q = report["quality"]["subsets"]["all"]
+    assert q["recall_bev@0.5"] == 1.0 and q["mean_3d_iou"] == pytest.approx(1.0)
+    for name in ("metrics.json", "report.md", "pr_curves.png", "iou_histogram.png"):
+        assert (tmp_path / "out" / name).is_file()
+    assert list((tmp_path / "out" / "worst").glob("*.png"))
+    shifted = tmp_path / "shifted"
+    _write(shifted, _gt_records(ds, classes, jitter=0.7), classes)
+    worse = evaluate(ds, shifted, classes, tmp_path / "out2", pictures=False)
+    assert worse["detection"]["classes"]["car"]["trans_err"] == pytest.approx(0.7, abs=1e-3)
+    assert worse["quality"]["subsets"]["all"]["mean_bev_iou"] < 0.9
+
+
+def test_detection_eval_path_matches_the_generic_path(synth_world, tmp_path):
+    spec = DatasetSpec(str(synth_world), split="synth_val")
+    out = tmp_path / "props"
+    run_propose(spec, ProposeConfig(classes=("car", "pedestrian")), out, progress=False)
+    ds = spec.open()
+    devkit = evaluate(ds, out, ["car", "pedestrian"], tmp_path / "a", split="synth_val", pictures=False)
+    generic = evaluate(ds, out, ["car", "pedestrian"], tmp_path / "b", split=None, pictures=False)
+    assert devkit["detection"]["evaluator"] == "nuscenes-devkit DetectionEval"
+    for cls in ("car", "pedestrian"):  # same boxes, same filters: the same AP
+        assert devkit["detection"]["classes"][cls]["ap"] == pytest.approx(generic["detection"]["classes"][cls]["ap"],
+                                                                          abs=0.02)
+    from_json = evaluate(ds, out / "results_nusc.json", ["car", "pedestrian"], tmp_path / "c", pictures=False)
+    assert from_json["quality"]["subsets"]["all"]["recall_bev@0.5"] == pytest.approx(
+        generic["quality"]["subsets"]["all"]["recall_bev@0.5"])
+
+
+def test_kitti_and_infos_and_cli(kitti_root, nuscenes_demo_info, tmp_path):
+    out = tmp_path / "kitti"
+    classes = ("Car", "Pedestrian", "Cyclist", "Truck")
+    run_propose(DatasetSpec(str(kitti_root.parent)), ProposeConfig(classes=classes), out, progress=False)
+    res = CliRunner().invoke(app, ["evaluate", str(out), "--data", str(kitti_root.parent), "--out",
+                                   str(tmp_path / "ek")])
+    assert res.exit_code == 0, res.output
+    report = json.loads((tmp_path / "ek" / "metrics.json").read_text())
+    assert set(report["detection"]["classes"]) == {"car", "pedestrian", "bicycle", "truck"}  # KITTI -> nuScenes
+    assert "ATE, ASE, AOE" in report["detection"]["evaluator"]
+    demo_out = tmp_path / "demo"
+    run_propose(DatasetSpec(str(nuscenes_demo_info)), ProposeConfig(), demo_out, progress=False)
+    res = CliRunner().invoke(app, ["evaluate", str(demo_out), "--data", str(nuscenes_demo_info), "--out",
+                                   str(tmp_path / "ed")])
+    assert res.exit_code == 0, res.output
+    assert "novel  mAP" in res.output
+
+
+def test_bad_predictions(synth_world, tmp_path):
+    ds = open_dataset(synth_world, split="synth_val")
+    (tmp_path / "r.json").write_text(json.dumps({"meta": {}, "results": {}}))
+    with pytest.raises(DataError, match="results miss"):
+        evaluate(ds, tmp_path / "r.json", ["car"], tmp_path / "o")
+    other = open_dataset(synth_world, split="synth_train")
+    _write(tmp_path / "train", _gt_records(other, ["car"]), ["car"])
+    with pytest.raises(DataError, match="not in"):
+        evaluate(ds, tmp_path / "train", ["car"], tmp_path / "o")
+
+
+def test_quality_breakdown_by_range_and_points():
+    acc = QualityAccumulator()
+    gt = np.array([[5.0, 0, 0, 4, 2, 1.5, 0], [35.0, 0, 0, 4, 2, 1.5, 0]])
+    acc.add(gt[:1], ["car"], gt, ["car", "car"], np.array([300, 3]))
+    b = acc.summary()["breakdown"]
+    assert b["by_range_m"][0] == {"bin": "0-10", "gt": 1, "recall_bev@0.5": 1.0, "mean_matched_bev_iou": 1.0}
+    assert b["by_range_m"][3]["recall_bev@0.5"] == 0.0 and b["by_points"][1]["gt"] == 1
+
+
+def test_compare_and_show_from_results_json(synth_world, tmp_path):
+    spec = DatasetSpec(str(synth_world), split="synth_val")
+    for method in ("baseline", "imcv"):
+        run_propose(spec, ProposeConfig(classes=("car", "truck"), method=method), tmp_path / method, progress=False)
+        res = CliRunner().invoke(app, ["evaluate", str(tmp_path / method), "--data", str(synth_world), "--split",
+                                       "synth_val", "--out", str(tmp_path / f"e-{method}")])
+        assert res.exit_code == 0, res.output
+    res = CliRunner().invoke(app, ["compare", f"Find n'={tmp_path / 'e-baseline'}", f"IMCV={tmp_path / 'e-imcv'}",
+                                   "--subset", "all"])
+    assert res.exit_code == 0, res.output
+    lines = res.output.strip().splitlines()
+    assert lines[0].startswith("| method | car | truck | mAP | NDS") and len(lines) == 4
+    from hqov3d.viz import load_predictions
+
+    ds = spec.open()
+    fid = ds.frame_ids()[0]
+    a, names_a = load_predictions(tmp_path / "imcv", fid)
+    b, names_b = load_predictions(tmp_path / "imcv" / "results_nusc.json", fid, ds)
+    assert names_a == names_b
+    np.testing.assert_allclose(a, b, atol=1e-4)
