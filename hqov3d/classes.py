@@ -38,11 +38,25 @@ SUPER_CATEGORIES: dict[str, int] = {
 BASE_CLASSES: tuple[str, ...] = ("car", "construction_vehicle", "trailer", "barrier", "bicycle", "pedestrian")
 NOVEL_CLASSES: tuple[str, ...] = ("truck", "bus", "motorcycle", "traffic_cone")
 
+#: KITTI object / tracking label types (``DontCare`` regions are not objects).
+KITTI_CLASSES: tuple[str, ...] = ("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc")
+
+#: Argoverse 1 (3D tracking) ``label_class`` values.
+ARGOVERSE_CLASSES: tuple[str, ...] = (
+    "VEHICLE", "LARGE_VEHICLE", "BUS", "SCHOOL_BUS", "ARTICULATED_BUS", "TRAILER", "EMERGENCY_VEHICLE",
+    "PEDESTRIAN", "STROLLER", "WHEELCHAIR", "BICYCLE", "BICYCLIST", "MOTORCYCLE", "MOTORCYCLIST", "MOPED",
+    "ON_ROAD_OBSTACLE", "OTHER_MOVER", "ANIMAL",
+)
+
 #: How other vocabularies map onto nuScenes detection names (KITTI's, and common open-vocabulary prompts).
 #: Names not listed map to themselves if they are nuScenes names, else to nothing.
 CLASS_ALIASES: dict[str, str] = {
     "Car": "car", "Van": "car", "Truck": "truck", "Pedestrian": "pedestrian", "Person_sitting": "pedestrian",
     "Cyclist": "bicycle", "Tram": "bus",
+    "VEHICLE": "car", "EMERGENCY_VEHICLE": "car", "LARGE_VEHICLE": "truck", "BUS": "bus", "SCHOOL_BUS": "bus",
+    "ARTICULATED_BUS": "bus", "TRAILER": "trailer", "PEDESTRIAN": "pedestrian", "BICYCLE": "bicycle",
+    "BICYCLIST": "bicycle", "MOTORCYCLE": "motorcycle", "MOTORCYCLIST": "motorcycle", "MOPED": "motorcycle",
+    "ON_ROAD_OBSTACLE": "traffic_cone",
     "construction vehicle": "construction_vehicle", "traffic cone": "traffic_cone", "person": "pedestrian",
     "motorbike": "motorcycle", "bike": "bicycle",
 }

@@ -8,12 +8,17 @@ from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
 from hqov3d.data.errors import DataError
 from hqov3d.data.frame import Camera, Frame
 
-FORMATS = ("auto", "nuscenes", "mmdet3d", "kitti")
+FORMATS = ("auto", "nuscenes", "mmdet3d", "kitti", "kitti-tracking", "argoverse")
+
+
+def _is_argoverse_log(path: Path) -> bool:
+    return (path / "lidar").is_dir() and (path / "vehicle_calibration_info.json").is_file()
 
 
 def detect_format(path: str | Path) -> str:
-    """Which loader reads ``path``: an info pickle (mmdet3d), a folder with nuScenes table folders, or a
-    KITTI object folder (``velodyne/`` directly or below ``training/``)."""
+    """Which loader reads ``path``: an info pickle (mmdet3d), a folder with nuScenes table folders, an Argoverse 1
+    log (``lidar/`` + ``vehicle_calibration_info.json``) or a folder of logs, a KITTI tracking folder (``label_02/``
+    or ``velodyne/<sequence>/``, directly or below ``training/``) or a KITTI object folder (``velodyne/``)."""
     path = Path(path)
     if path.is_file() and path.suffix == ".pkl":
         return "mmdet3d"
@@ -22,13 +27,20 @@ def detect_format(path: str | Path) -> str:
 
         if find_versions(path):
             return "nuscenes"
+        if _is_argoverse_log(path) or any(_is_argoverse_log(p) for p in path.iterdir() if p.is_dir()):
+            return "argoverse"
         for sub in (path, path / "training"):
+            if (sub / "label_02").is_dir() or ((sub / "velodyne").is_dir()
+                                               and any(p.is_dir() for p in (sub / "velodyne").iterdir())):
+                return "kitti-tracking"
             if (sub / "velodyne").is_dir() or (sub / "velodyne_reduced").is_dir():
                 return "kitti"
     if not path.exists():
         raise DataError("does not exist", path)
     raise DataError("cannot tell the dataset format: expected an info .pkl, a nuScenes dataroot (with v1.0-* "
-                    "table folders) or a KITTI object folder (velodyne/, calib/, label_2/)", path)
+                    "table folders), an Argoverse 1 log (lidar/, vehicle_calibration_info.json), a KITTI tracking "
+                    "folder (velodyne/<seq>/, calib/, label_02/) or a KITTI object folder (velodyne/, calib/, "
+                    "label_2/)", path)
 
 
 def open_dataset(
@@ -46,9 +58,11 @@ def open_dataset(
     """Open any supported dataset.
 
     Args:
-        path: nuScenes dataroot, mmdet3d/OpenPCDet info ``.pkl`` or KITTI root.
+        path: nuScenes dataroot, mmdet3d/OpenPCDet info ``.pkl``, KITTI object or tracking root, Argoverse 1
+            log or folder of logs.
         format: one of ``FORMATS``.
-        version, split: nuScenes table version and split (predefined or from ``splits.json``).
+        version, split: nuScenes table version and split (predefined or from ``splits.json``); a KITTI split
+            folder; KITTI tracking sequences or Argoverse logs (comma-separated).
         sweeps: LiDAR sweeps merged per frame (nuScenes, legacy infos).
         data_root: where an info file's sensor paths are relative to.
         box_convention: box layout of legacy info files (see :mod:`hqov3d.data.mmdet3d`).
@@ -68,6 +82,14 @@ def open_dataset(
 
         return Mmdet3dInfoDataset(path, data_root=data_root, box_convention=box_convention, sweeps=sweeps,
                                   nonfinite=nonfinite)
+    if format == "argoverse":
+        from hqov3d.data.argoverse import ArgoverseDataset
+
+        return ArgoverseDataset(path, split=split, nonfinite=nonfinite)
+    if format == "kitti-tracking":
+        from hqov3d.data.kitti_tracking import KittiTrackingDataset
+
+        return KittiTrackingDataset(path, split=split, fov_only=kitti_fov_only, nonfinite=nonfinite)
     from hqov3d.data.kitti import KittiDataset
 
     return KittiDataset(path, split=split or "training", fov_only=kitti_fov_only, nonfinite=nonfinite)

@@ -24,11 +24,13 @@ class Annotations:
         boxes: (M, 7) boxes in the LiDAR frame.
         names: M class names.
         num_points: (M,) LiDAR points per box as the dataset states it, or None.
+        track_ids: M object ids that stay the same across a sequence's frames (KITTI tracking, Argoverse), or None.
     """
 
     boxes: np.ndarray
     names: tuple[str, ...]
     num_points: np.ndarray | None = None
+    track_ids: tuple[str, ...] | None = None
 
 
 @dataclass
@@ -58,9 +60,15 @@ class DatasetSummary:
 
 
 class Dataset(abc.ABC):
-    """A driving dataset: frame ids, frames and their annotations."""
+    """A driving dataset: frame ids, frames and their annotations.
+
+    Attributes:
+        kind: the loader's name (``Frame.dataset`` of its frames).
+        vocabulary: the native class names its annotations use (see :mod:`hqov3d.classes`).
+    """
 
     kind: str = ""
+    vocabulary: tuple[str, ...] = ()
 
     def __init__(self, root: str | Path):
         self.root = Path(root)
@@ -88,6 +96,11 @@ class Dataset(abc.ABC):
     @abc.abstractmethod
     def point_file(self, frame_id: str) -> Path:
         """The keyframe point file of a frame (it may not exist)."""
+
+    def missing_frames(self) -> dict[str, str]:
+        """Frames the annotations name but that cannot be loaded (no point file, ...): label -> reason.
+        They are not in ``frame_ids()``; ``info`` and ``propose``'s summary report them."""
+        return {}
 
     def lidar2global(self, frame_id: str) -> np.ndarray | None:
         """(4, 4) LiDAR -> global pose of a frame without reading its sensor files, where the data has one."""
@@ -125,5 +138,10 @@ class Dataset(abc.ABC):
         for frame_id in ids:
             counts.update(self.annotations(frame_id).names)
         present = sum(self.point_file(f).is_file() for f in ids)
-        return DatasetSummary(self.kind, str(self.root), len(ids), self.camera_names(), sum(counts.values()),
-                              dict(counts), present)
+        out = DatasetSummary(self.kind, str(self.root), len(ids), self.camera_names(), sum(counts.values()),
+                             dict(counts), present)
+        missing = self.missing_frames()
+        if missing:
+            shown = "; ".join(f"{k}: {v}" for k, v in list(missing.items())[:3])
+            out.details["not loadable"] = f"{len(missing)} labelled frames ({shown}{'; ...' if len(missing) > 3 else ''})"
+        return out

@@ -97,10 +97,11 @@ class Frame:
         gt_boxes: (M, 7) ground-truth boxes (may be empty).
         gt_names: M class names (nuScenes detection names where the data has them).
         gt_num_points: (M,) LiDAR points per box as the dataset states it, if it does.
+        gt_track_ids: M ids of the same object across a sequence's frames, where the data has them.
         lidar2global: (4, 4) LiDAR -> global transform, where known (nuScenes-like data).
         timestamp: seconds, where known.
         source: the file or dataset this frame came from (for messages).
-        dataset: loader kind: ``nuscenes``, ``mmdet3d`` or ``kitti``.
+        dataset: loader kind: ``nuscenes``, ``mmdet3d``, ``kitti``, ``kitti-tracking`` or ``argoverse``.
         meta: loader-specific extras (scene name, lidar path, ...).
     """
 
@@ -111,6 +112,7 @@ class Frame:
     gt_boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
     gt_names: tuple[str, ...] = ()
     gt_num_points: np.ndarray | None = None
+    gt_track_ids: tuple[str, ...] | None = None
     lidar2global: np.ndarray | None = None
     timestamp: float | None = None
     source: str = ""
@@ -143,6 +145,10 @@ class Frame:
             self.gt_num_points = np.asarray(self.gt_num_points, dtype=np.int64)
             if self.gt_num_points.shape != (len(self.gt_boxes),):
                 raise fail(f"gt_num_points has shape {self.gt_num_points.shape}, expected ({len(self.gt_boxes)},)")
+        if self.gt_track_ids is not None:
+            self.gt_track_ids = tuple(str(t) for t in self.gt_track_ids)
+            if len(self.gt_track_ids) != len(self.gt_boxes):
+                raise fail(f"{len(self.gt_boxes)} gt boxes but {len(self.gt_track_ids)} track ids")
         if self.lidar2global is not None:
             try:
                 self.lidar2global = check_rigid(self.lidar2global, "lidar2global")

@@ -188,7 +188,7 @@ class KittiDataset(Dataset):
             if len(points) == 0:
                 raise DataError("no points in the camera's field of view", self.point_file(frame_id), frame_id)
         ann, lab = self._labels(frame_id, calib)
-        meta = {"rect_from_lidar": calib.rect_from_lidar, "label_bbox2d": lab["bbox"]}
+        meta = {"rect_from_lidar": calib.rect_from_lidar, "label_bbox2d": lab["bbox"], "label_bbox2d_camera": self.camera}
         for key in ("truncated", "occluded", "alpha", "score"):
             if key in lab:
                 meta[f"label_{key}"] = lab[key]

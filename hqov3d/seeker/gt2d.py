@@ -1,6 +1,7 @@
 """GT2D: 2D boxes from ground truth, the paper's oracle setting.
 
-KITTI frames use their ``label_2`` boxes. nuScenes-like frames project each requested GT box into every camera
+KITTI frames use their label files' 2D boxes in the camera those boxes were drawn in (``meta["label_bbox2d"]`` and
+``meta["label_bbox2d_camera"]``; KITTI tracking frames that only have the right image project instead). nuScenes-like frames project each requested GT box into every camera
 (the visible part, cut at the near plane and clipped to the image); an object seen by two cameras gives a box in
 each. Objects with fewer than ``min_points`` LiDAR points are left out: no LiDAR method can place them and the
 devkit's evaluation ignores them.
@@ -29,8 +30,9 @@ class GroundTruthSeeker:
         wanted &= num >= self.min_points
         out: list[Detection2D] = []
         label_boxes = frame.meta.get("label_bbox2d")
+        label_camera = frame.meta.get("label_bbox2d_camera")
         for name, cam in frame.cameras.items():
-            if label_boxes is not None and frame.dataset == "kitti":
+            if label_boxes is not None and name == label_camera:
                 boxes2d, visible = np.asarray(label_boxes, dtype=np.float64), np.ones(len(label_boxes), bool)
             else:
                 boxes2d, visible = cam.project_boxes(frame.gt_boxes)
