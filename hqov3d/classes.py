@@ -5,6 +5,10 @@ metres), Experiments "Open-vocabulary Settings" (base/novel split) and "Training
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import numpy as np
+
 #: The ten nuScenes detection classes, in the devkit's order.
 NUSCENES_CLASSES: tuple[str, ...] = (
     "car", "truck", "bus", "trailer", "construction_vehicle",
@@ -48,6 +52,25 @@ ARGOVERSE_CLASSES: tuple[str, ...] = (
     "ON_ROAD_OBSTACLE", "OTHER_MOVER", "ANIMAL",
 )
 
+#: Size priors (l, w, h) in metres of the native classes of KITTI and Argoverse, with their source:
+#: ``measured``: median over >= 10 distinct objects (tracks) of the real boxes in ../shared/data
+#: (``python bench/priors.py`` measures them; ``tests/test_priors.py`` checks these values against it);
+#: ``FPN``: KITTI train-set means published with Frustum PointNets (Qi et al., CVPR 2018, ``g_type_mean_size``);
+#: ``paper``: the paper's prior of the nuScenes class it maps to; ``estimate``: a typical size, no data here.
+NATIVE_PRIORS: dict[str, tuple[tuple[float, float, float], str]] = {
+    "Car": ((3.88, 1.63, 1.53), "FPN"),
+    "Van": ((5.07, 1.90, 2.21), "FPN"),
+    "Truck": ((10.14, 2.59, 3.25), "FPN"),
+    "Pedestrian": ((0.84, 0.66, 1.76), "FPN"),
+    "Person_sitting": ((0.80, 0.60, 1.27), "FPN"),
+    "Cyclist": ((1.76, 0.60, 1.74), "FPN"),
+    "Tram": ((16.17, 2.53, 3.53), "FPN"),
+    "Misc": ((3.64, 1.54, 1.92), "FPN"),
+}
+
+#: Every built-in prior: the paper's ten and the native classes'.
+PRIORS: dict[str, tuple[float, float, float]] = {**SIZE_PRIORS, **{k: v for k, (v, _) in NATIVE_PRIORS.items()}}
+
 #: How other vocabularies map onto nuScenes detection names (KITTI's, and common open-vocabulary prompts).
 #: Names not listed map to themselves if they are nuScenes names, else to nothing.
 CLASS_ALIASES: dict[str, str] = {
@@ -72,3 +95,125 @@ def to_nuscenes_name(name: str) -> str | None:
     if alias is None and name.lower().replace(" ", "_") in NUSCENES_CLASSES:
         alias = name.lower().replace(" ", "_")
     return alias
+
+
+class UnknownClassError(ValueError):
+    """A class name the dataset does not have or that has no size prior (a user's mistake: one line, exit 2)."""
+
+
+def name_words(name: str) -> str:
+    """A name reduced to lower-case words: ``Person_sitting``, ``person sitting`` and ``PERSON-SITTING`` agree."""
+    return " ".join(name.strip().lower().replace("_", " ").replace("-", " ").split())
+
+
+@dataclass(frozen=True)
+class ClassMap:
+    """The classes a user asked for, resolved against one dataset's native class names.
+
+    Attributes:
+        classes: the classes as the user typed them, in order; outputs and tables name classes this way.
+        members: user class -> the native names of the dataset it covers (one or more, never shared).
+        vocabulary: the dataset's native names.
+    """
+
+    classes: tuple[str, ...]
+    members: dict[str, tuple[str, ...]]
+    vocabulary: tuple[str, ...] = ()
+
+    def class_of(self, native: str) -> str | None:
+        """The user class a native annotation name belongs to, or None."""
+        return self._native.get(native)
+
+    @property
+    def _native(self) -> dict[str, str]:
+        return {n: c for c, ns in self.members.items() for n in ns}
+
+    def label_to_class(self) -> dict[str, str]:
+        """Native name -> user class (what a GT2D seeker matches annotations with), plus each class itself."""
+        return {**{c: c for c in self.classes}, **self._native}
+
+    def user_names(self, natives) -> list[str | None]:
+        """User class per native name (None where the name is not asked for)."""
+        table = self._native
+        return [table.get(n) for n in natives]
+
+    def nuscenes_name(self, cls: str) -> str | None:
+        """The nuScenes detection name of a user class (via its first member), or None."""
+        for name in (cls, *self.members.get(cls, ())):
+            nus = to_nuscenes_name(name)
+            if nus is not None:
+                return nus
+        return None
+
+
+def resolve_classes(requested, vocabulary, dataset: str = "this dataset") -> ClassMap:
+    """Resolve user-typed class names against a dataset's native names.
+
+    A requested name matches, in this order: a native name exactly; a native name case- and separator-insensitively
+    (``car`` -> KITTI ``Car``, ``person sitting`` -> ``Person_sitting``); else every native name whose nuScenes
+    detection name it is or aliases (``traffic_cone`` -> Argoverse ``ON_ROAD_OBSTACLE``). A native class is never
+    pulled in any other way: on KITTI ``Car`` does not bring ``Van``.
+
+    Raises:
+        ValueError: an empty list, an unknown name (the one-line message lists the dataset's names) or two requested
+            names covering the same native class.
+    """
+    requested = [str(c).strip() for c in requested if str(c).strip()]
+    if not requested:
+        raise UnknownClassError("no classes given")
+    vocab = tuple(dict.fromkeys(vocabulary)) or NUSCENES_CLASSES
+    by_words: dict[str, list[str]] = {}
+    for name in vocab:
+        by_words.setdefault(name_words(name), []).append(name)
+    members: dict[str, tuple[str, ...]] = {}
+    owner: dict[str, str] = {}
+    for cls in dict.fromkeys(requested):
+        if cls in vocab:
+            found = [cls]
+        elif name_words(cls) in by_words:
+            found = by_words[name_words(cls)]
+        else:
+            nus = to_nuscenes_name(cls)
+            found = [n for n in vocab if nus is not None and to_nuscenes_name(n) == nus]
+        if not found:
+            raise UnknownClassError(f"unknown class {cls!r} for {dataset}: its classes are {', '.join(vocab)} "
+                             f"(or a nuScenes name that maps onto one of them)")
+        for name in found:
+            if name in owner:
+                raise UnknownClassError(f"classes {owner[name]!r} and {cls!r} both cover {dataset}'s {name!r}: "
+                                 "ask for each native class once")
+            owner[name] = cls
+        members[cls] = tuple(found)
+    return ClassMap(tuple(members), members, vocab)
+
+
+def size_prior(cls: str, overrides: dict | None = None, members: tuple[str, ...] = ()) -> np.ndarray:
+    """(3,) size prior (l, w, h) of a user class.
+
+    Looked up in this order: a user override for the class, then for one of its native ``members``; the built-in
+    prior (:data:`PRIORS`) of a member (the dataset's own statistics), of the class, of its nuScenes name.
+
+    Raises:
+        UnknownClassError: no prior anywhere; the message says how to add one.
+    """
+    overrides = overrides or {}
+    for table, keys in ((overrides, (cls, *members)), (PRIORS, (*members, cls, to_nuscenes_name(cls)))):
+        for key in keys:
+            if key is not None and key in table:
+                return np.asarray(table[key], dtype=np.float64)
+    raise UnknownClassError(f"no size prior for class {cls!r}: add one with --set 'priors.{cls}=[l, w, h]' "
+                            f"(built in: {', '.join(sorted(PRIORS))})")
+
+
+def resolve_present(requested, vocabulary, dataset: str = "this dataset") -> tuple[ClassMap | None, list[str]]:
+    """Like :func:`resolve_classes`, but names the dataset lacks are returned apart instead of raising (the paper's
+    default split on a dataset without some of its classes). Returns (the map of the others or None, the lacking)."""
+    vocab = tuple(dict.fromkeys(vocabulary)) or NUSCENES_CLASSES
+    known, lacking = [], []
+    for cls in requested:
+        try:
+            resolve_classes([cls], vocab, dataset)
+            known.append(cls)
+        except UnknownClassError:
+            lacking.append(cls)
+    return (resolve_classes(known, vocab, dataset) if known else None), lacking

@@ -17,10 +17,12 @@ log = logging.getLogger("hqov3d")
 
 ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="TOML config file (see hqov3d/config.py).")]
 SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a config key: key=value (TOML).")]
-FormatOpt = Annotated[str, typer.Option("--format", help="auto, nuscenes, mmdet3d or kitti.")]
+FormatOpt = Annotated[str, typer.Option("--format", help="auto, nuscenes, mmdet3d, kitti, kitti-tracking or "
+                                                         "argoverse.")]
 VersionOpt = Annotated[Optional[str], typer.Option("--version", help="nuScenes table version (default: the only one).")]
-SplitOpt = Annotated[Optional[str], typer.Option("--split", help="nuScenes split (predefined or splits.json) or "
-                                                                 "KITTI split folder.")]
+SplitOpt = Annotated[Optional[str], typer.Option("--split", help="nuScenes split (predefined or splits.json), "
+                                                                 "KITTI split folder, KITTI tracking sequences or "
+                                                                 "Argoverse logs (comma-separated).")]
 SweepsOpt = Annotated[int, typer.Option("--sweeps", min=1, help="LiDAR sweeps merged per frame.")]
 DataRootOpt = Annotated[Optional[Path], typer.Option("--data-root", help="Where an info file's paths point.")]
 ConventionOpt = Annotated[str, typer.Option("--box-convention", help="Legacy info boxes: auto, mmdet3d-v0, lwh.")]
@@ -299,9 +301,12 @@ def compare(
 
 
 def main() -> None:
+    from hqov3d.classes import UnknownClassError
+    from hqov3d.config import ConfigError
+
     try:
         app()
-    except DataError as exc:
+    except (DataError, UnknownClassError, ConfigError) as exc:
         log.error("%s", exc)
         sys.exit(2)
 

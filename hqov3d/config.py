@@ -15,6 +15,10 @@ from typing import Any, TypeVar
 T = TypeVar("T")
 
 
+class ConfigError(ValueError):
+    """A bad config file, ``--set`` key or value (a user's mistake: one line, exit 2)."""
+
+
 def _field_types(cls) -> dict[str, Any]:
     hints = typing.get_type_hints(cls)
     return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
@@ -79,11 +83,17 @@ def load_config(cls: type[T], section: str, path: str | Path | None = None, over
     """Config ``cls`` from defaults <- file section <- ``--set`` overrides <- explicit (non-None) CLI options."""
     values: dict[str, Any] = {}
     if path is not None:
-        data = tomllib.loads(Path(path).read_text())
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError(f"config file {path}: {exc}") from exc
         values = data.get(section, {})
-    values = merge(values, parse_overrides(overrides or []))
-    values = merge(values, {k: v for k, v in explicit.items() if v is not None})
-    return build(cls, values)
+    try:
+        values = merge(values, parse_overrides(overrides or []))
+        values = merge(values, {k: v for k, v in explicit.items() if v is not None})
+        return build(cls, values)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(str(exc)) from exc
 
 
 def to_dict(cfg: Any) -> dict:

@@ -111,31 +111,23 @@ class DenoiserConfig:
     iou_weight: float = 0.6
 
     def __post_init__(self) -> None:
-        from hqov3d.classes import SIZE_PRIORS
-
         self.base_classes, self.novel_classes = tuple(self.base_classes), tuple(self.novel_classes)
         leak = set(self.base_classes) & set(self.novel_classes)
         if leak:
             raise ValueError(f"classes cannot be both base and novel: {sorted(leak)}")
         if self.model.mode not in ("diffusion", "direct"):
             raise ValueError(f"model.mode must be 'diffusion' or 'direct', got {self.model.mode!r}")
-        self.priors = {**SIZE_PRIORS, **{k: tuple(float(x) for x in v) for k, v in self.priors.items()}}
+        self.priors = {k: tuple(float(x) for x in v) for k, v in self.priors.items()}  # overrides of PRIORS
         self.super_categories = {**SUPER_CATEGORIES, **{k: int(v) for k, v in self.super_categories.items()}}
         bad = {k: v for k, v in self.super_categories.items() if not 0 <= v < NUM_SUPER}
         if bad:
             raise ValueError(f"super categories must lie in 0..{NUM_SUPER - 1}: {bad}")
 
     def prior(self, cls: str):
-        import numpy as np
+        """(3,) size prior: an override in ``priors``, else the built-in one (:func:`hqov3d.classes.size_prior`)."""
+        from hqov3d.classes import size_prior
 
-        from hqov3d.classes import to_nuscenes_name
-
-        if cls in self.priors:
-            return np.asarray(self.priors[cls], dtype=np.float64)
-        nus = to_nuscenes_name(cls)
-        if nus in self.priors:
-            return np.asarray(self.priors[nus], dtype=np.float64)
-        raise ValueError(f"no size prior for class {cls!r}: known classes are {sorted(self.priors)}")
+        return size_prior(cls, self.priors)
 
     def super_category(self, cls: str) -> int:
         """The class's super category; an unlisted class takes that of the class with the nearest size prior."""
@@ -147,6 +139,5 @@ class DenoiserConfig:
             if key in self.super_categories:
                 return self.super_categories[key]
         mine = np.log(self.prior(cls))
-        known = [(np.abs(np.log(self.prior(k)) - mine).sum(), v) for k, v in self.super_categories.items()
-                 if k in self.priors]
+        known = [(np.abs(np.log(self.prior(k)) - mine).sum(), v) for k, v in self.super_categories.items()]
         return min(known)[1]

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hqov3d.classes import UnknownClassError, resolve_present
 from hqov3d.data import DatasetSpec
 from hqov3d.data.errors import DataError
 from hqov3d.denoiser.bev import bev_input
@@ -44,14 +45,45 @@ from hqov3d.geometry.iou import iou_3d_paired
 log = logging.getLogger(__name__)
 
 
-def training_targets(frame, cfg: DenoiserConfig) -> tuple[np.ndarray, list[str]]:
-    """The frame's base-class boxes with at least ``train.min_points`` points: (M, 7) and M names."""
+def base_native_names(dataset, cfg: DenoiserConfig) -> tuple[frozenset[str], frozenset[str]]:
+    """The dataset's native names of the base and of the novel classes (:func:`hqov3d.classes.resolve_classes`).
+
+    Base or novel names the dataset lacks are logged and left out (the paper's split names nuScenes classes).
+
+    Raises:
+        UnknownClassError: none of the base classes is in the dataset, or a native class is both base and novel.
+    """
+    where = f"{dataset.kind} data at {dataset.root}"
+    base, lacking = resolve_present(cfg.base_classes, dataset.vocabulary, where)
+    if base is None:
+        raise UnknownClassError(f"none of the base classes {', '.join(cfg.base_classes)} is in {where}: its classes "
+                                f"are {', '.join(dataset.vocabulary)}")
+    if lacking:
+        log.info("base classes not in %s: %s", where, ", ".join(lacking))
+    novel, _ = resolve_present(cfg.novel_classes, dataset.vocabulary, where)
+    base_names = frozenset(n for ns in base.members.values() for n in ns)
+    novel_names = frozenset(n for ns in novel.members.values() for n in ns) if novel else frozenset()
+    if base_names & novel_names:
+        raise UnknownClassError(f"{', '.join(sorted(base_names & novel_names))} would be both base and novel")
+    return base_names, novel_names
+
+
+def training_targets(frame, cfg: DenoiserConfig, base_names: frozenset[str],
+                     novel_names: frozenset[str]) -> tuple[np.ndarray, list[str]]:
+    """The frame's base-class boxes (native names in ``base_names``) with at least ``train.min_points`` points:
+    (M, 7) and M native names."""
     names = np.array(frame.gt_names, dtype=object)
-    keep = np.isin(names, cfg.base_classes)
-    if frame.gt_num_points is not None:
-        keep &= frame.gt_num_points >= cfg.train.min_points
+    keep = np.isin(names, list(base_names))
+    num = frame.gt_num_points
+    if num is None and keep.any():  # KITTI / Argoverse labels do not say: count the returns
+        from hqov3d.geometry.boxes import count_points_in_boxes
+
+        num = np.zeros(len(names), np.int64)
+        num[keep] = count_points_in_boxes(frame.xyz, frame.gt_boxes[keep])
+    if num is not None:
+        keep &= num >= cfg.train.min_points
     chosen = list(names[keep])
-    assert not set(chosen) & set(cfg.novel_classes), "novel-class ground truth must never reach training"
+    assert not set(chosen) & (novel_names | set(cfg.novel_classes)), "novel-class ground truth must never reach training"
     return frame.gt_boxes[keep], chosen
 
 
@@ -67,7 +99,9 @@ class FrameSet(torch.utils.data.Dataset):
     def __init__(self, spec: DatasetSpec, cfg: DenoiserConfig, augment: bool = True, cache_limit: int = 2048):
         self.spec, self.cfg, self.augment = spec, cfg, augment
         self._dataset = None
-        self.ids = spec.open().frame_ids()
+        dataset = spec.open()
+        self.ids = dataset.frame_ids()
+        self.base_names, self.novel_names = base_native_names(dataset, cfg)
         self.cache: dict[int, tuple] | None = {} if len(self.ids) <= cache_limit else None
         self.epoch = 0
 
@@ -80,7 +114,7 @@ class FrameSet(torch.utils.data.Dataset):
         if self._dataset is None:
             self._dataset = self.spec.open()
         frame = self._dataset.load_frame(self.ids[i])
-        boxes, names = training_targets(frame, self.cfg)
+        boxes, names = training_targets(frame, self.cfg, self.base_names, self.novel_names)
         intensity = frame.channel("intensity") if "intensity" in frame.point_channels else None
         priors = np.array([self.cfg.prior(n) for n in names]).reshape(-1, 3)
         supers = np.array([self.cfg.super_category(n) for n in names], dtype=np.int64)

@@ -3,10 +3,10 @@
 Where DATA is a devkit dataset (a nuScenes release or ``hqov3d synth`` output) and a split is given, the devkit's own
 ``DetectionEval`` runs on the results JSON. Otherwise (mmdet3d infos, KITTI, a devkit dataset without a split) the
 devkit's ``accumulate`` / ``calc_ap`` / ``calc_tp`` run on ``EvalBoxes`` built from the loader's ground truth, with
-the config's class ranges and the "no LiDAR point" filter applied as ``filter_eval_boxes`` does. KITTI and other
-vocabularies map onto nuScenes names (``hqov3d.classes.to_nuscenes_name``: Car/Van -> car, Pedestrian/
-Person_sitting -> pedestrian, Cyclist -> bicycle, Truck -> truck, Tram -> bus); classes with no nuScenes name are
-left out of these metrics (the pseudo-label quality still covers them). Outside DetectionEval the ground truth has
+the config's class ranges and the "no LiDAR point" filter applied as ``filter_eval_boxes`` does. Classes are the
+ones the user asked for, resolved against the dataset's names (:func:`hqov3d.classes.resolve_classes`), scored under
+those names in a devkit slot each (:func:`hqov3d.evaluation.groundtruth.devkit_slots`), with the class range of
+their nuScenes name (50 m where they have none). Outside DetectionEval the ground truth has
 no velocities or attributes to score, so NDS is computed over the three geometric TP errors (ATE, ASE, AOE), and
 the report says which was used.
 """
@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hqov3d.classes import NUSCENES_CLASSES, to_nuscenes_name
+from hqov3d.classes import ClassMap
 from hqov3d.data.dataset import Dataset
+from hqov3d.evaluation.groundtruth import devkit_slots, frame_ground_truth
 from hqov3d.geometry.boxes import boxes_to_nuscenes
 
 TP_GEOMETRIC = ("trans_err", "scale_err", "orient_err")
@@ -33,19 +34,20 @@ def _config():
 
 def _detection_boxes(sample_token: str, boxes: np.ndarray, names: list[str], scores: np.ndarray | None,
                      lidar2global: np.ndarray | None, num_pts: np.ndarray | None = None) -> list:
-    """DetectionBox objects (global frame where there is a pose, else the LiDAR frame with the ego at its origin)."""
+    """DetectionBox objects (global frame where there is a pose, else the LiDAR frame with the ego at its origin) of
+    boxes whose ``names`` are devkit slots (None: not scored)."""
     from nuscenes.eval.detection.data_classes import DetectionBox
 
     from hqov3d.data.writers import DEFAULT_ATTRIBUTES
 
-    keep = [i for i, n in enumerate(names) if to_nuscenes_name(n) is not None]
+    keep = [i for i, n in enumerate(names) if n is not None]
     if not keep:
         return []
     pose = np.eye(4) if lidar2global is None else np.asarray(lidar2global)
     nusc = boxes_to_nuscenes(np.asarray(boxes)[keep], pose)
     out = []
     for i, b in zip(keep, nusc):
-        name = to_nuscenes_name(names[i])
+        name = names[i]
         ego = np.asarray(b.center) - pose[:3, 3]
         out.append(DetectionBox(
             sample_token=sample_token, translation=tuple(float(v) for v in b.center),
@@ -69,7 +71,8 @@ def _filter(boxes, cfg, is_gt: bool):
     return out
 
 
-def _metrics(gt, pred, cfg, geometric_only: bool):
+def _metrics(gt, pred, cfg, geometric_only: bool, kind_of: dict[str, str | None]):
+    """Per-slot metrics; ``kind_of``: slot -> the nuScenes class whose TP-error exemptions apply."""
     from nuscenes.eval.detection.algo import accumulate, calc_ap, calc_tp
     from nuscenes.eval.detection.constants import TP_METRICS
     from nuscenes.eval.detection.data_classes import DetectionMetricDataList, DetectionMetrics
@@ -84,30 +87,41 @@ def _metrics(gt, pred, cfg, geometric_only: bool):
             metrics.add_label_ap(cls, th, calc_ap(mdl[(cls, th)], cfg.min_recall, cfg.min_precision))
         for metric in TP_METRICS:
             md = mdl[(cls, cfg.dist_th_tp)]
-            skip = (cls == "traffic_cone" and metric in ("attr_err", "vel_err", "orient_err")) or \
-                (cls == "barrier" and metric in ("attr_err", "vel_err")) or \
+            kind = kind_of.get(cls, cls)
+            skip = (kind == "traffic_cone" and metric in ("attr_err", "vel_err", "orient_err")) or \
+                (kind == "barrier" and metric in ("attr_err", "vel_err")) or \
                 (geometric_only and metric not in TP_GEOMETRIC)
             metrics.add_label_tp(cls, metric, np.nan if skip else calc_tp(md, cfg.min_recall, metric))
     return metrics, mdl
 
 
-def detection_metrics(dataset: Dataset, records: dict[str, dict], results_json: Path | None = None,
-                      split: str | None = None) -> tuple[dict, object]:
+def detection_metrics(dataset: Dataset, records: dict[str, dict], cmap: ClassMap, results_json: Path | None = None,
+                      split: str | None = None, min_points: int = 1) -> tuple[dict, object, dict[str, str]]:
     """Per-class AP and TP errors for proposals of a dataset.
 
     Args:
         dataset: the ground truth.
         records: frame id -> propose/refine record (LiDAR-frame boxes, ``lidar2global``).
+        cmap: the classes to score (user names) and the native names each covers.
         results_json: the run's nuScenes results file (used with the devkit's DetectionEval).
         split: the devkit split the run covered (DetectionEval needs it).
+        min_points: ground truth with fewer LiDAR points is not scored (the devkit's rule is 1).
 
     Returns:
-        (per-class metrics ``{cls: {"ap", "ap_by_distance", "trans_err", "scale_err", "orient_err",
-        "vel_err", "attr_err"}}`` plus ``"evaluator"``, the devkit's DetectionMetricDataList for curves).
+        per-class metrics ``{"classes": {cls: {"ap", "ap_by_distance", "trans_err", "scale_err", "orient_err",
+        "vel_err", "attr_err"}}, "evaluator", ...}`` by user class name, the devkit's DetectionMetricDataList (by
+        slot, for curves) and the class -> slot map.
     """
     cfg = _config()
+    slots = devkit_slots(cmap)
+    kind_of = {slot: cmap.nuscenes_name(cls) for cls, slot in slots.items()}
+    default_range = dict(cfg.class_range)
+    for cls, slot in slots.items():  # a class in a borrowed slot keeps its own nuScenes class's range
+        cfg.class_range[slot] = default_range.get(kind_of[slot], 50)
     devkit = getattr(dataset, "nusc", None)
-    if devkit is not None and split is not None and results_json is not None and results_json.is_file():
+    identity = all(cmap.members[c] == (slot,) for c, slot in slots.items())
+    if devkit is not None and split is not None and results_json is not None and results_json.is_file() \
+            and identity and min_points == 1:
         from nuscenes.eval.detection.evaluate import DetectionEval
 
         with tempfile.TemporaryDirectory() as tmp:
@@ -119,31 +133,26 @@ def detection_metrics(dataset: Dataset, records: dict[str, dict], results_json: 
         from nuscenes.eval.common.data_classes import EvalBoxes
 
         gt, pred = EvalBoxes(), EvalBoxes()
-        for fid in records:
-            ann = dataset.annotations(fid)
+        for fid in sorted(records):
             rec = records[fid]
             pose = rec.get("lidar2global")
-            num = ann.num_points
-            if num is None:  # KITTI labels do not say; count the returns (the devkit drops empty boxes)
-                from hqov3d.geometry.boxes import count_points_in_boxes
-
-                num = count_points_in_boxes(dataset.load_frame(fid).xyz, ann.boxes)
-            gt.add_boxes(fid, _detection_boxes(fid, ann.boxes, list(ann.names), None, pose, num))
+            boxes, names, num = frame_ground_truth(dataset, fid, cmap, min_points)
+            gt.add_boxes(fid, _detection_boxes(fid, boxes, [slots[n] for n in names], None, pose, num))
             props = rec.get("proposals", [])
             pred.add_boxes(fid, _detection_boxes(fid, np.array([p["box"] for p in props]).reshape(-1, 7),
-                                                 [p["name"] for p in props], np.array([p["score"] for p in props]),
-                                                 pose))
+                                                 [slots.get(p["name"]) for p in props],
+                                                 np.array([p["score"] for p in props]), pose))
         geometric_only = True  # loader ground truth carries no velocities or attributes to score
-        metrics, mdl = _metrics(_filter(gt, cfg, True), _filter(pred, cfg, False), cfg, geometric_only)
+        metrics, mdl = _metrics(_filter(gt, cfg, True), _filter(pred, cfg, False), cfg, geometric_only, kind_of)
         evaluator = "nuscenes-devkit accumulate/calc_ap/calc_tp (NDS over ATE, ASE, AOE)"
     per_class = {}
-    for cls in NUSCENES_CLASSES:
-        per_class[cls] = {"ap": float(np.mean([metrics.get_label_ap(cls, th) for th in cfg.dist_ths])),
-            "ap_by_distance": {str(th): float(metrics.get_label_ap(cls, th)) for th in cfg.dist_ths},
-            **{m: _nan_to_none(metrics.get_label_tp(cls, m)) for m in
+    for cls, slot in slots.items():
+        per_class[cls] = {"ap": float(np.mean([metrics.get_label_ap(slot, th) for th in cfg.dist_ths])),
+            "ap_by_distance": {str(th): float(metrics.get_label_ap(slot, th)) for th in cfg.dist_ths},
+            **{m: _nan_to_none(metrics.get_label_tp(slot, m)) for m in
                ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")}}
     return {"classes": per_class, "evaluator": evaluator, "geometric_only": geometric_only,
-            "mean_ap_weight": cfg.mean_ap_weight}, mdl
+            "mean_ap_weight": cfg.mean_ap_weight, "devkit_slots": slots}, mdl, slots
 
 
 def _nan_to_none(v) -> float | None:

@@ -6,14 +6,17 @@ from pathlib import Path
 
 import numpy as np
 
+from hqov3d.classes import resolve_classes
 from hqov3d.data.dataset import Dataset
+from hqov3d.evaluation.groundtruth import frame_ground_truth
 from hqov3d.evaluation.quality import QualityAccumulator
 from hqov3d.pipeline.runner import record_path
 
 
 def evaluate_output(dataset: Dataset, out: str | Path, classes: tuple[str, ...], min_points: int = 1,
                     frame_ids: list[str] | None = None) -> dict:
-    """Match an output folder's proposals to the ground truth of ``classes``.
+    """Match an output folder's proposals to the ground truth of ``classes`` (user names, resolved against the
+    dataset's own as :func:`hqov3d.classes.resolve_classes` does).
 
     Ground truth with fewer than ``min_points`` LiDAR points is left out (no LiDAR method can place it and the
     nuScenes evaluation ignores it). Frames without a record count as frames without proposals.
@@ -21,19 +24,15 @@ def evaluate_output(dataset: Dataset, out: str | Path, classes: tuple[str, ...],
     Returns:
         :meth:`QualityAccumulator.summary` plus ``frames``.
     """
+    cmap = resolve_classes(classes, dataset.vocabulary, f"{dataset.kind} data")
     acc = QualityAccumulator()
     ids = frame_ids if frame_ids is not None else dataset.frame_ids()
     for fid in ids:
-        ann = dataset.annotations(fid)
-        keep = np.isin(np.array(ann.names, dtype=object), classes)
-        if ann.num_points is not None:
-            keep &= ann.num_points >= min_points
+        gt, names, num = frame_ground_truth(dataset, fid, cmap, min_points)
         try:
             rec = json.loads(record_path(Path(out), fid).read_text())
         except (OSError, ValueError):
             rec = {}
         props = rec.get("proposals", [])
-        acc.add(np.array([p["box"] for p in props]).reshape(-1, 7), [p["name"] for p in props], ann.boxes[keep],
-                list(np.array(ann.names, dtype=object)[keep]),
-                None if ann.num_points is None else ann.num_points[keep], fid)
+        acc.add(np.array([p["box"] for p in props]).reshape(-1, 7), [p["name"] for p in props], gt, names, num, fid)
     return {**acc.summary(), "frames": len(ids)}

@@ -14,11 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from hqov3d.classes import BASE_CLASSES, NOVEL_CLASSES, to_nuscenes_name
+from hqov3d.classes import BASE_CLASSES, NOVEL_CLASSES, UnknownClassError, name_words, resolve_classes
 from hqov3d.data.dataset import Dataset
 from hqov3d.data.errors import DataError
 from hqov3d.data.io import write_atomic
 from hqov3d.evaluation.detection import detection_metrics, load_records, summarise
+from hqov3d.evaluation.groundtruth import frame_ground_truth
 from hqov3d.evaluation.quality import QualityAccumulator
 
 log = logging.getLogger(__name__)
@@ -72,35 +73,34 @@ def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: 
     if unknown:
         raise DataError(f"{len(unknown)} frames of the predictions are not in {dataset.root} (e.g. {unknown[:3]}); "
                         "pass the dataset and split the run used", pred)
-    base = [c for c in (base if base is not None else BASE_CLASSES) if c in classes or to_nuscenes_name(c) in
-            {to_nuscenes_name(x) for x in classes}]
-    novel = [c for c in (novel if novel is not None else NOVEL_CLASSES) if c in classes or to_nuscenes_name(c) in
-             {to_nuscenes_name(x) for x in classes}]
+    cmap = resolve_classes(classes, dataset.vocabulary, f"{dataset.kind} data at {dataset.root}")
+    classes = list(cmap.classes)
+    if not pred.is_dir():  # a results JSON names nuScenes classes: back to the requested ones
+        by_nus = {}
+        for c in classes:
+            by_nus.setdefault(cmap.nuscenes_name(c), c)
+        for rec in records.values():
+            rec["proposals"] = [{**p, "name": by_nus[p["name"]]} for p in rec["proposals"] if p["name"] in by_nus]
+    base = _subset(cmap, base, BASE_CLASSES, "--base")
+    novel = _subset(cmap, novel, NOVEL_CLASSES, "--novel")
     acc = QualityAccumulator()
     for fid in sorted(records):
-        ann = dataset.annotations(fid)
-        names = np.array(ann.names, dtype=object)
-        keep = np.isin(names, classes)
-        if ann.num_points is not None:
-            keep &= ann.num_points >= min_points
+        gt, names, num = frame_ground_truth(dataset, fid, cmap, min_points)
         props = records[fid].get("proposals", [])
-        acc.add(np.array([p["box"] for p in props]).reshape(-1, 7), [p["name"] for p in props], ann.boxes[keep],
-                list(names[keep]), None if ann.num_points is None else ann.num_points[keep], fid)
+        acc.add(np.array([p["box"] for p in props]).reshape(-1, 7), [p["name"] for p in props], gt, names, num, fid)
     quality = acc.summary()
-    subsets = {"all": list(classes), "base": base, "novel": novel}
+    subsets = {"all": classes, "base": base, "novel": novel}
     quality["subsets"] = {k: acc.summary_of(v) for k, v in subsets.items() if v}
-    det, mdl = detection_metrics(dataset, records, results_json, split)
-    nus = {k: sorted({to_nuscenes_name(c) for c in v} - {None}) for k, v in subsets.items()}
+    det, mdl, slots = detection_metrics(dataset, records, cmap, results_json, split, min_points)
     det["subsets"] = {k: summarise(det["classes"], v, det["mean_ap_weight"], det["geometric_only"])
-                      for k, v in nus.items() if v}
-    det["classes"] = {c: v for c, v in det["classes"].items() if c in set(nus["all"])}
+                      for k, v in subsets.items() if v}
     report = {"pred": str(pred), "dataset": str(dataset.root), "frames": len(records), "classes": list(classes),
               "subsets": subsets, "detection": det, "quality": quality, "worst_frames": _worst(acc.frames)}
     out.mkdir(parents=True, exist_ok=True)
     write_atomic(out / "metrics.json", json.dumps(report, indent=1))
     write_atomic(out / "report.md", markdown(report))
     if pictures:
-        _plots(out, mdl, det, acc, list(classes))
+        _plots(out, mdl, det, acc, list(classes), slots)
         _worst_pictures(out, dataset, records, report["worst_frames"])
     return report
 
@@ -157,7 +157,22 @@ def comparison_table(runs: list[tuple[str, dict]], subset: str = "novel") -> str
     return "\n".join(lines)
 
 
-def _plots(out: Path, mdl, det: dict, acc: QualityAccumulator, classes: list[str]) -> None:
+def _subset(cmap, given, default, option: str) -> list[str]:
+    """The requested classes in a subset: those named in ``given`` (each must be one of them), else those whose
+    nuScenes name is in the paper's ``default`` split."""
+    if given is None:
+        return [c for c in cmap.classes if cmap.nuscenes_name(c) in default]
+    chosen = []
+    for name in given:
+        match = [c for c in cmap.classes if c == name or name_words(c) == name_words(name)]
+        if not match:
+            raise UnknownClassError(f"{option} names {name!r}, which is not one of the evaluated classes "
+                                    f"{', '.join(cmap.classes)}")
+        chosen += match
+    return [c for c in cmap.classes if c in chosen]
+
+
+def _plots(out: Path, mdl, det: dict, acc: QualityAccumulator, classes: list[str], slots: dict[str, str]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -165,7 +180,7 @@ def _plots(out: Path, mdl, det: dict, acc: QualityAccumulator, classes: list[str
 
     fig, ax = plt.subplots(figsize=(7, 5), dpi=100)
     for cls in det["classes"]:
-        md = mdl[(cls, 2.0)]
+        md = mdl[(slots[cls], 2.0)]
         if md is not None and np.any(md.precision > 0):
             ax.plot(md.recall, md.precision, label=f"{cls} (AP@2m {det['classes'][cls]['ap_by_distance']['2.0']:.2f})")
     ax.set_xlabel("recall")

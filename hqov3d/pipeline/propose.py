@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hqov3d.baseline import BaselineConfig, find_and_propagate
-from hqov3d.classes import NOVEL_CLASSES, SIZE_PRIORS, to_nuscenes_name
+from hqov3d.classes import NOVEL_CLASSES, size_prior
 from hqov3d.data.frame import Frame
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.localizer import (
@@ -29,7 +29,8 @@ class ProposeConfig:
     Attributes:
         classes: classes to propose boxes for; each needs a size prior.
         method: ``imcv`` (HQ-OV3D's generator) or ``baseline`` (Find n' Propagate-style).
-        priors: class -> (l, w, h) in metres; given entries add to or override the paper's (Appendix table).
+        priors: class -> (l, w, h) in metres, overriding the built-in priors (the paper's Appendix table and the
+            native classes' in :data:`hqov3d.classes.PRIORS`); a run fills in every class's effective prior.
         nms_iou: proposals of one class overlapping more than this in BEV are one object (seen by two cameras).
         imcv_score: IMCV confidence: ``2d`` (the detector's score, as the baseline) or ``2d_x_total``
             (2D score x S_total).
@@ -42,7 +43,7 @@ class ProposeConfig:
     localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
     selector: SelectorConfig = field(default_factory=SelectorConfig)
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
-    priors: dict[str, tuple[float, float, float]] = field(default_factory=lambda: dict(SIZE_PRIORS))
+    priors: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     nms_iou: float = 0.1
     imcv_score: str = "2d"
     seed: int = 0
@@ -53,23 +54,20 @@ class ProposeConfig:
         if self.imcv_score not in ("2d", "2d_x_total"):
             raise ValueError(f"imcv_score must be '2d' or '2d_x_total', got {self.imcv_score!r}")
         self.classes = tuple(self.classes)
-        self.priors = {**SIZE_PRIORS, **{k: tuple(float(x) for x in v) for k, v in self.priors.items()}}
+        self.priors = {k: tuple(float(x) for x in v) for k, v in self.priors.items()}
+        bad = {k: v for k, v in self.priors.items() if len(v) != 3 or not all(0 < x < 50 for x in v)}
+        if bad:
+            raise ValueError(f"priors must be [l, w, h] in metres, each in (0, 50): {bad}")
         for cls in self.classes:
             self.prior(cls)
 
-    def prior(self, cls: str) -> np.ndarray:
-        """(3,) size prior of a class (its own entry, else its nuScenes name's).
+    def prior(self, cls: str, members: tuple[str, ...] = ()) -> np.ndarray:
+        """(3,) size prior of a class (see :func:`hqov3d.classes.size_prior`).
 
         Raises:
-            ValueError: no prior; the message lists the known classes.
+            UnknownClassError: no prior; the message says how to add one.
         """
-        if cls in self.priors:
-            return np.asarray(self.priors[cls], dtype=np.float64)
-        nus = to_nuscenes_name(cls)
-        if nus is not None and nus in self.priors:
-            return np.asarray(self.priors[nus], dtype=np.float64)
-        raise ValueError(f"no size prior for class {cls!r}: known classes are {sorted(self.priors)}; "
-                         f"add one with --set 'priors.{cls}=[l, w, h]'")
+        return size_prior(cls, self.priors, members)
 
 
 @dataclass

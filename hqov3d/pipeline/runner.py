@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hqov3d.classes import resolve_classes
 from hqov3d.data import DatasetSpec
 from hqov3d.data.errors import DataError
 from hqov3d.data.io import write_atomic
@@ -56,9 +57,12 @@ def _init(spec: DatasetSpec, cfg: ProposeConfig, out: str, fp: str | None = None
     if _STATE.get("key") == key:
         return
     dataset = spec.open()
+    cmap = resolve_classes(cfg.classes, dataset.vocabulary, f"{dataset.kind} data")
+    # GT2D matches annotations by their native names; detectors and detection files by the classes' own names
+    classes = cmap.label_to_class() if cfg.seeker.seeker == "gt2d" else {c: c for c in cmap.classes}
     _STATE.update(key=key, dataset=dataset, cfg=cfg, out=Path(out), fp=key[0],
                   seeker=make_seeker(cfg.seeker, dataset.root), masks=make_mask_source(cfg.seeker, dataset.root),
-                  classes={c: c for c in cfg.classes})
+                  classes=classes)
 
 
 def _init_worker(spec: DatasetSpec, cfg: ProposeConfig, out: str) -> None:
@@ -89,6 +93,10 @@ def _process(frame_id: str) -> dict:
     rec = {"frame_id": frame_id, "fingerprint": st["fp"], "method": cfg.method, "status": "ok"}
     try:
         frame = st["dataset"].load_frame(frame_id)
+        if not frame.cameras:
+            missing = ", ".join(str(p) for p in frame.meta.get("missing_images", [])) or "no camera in the data"
+            raise DataError(f"the frame has no camera image ({missing}); propose finds objects in images",
+                            frame.source or None, frame_id)
         t_load = time.perf_counter()
         dets = detections_for_frame(st["seeker"], st["masks"], frame, st["classes"])
         t_seek = time.perf_counter()
@@ -100,7 +108,7 @@ def _process(frame_id: str) -> dict:
             lidar2global=None if frame.lidar2global is None else frame.lidar2global.tolist(),
             proposals=[_proposal_json(p) for p in result["proposals"]], skipped=result["skipped"],
             timings_ms={k: round(v, 3) for k, v in timings.items()})
-        if frame.dataset == "kitti":
+        if "rect_from_lidar" in frame.meta:  # KITTI object / tracking
             props = result["proposals"]
             write_kitti(st["out"], frame, np.array([p.box for p in props]), [p.name for p in props],
                         np.array([p.score for p in props]))
@@ -169,6 +177,10 @@ def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, workers:
     out.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(out)
     dataset = spec.open()
+    cmap = resolve_classes(cfg.classes, dataset.vocabulary, f"{dataset.kind} data at {spec.path}")
+    # the run's config carries every class's effective prior (the dataset's own where it has one)
+    cfg = dataclasses.replace(cfg, priors={**cfg.priors, **{c: tuple(float(v) for v in cfg.prior(c, cmap.members[c]))
+                                                             for c in cmap.classes}})
     frame_ids = dataset.frame_ids()[:limit] if limit else dataset.frame_ids()
     fp = fingerprint(spec, cfg)
     if cfg.seeker.seeker == "file" and cfg.seeker.detections:
@@ -212,7 +224,8 @@ def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, workers:
     bar.close()
     wall = time.perf_counter() - start
     summary = write_outputs(out, frame_ids, records, cfg.method)
-    summary.update(dataset=dataclasses.asdict(spec), fingerprint=fp, processed=len(todo), wall_seconds=wall,
+    summary.update(classes={c: list(cmap.members[c]) for c in cmap.classes}, missing_frames=dataset.missing_frames(),
+                   dataset=dataclasses.asdict(spec), fingerprint=fp, processed=len(todo), wall_seconds=wall,
                    workers=workers, backend=backend, frames_per_second=len(todo) / wall if todo and wall > 0 else None,
                    config=dataclasses.asdict(cfg))
     write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str))

@@ -1,9 +1,9 @@
 """GT2D: 2D boxes from ground truth, the paper's oracle setting.
 
-KITTI frames use their label files' 2D boxes in the camera those boxes were drawn in (``meta["label_bbox2d"]`` and
-``meta["label_bbox2d_camera"]``; KITTI tracking frames that only have the right image project instead). nuScenes-like frames project each requested GT box into every camera
-(the visible part, cut at the near plane and clipped to the image); an object seen by two cameras gives a box in
-each. Objects with fewer than ``min_points`` LiDAR points are left out: no LiDAR method can place them and the
+KITTI frames use their label files' 2D boxes in the camera those boxes were drawn in (``meta["label_bbox2d"]``,
+``meta["label_bbox2d_camera"]``); other cameras (a KITTI tracking frame with only the right image, nuScenes-like
+frames) get each requested GT box projected (the visible part, cut at the near plane and clipped to the image); an
+object seen by two cameras gives a box in each. Objects with fewer than ``min_points`` LiDAR points are left out: no LiDAR method can place them and the
 devkit's evaluation ignores them.
 """
 from __future__ import annotations

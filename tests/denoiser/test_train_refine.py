@@ -14,7 +14,7 @@ from hqov3d.classes import NOVEL_CLASSES
 from hqov3d.data import DataError, DatasetSpec, open_dataset
 from hqov3d.denoiser.checkpoint import load_model
 from hqov3d.denoiser.config import BevConfig, DenoiserConfig, ModelConfig, TrainConfig
-from hqov3d.denoiser.train import training_targets, train_denoiser
+from hqov3d.denoiser.train import base_native_names, train_denoiser, training_targets
 from hqov3d.pipeline.propose import ProposeConfig
 from hqov3d.pipeline.refine import run_refine
 from hqov3d.pipeline.runner import run_propose
@@ -36,11 +36,13 @@ def trained(synth_world, tmp_path_factory):
 def test_novel_ground_truth_never_reaches_training(synth_world):
     ds = open_dataset(synth_world)
     cfg = DenoiserConfig()
+    base, novel = base_native_names(ds, cfg)
+    assert base == set(cfg.base_classes) and novel == set(NOVEL_CLASSES)
     seen, present = set(), set()
     for fid in ds.frame_ids():
         frame = ds.load_frame(fid)
         present |= set(frame.gt_names)
-        boxes, names = training_targets(frame, cfg)
+        boxes, names = training_targets(frame, cfg, base, novel)
         assert len(boxes) == len(names)
         seen |= set(names)
     assert present & set(NOVEL_CLASSES), "the world has novel objects to leave out"

@@ -82,7 +82,10 @@ def test_kitti_and_infos_and_cli(kitti_root, nuscenes_demo_info, tmp_path):
                                    str(tmp_path / "ek")])
     assert res.exit_code == 0, res.output
     report = json.loads((tmp_path / "ek" / "metrics.json").read_text())
-    assert set(report["detection"]["classes"]) == {"car", "pedestrian", "bicycle", "truck"}  # KITTI -> nuScenes
+    assert list(report["detection"]["classes"]) == list(classes)  # named as the user typed them
+    assert set(report["quality"]["classes"]) == set(classes)  # the same boxes under the same names
+    assert report["detection"]["devkit_slots"] == {"Car": "car", "Pedestrian": "pedestrian", "Cyclist": "bicycle",
+                                                   "Truck": "truck"}
     assert "ATE, ASE, AOE" in report["detection"]["evaluator"]
     demo_out = tmp_path / "demo"
     run_propose(DatasetSpec(str(nuscenes_demo_info)), ProposeConfig(), demo_out, progress=False)

@@ -119,10 +119,13 @@ def test_kitti_label_output(kitti_root, tmp_path):
 
 
 def test_unknown_class_and_extra_prior():
-    with pytest.raises(ValueError, match=r"no size prior for class 'Misc': known classes are \['barrier'"):
-        ProposeConfig(classes=("Misc",))
-    cfg = ProposeConfig(classes=("Misc", "Car"), priors={"Misc": (1.5, 1.5, 1.5)})
-    np.testing.assert_allclose(cfg.prior("Car"), [4.63, 1.97, 1.74])  # via the nuScenes name
+    with pytest.raises(ValueError, match=r"no size prior for class 'Gizmo': add one with --set 'priors.Gizmo="):
+        ProposeConfig(classes=("Gizmo",))
+    cfg = ProposeConfig(classes=("Gizmo", "Car", "truck"), priors={"Gizmo": (1.5, 1.5, 1.5)})
+    np.testing.assert_allclose(cfg.prior("Gizmo"), [1.5, 1.5, 1.5])
+    np.testing.assert_allclose(cfg.prior("Car"), [3.88, 1.63, 1.53])  # KITTI's own (Frustum PointNets statistics)
+    np.testing.assert_allclose(cfg.prior("truck"), [6.93, 2.51, 2.84])  # the paper's
+    np.testing.assert_allclose(cfg.prior("car", ("Car",)), [3.88, 1.63, 1.53])  # a native member's prior first
 
 
 def test_bad_frame_is_recorded_and_the_run_goes_on(nuscenes_demo_info, tmp_path):
