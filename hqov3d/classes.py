@@ -56,16 +56,25 @@ ARGOVERSE_CLASSES: tuple[str, ...] = (
 #: ``measured``: median over >= 10 distinct objects (tracks) of the real boxes in ../shared/data
 #: (``python bench/priors.py`` measures them; ``tests/test_priors.py`` checks these values against it);
 #: ``FPN``: KITTI train-set means published with Frustum PointNets (Qi et al., CVPR 2018, ``g_type_mean_size``);
-#: ``paper``: the paper's prior of the nuScenes class it maps to; ``estimate``: a typical size, no data here.
+#: ``estimate``: a typical size where neither exists. Native classes not listed take the paper's prior of their
+#: nuScenes class (:data:`CLASS_ALIASES`; e.g. Argoverse LARGE_VEHICLE -> truck: 4 objects here are too few).
 NATIVE_PRIORS: dict[str, tuple[tuple[float, float, float], str]] = {
-    "Car": ((3.88, 1.63, 1.53), "FPN"),
+    "Car": ((3.90, 1.62, 1.50), "measured"),  # 44 objects; FPN: 3.88, 1.63, 1.53
+    "Pedestrian": ((0.89, 0.65, 1.70), "measured"),  # 12 objects; FPN: 0.84, 0.66, 1.76
     "Van": ((5.07, 1.90, 2.21), "FPN"),
     "Truck": ((10.14, 2.59, 3.25), "FPN"),
-    "Pedestrian": ((0.84, 0.66, 1.76), "FPN"),
     "Person_sitting": ((0.80, 0.60, 1.27), "FPN"),
     "Cyclist": ((1.76, 0.60, 1.74), "FPN"),
     "Tram": ((16.17, 2.53, 3.53), "FPN"),
     "Misc": ((3.64, 1.54, 1.92), "FPN"),
+    "VEHICLE": ((4.04, 1.86, 1.78), "measured"),  # 78 objects
+    "PEDESTRIAN": ((0.60, 0.72, 1.91), "measured"),  # 10 objects
+    "ON_ROAD_OBSTACLE": ((0.22, 0.45, 0.87), "measured"),  # 16 objects (cones, barrels, posts)
+    "OTHER_MOVER": ((1.01, 1.37, 1.64), "estimate"),  # the 2 objects here
+    "ARTICULATED_BUS": ((18.0, 2.55, 3.0), "estimate"),
+    "ANIMAL": ((1.0, 0.4, 0.7), "estimate"),
+    "STROLLER": ((0.9, 0.6, 1.05), "estimate"),
+    "WHEELCHAIR": ((1.1, 0.7, 1.3), "estimate"),
 }
 
 #: Every built-in prior: the paper's ten and the native classes'.

@@ -5,6 +5,8 @@ is split into the camera matrix ``K`` and a translation ``t`` (the stereo baseli
 ``lidar2cam`` is ``[I | t] @ R0_rect @ Tr_velo_to_cam``. Labels live in rectified camera 0
 (``R0_rect @ Tr_velo_to_cam`` from the velodyne frame) and are converted to hqov3d boxes on load.
 A full 360-degree scan is cropped to the camera's field of view by default: KITTI labels only cover it.
+A split without an ``image_2/`` folder (LiDAR only) loads with no cameras; the crop then uses the calibration at
+KITTI's nominal image size. The label-line parser here is shared with :mod:`hqov3d.data.kitti_tracking`.
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hqov3d.classes import KITTI_CLASSES
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
 from hqov3d.data.errors import DataError
 from hqov3d.data.frame import Camera, Frame
@@ -23,13 +26,17 @@ from hqov3d.geometry.transforms import check_rigid
 log = logging.getLogger(__name__)
 
 KITTI_CHANNELS = ("x", "y", "z", "intensity")
+#: (width, height) of KITTI's colour images (a few raw drives differ by a few pixels): the field of view
+#: a frame without its image is cropped to.
+KITTI_IMAGE_SIZE = (1242, 375)
+_PROJECTION_KEYS = {"image_2": "P2", "image_3": "P3", "image_02": "P2", "image_03": "P3"}
 
 
 class KittiCalib:
-    """Parsed ``calib/*.txt``.
+    """Parsed ``calib/*.txt`` (object benchmark keys, or the tracking names ``R_rect``, ``Tr_velo_cam``).
 
     Attributes:
-        intrinsics: (3, 3) camera matrix of the chosen camera (``P2[:, :3]`` for image_2).
+        intrinsics: (3, 3) camera matrix of the chosen camera (``P2[:, :3]`` for image_2 / image_02).
         rect_from_lidar: (4, 4) velodyne -> rectified camera 0.
         lidar2cam: (4, 4) velodyne -> the chosen camera.
     """
@@ -47,14 +54,15 @@ class KittiCalib:
                 values[key.strip()] = np.array([float(x) for x in rest.split()], dtype=np.float64)
             except ValueError as exc:
                 raise DataError(f"line {line_no} ({key.strip()}): {exc}", path, frame) from exc
-        proj_key = {"image_2": "P2", "image_3": "P3"}.get(camera)
+        proj_key = _PROJECTION_KEYS.get(camera)
         if proj_key is None:
-            raise DataError(f"unknown KITTI camera {camera!r}; use image_2 or image_3", path, frame)
+            raise DataError(f"unknown KITTI camera {camera!r}; use image_2 or image_3 (tracking: image_02, "
+                            "image_03)", path, frame)
 
         def get(key: str, size: int, alt: str | None = None) -> np.ndarray:
             val = values.get(key, values.get(alt) if alt else None)
             if val is None:
-                raise DataError(f"missing {key}", path, frame)
+                raise DataError(f"missing {key}" + (f" (or {alt})" if alt else ""), path, frame)
             if val.size != size:
                 raise DataError(f"{key} has {val.size} values, expected {size}", path, frame)
             return val
@@ -77,6 +85,47 @@ class KittiCalib:
         self.rect_from_lidar = r0 @ velo
         self.lidar2cam = shift @ self.rect_from_lidar
 
+    def camera(self, name: str, size: tuple[int, int], image_path: Path | None, frame: str) -> Camera:
+        """A :class:`Camera` with this calibration (``size`` = (width, height))."""
+        try:
+            return Camera(name, self.intrinsics, self.lidar2cam, size, image_path)
+        except ValueError as exc:
+            raise DataError(f"bad calibration: {exc}", self.path, frame) from exc
+
+
+def parse_label_fields(fields: list[str], lead: int, line_no: int, path: Path, frame: str | None) -> np.ndarray:
+    """Check and convert one KITTI label line, already split into fields.
+
+    A line is ``lead`` leading fields (0 for ``label_2``; 2 for tracking: frame, track id, which the caller
+    reads), the type, 14 numbers (truncated, occluded, alpha, bbox x1 y1 x2 y2, h w l, x y z, rotation_y) and
+    an optional score. DontCare regions (-1 sizes, -1000 positions) only need to be numbers.
+
+    Returns:
+        (15,) float64 numbers after the type, the score NaN where absent.
+
+    Raises:
+        DataError: a wrong field count, a non-number; for objects non-finite values or a non-positive size.
+    """
+    if len(fields) not in (lead + 15, lead + 16):
+        raise DataError(f"line {line_no}: {len(fields)} fields, expected {lead + 15} or {lead + 16}", path, frame)
+    try:
+        vals = np.array([float(x) for x in fields[lead + 1:]] + [np.nan] * (lead + 16 - len(fields)))
+    except ValueError as exc:
+        raise DataError(f"line {line_no}: {exc}", path, frame) from exc
+    if fields[lead] != "DontCare":
+        if not np.all(np.isfinite(vals[:14])):
+            raise DataError(f"line {line_no}: non-finite values in labels", path, frame)
+        if np.any(vals[7:10] <= 0):
+            raise DataError(f"line {line_no}: non-positive size h w l = {vals[7:10].tolist()}", path, frame)
+    return vals
+
+
+def label_columns(rows: list[np.ndarray], names: list[str]) -> dict[str, np.ndarray | list]:
+    """(M, 15) label numbers as the named columns ``parse_kitti_labels`` returns."""
+    arr = np.array(rows, dtype=np.float64).reshape(-1, 15)
+    return {"names": names, "truncated": arr[:, 0], "occluded": arr[:, 1].astype(int), "alpha": arr[:, 2],
+            "bbox": arr[:, 3:7], "hwl_xyz_ry": arr[:, 7:14], "score": arr[:, 14]}
+
 
 def parse_kitti_labels(path: Path, frame: str) -> dict[str, np.ndarray | list]:
     """Parse a ``label_2`` file (15 fields, a 16th score column optional); DontCare lines are dropped.
@@ -90,29 +139,34 @@ def parse_kitti_labels(path: Path, frame: str) -> dict[str, np.ndarray | list]:
         fields = line.split()
         if not fields:
             continue
-        if len(fields) not in (15, 16):
-            raise DataError(f"line {line_no}: {len(fields)} fields, expected 15 or 16", path, frame)
-        if fields[0] == "DontCare":
-            continue
-        try:
-            vals = [float(x) for x in fields[1:]]
-        except ValueError as exc:
-            raise DataError(f"line {line_no}: {exc}", path, frame) from exc
-        if len(vals) == 14:
-            vals.append(np.nan)
-        names.append(fields[0])
-        rows.append(vals)
-    arr = np.array(rows, dtype=np.float64).reshape(-1, 15)
-    if not np.all(np.isfinite(arr[:, :14])):
-        raise DataError("non-finite values in labels", path, frame)
-    return {"names": names, "truncated": arr[:, 0], "occluded": arr[:, 1].astype(int), "alpha": arr[:, 2],
-            "bbox": arr[:, 3:7], "hwl_xyz_ry": arr[:, 7:14], "score": arr[:, 14]}
+        vals = parse_label_fields(fields, 0, line_no, path, frame)
+        if fields[0] != "DontCare":
+            names.append(fields[0])
+            rows.append(vals)
+    return label_columns(rows, names)
+
+
+def crop_to_view(points: np.ndarray, camera: Camera, path: Path, frame: str) -> np.ndarray:
+    """(N, C) points -> the (K, C) ones that project into ``camera``'s image; none is a DataError."""
+    points = points[camera.project_points(points).in_image]
+    if len(points) == 0:
+        raise DataError(f"no points in the field of view of camera {camera.name}", path, frame)
+    return points
+
+
+def kitti_boxes(lab: dict, calib: KittiCalib, path: Path, frame: str) -> np.ndarray:
+    """(M, 7) LiDAR-frame boxes of parsed labels."""
+    try:
+        return boxes_from_kitti(lab["hwl_xyz_ry"], calib.rect_from_lidar)
+    except ValueError as exc:
+        raise DataError(str(exc), path, frame) from exc
 
 
 class KittiDataset(Dataset):
     """Frames of a KITTI object split (``training`` by default)."""
 
     kind = "kitti"
+    vocabulary = KITTI_CLASSES
 
     def __init__(
         self,
@@ -135,6 +189,10 @@ class KittiDataset(Dataset):
         if not velo.is_dir():
             raise DataError("no velodyne/ or velodyne_reduced/ folder: not a KITTI object split", split_dir)
         self.velodyne_dir = velo
+        # No image folder at all = a LiDAR-only split (frames load without cameras); an image folder that lacks
+        # some frame's image is an incomplete copy, and that frame fails to load.
+        self.has_images = (split_dir / camera).is_dir()
+        self._from_image_set = image_set is not None
         if image_set is not None:
             self._ids = [s.strip() for s in Path(image_set).read_text().split() if s.strip()]
         else:
@@ -144,7 +202,7 @@ class KittiDataset(Dataset):
         return list(self._ids)
 
     def camera_names(self) -> list[str]:
-        return [self.camera]
+        return [self.camera] if self.has_images else []
 
     def point_file(self, frame_id: str) -> Path:
         return self.velodyne_dir / f"{frame_id}.bin"
@@ -152,19 +210,25 @@ class KittiDataset(Dataset):
     def _label_path(self, frame_id: str) -> Path:
         return self.root / "label_2" / f"{frame_id}.txt"
 
+    def _image_path(self, frame_id: str) -> Path:
+        return self.root / self.camera / f"{frame_id}.png"
+
     def calib(self, frame_id: str) -> KittiCalib:
         return KittiCalib(self.root / "calib" / f"{frame_id}.txt", frame_id, self.camera)
+
+    def missing_frames(self) -> dict[str, str]:
+        if self._from_image_set:  # the image set chose the frames; other label files are left out on purpose
+            return {}
+        known = set(self._ids)
+        return {p.stem: f"no {self.velodyne_dir.name}/{p.stem}.bin"
+                for p in sorted((self.root / "label_2").glob("*.txt")) if p.stem not in known}
 
     def _labels(self, frame_id: str, calib: KittiCalib) -> tuple[Annotations, dict]:
         path = self._label_path(frame_id)
         if not path.is_file():
             return Annotations(np.zeros((0, 7)), ()), {"bbox": np.zeros((0, 4))}
         lab = parse_kitti_labels(path, frame_id)
-        try:
-            boxes = boxes_from_kitti(lab["hwl_xyz_ry"], calib.rect_from_lidar)
-        except ValueError as exc:
-            raise DataError(str(exc), path, frame_id) from exc
-        return Annotations(boxes, tuple(lab["names"])), lab
+        return Annotations(kitti_boxes(lab, calib, path, frame_id), tuple(lab["names"])), lab
 
     def annotations(self, frame_id: str) -> Annotations:
         return self._labels(frame_id, self.calib(frame_id))[0]
@@ -174,29 +238,40 @@ class KittiDataset(Dataset):
             raise DataError(f"no frame {frame_id!r}", self.root)
         calib = self.calib(frame_id)
         points = read_point_file(self.point_file(frame_id), 4, frame_id, self.nonfinite)
-        image_path = self.root / self.camera / f"{frame_id}.png"
-        size = image_size_of(image_path)
-        if size is None:
-            raise DataError(f"image of camera {self.camera} is missing or unreadable (its size is needed)",
-                            image_path, frame_id)
-        try:
-            camera = Camera(self.camera, calib.intrinsics, calib.lidar2cam, size, image_path)
-        except ValueError as exc:
-            raise DataError(f"bad calibration: {exc}", calib.path, frame_id) from exc
+        image_path = self._image_path(frame_id)
+        cameras: dict[str, Camera] = {}
+        meta: dict = {}
+        if self.has_images:
+            size = image_size_of(image_path)
+            if size is None:
+                raise DataError(f"image of camera {self.camera} is missing or unreadable (its size is needed; a "
+                                f"split without a {self.camera}/ folder loads LiDAR-only)", image_path, frame_id)
+            view = cameras[self.camera] = calib.camera(self.camera, size, image_path, frame_id)
+        else:
+            view = calib.camera(self.camera, KITTI_IMAGE_SIZE, None, frame_id)
+            meta["missing_images"] = [str(image_path)]
         if self.fov_only:
-            points = points[camera.project_points(points).in_image]
-            if len(points) == 0:
-                raise DataError("no points in the camera's field of view", self.point_file(frame_id), frame_id)
+            points = crop_to_view(points, view, self.point_file(frame_id), frame_id)
         ann, lab = self._labels(frame_id, calib)
-        meta = {"rect_from_lidar": calib.rect_from_lidar, "label_bbox2d": lab["bbox"], "label_bbox2d_camera": self.camera}
+        meta.update({"rect_from_lidar": calib.rect_from_lidar, "label_bbox2d": lab["bbox"],
+                     "label_bbox2d_camera": self.camera})
         for key in ("truncated", "occluded", "alpha", "score"):
             if key in lab:
                 meta[f"label_{key}"] = lab[key]
-        return Frame(frame_id=frame_id, points=points, point_channels=KITTI_CHANNELS,
-                     cameras={self.camera: camera}, gt_boxes=ann.boxes, gt_names=ann.names,
-                     source=str(self.root), dataset=self.kind, meta=meta)
+        return Frame(frame_id=frame_id, points=points, point_channels=KITTI_CHANNELS, cameras=cameras,
+                     gt_boxes=ann.boxes, gt_names=ann.names, source=str(self.root), dataset=self.kind, meta=meta)
 
     def summary(self) -> DatasetSummary:
         out = super().summary()
-        out.details = {"velodyne": self.velodyne_dir.name, "fov_only": self.fov_only}
+        no_image = sum(not self._image_path(f).is_file() for f in self._ids)
+        no_label = sum(not self._label_path(f).is_file() for f in self._ids)
+        if not self.has_images:
+            images = f"none: no {self.camera}/ folder, {no_image} frames load LiDAR-only (no cameras)"
+        elif no_image:
+            images = f"{no_image} frames lack {self.camera}/<id>.png (they fail to load)"
+        else:
+            images = f"{self.camera} for every frame"
+        out.details.update({"velodyne": self.velodyne_dir.name, "fov_only": self.fov_only, "images": images,
+                            "labels": f"{no_label} frames have no label_2/<id>.txt (no boxes)" if no_label
+                            else "label_2 for every frame"})
         return out

@@ -45,15 +45,42 @@ def write_nuscenes_results(path: str | Path, results: dict[str, list[dict]], met
     write_atomic(path, json.dumps({"meta": meta, "results": results}))
 
 
-def kitti_label_lines(boxes: np.ndarray, names: list[str], scores: np.ndarray, rect_from_lidar: np.ndarray,
+def kitti_label_lines(boxes: np.ndarray, names: list[str], scores: np.ndarray | None, rect_from_lidar: np.ndarray,
                       boxes2d: np.ndarray) -> list[str]:
-    """KITTI ``label_2`` lines with a 16th score column (truncation and occlusion unknown: 0)."""
+    """KITTI ``label_2`` lines, with a 16th score column unless ``scores`` is None (truncation and occlusion
+    unknown: 0). A type is one word in KITTI files: spaces in a class name become underscores."""
     if len(boxes) == 0:
         return []
     kitti = boxes_to_kitti(boxes, rect_from_lidar)
     lines = []
-    for name, k, b2, score in zip(names, kitti, boxes2d, scores):
+    for i, (name, k, b2) in enumerate(zip(names, kitti, boxes2d)):
         h, w, length, x, y, z, ry, alpha = k
-        lines.append(f"{name} 0.00 0 {alpha:.2f} {b2[0]:.2f} {b2[1]:.2f} {b2[2]:.2f} {b2[3]:.2f} "
-                     f"{h:.2f} {w:.2f} {length:.2f} {x:.2f} {y:.2f} {z:.2f} {ry:.2f} {score:.4f}")
+        line = (f"{'_'.join(str(name).split())} 0.00 0 {alpha:.2f} {b2[0]:.2f} {b2[1]:.2f} {b2[2]:.2f} {b2[3]:.2f} "
+                f"{h:.2f} {w:.2f} {length:.2f} {x:.2f} {y:.2f} {z:.2f} {ry:.2f}")
+        lines.append(line if scores is None else f"{line} {float(scores[i]):.4f}")
     return lines
+
+
+def argoverse_label_records(boxes: np.ndarray, names: list[str], scores: np.ndarray, timestamp_ns: int,
+                            track_ids: list[str] | None = None) -> list[dict]:
+    """Boxes of one sweep as Argoverse 1 ``per_sweep_annotations_amodal`` records (egovehicle frame, box centre,
+    quaternion about +z, l/w/h), with a ``score``: the layout argoverse-api's tracking evaluation reads.
+
+    Args:
+        boxes: (N, 7) boxes in the egovehicle (= LiDAR) frame.
+        names, scores: N class names (as requested) and confidences.
+        timestamp_ns: the sweep's timestamp.
+        track_ids: N track ids (default: one fresh id per box, deterministic in the sweep and index).
+    """
+    import uuid
+
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    out = []
+    for i, (b, name) in enumerate(zip(boxes, names)):
+        tid = track_ids[i] if track_ids else str(uuid.uuid5(uuid.NAMESPACE_OID, f"hqov3d/{timestamp_ns}/{i}"))
+        out.append({"center": {"x": float(b[0]), "y": float(b[1]), "z": float(b[2])},
+                    "rotation": {"x": 0.0, "y": 0.0, "z": float(np.sin(b[6] / 2)), "w": float(np.cos(b[6] / 2))},
+                    "length": float(b[3]), "width": float(b[4]), "height": float(b[5]),
+                    "track_label_uuid": tid, "timestamp": int(timestamp_ns), "label_class": str(name),
+                    "occlusion": 0, "score": float(scores[i])})
+    return out

@@ -2,7 +2,7 @@
 
 Per class, predictions and ground truth are matched one-to-one by maximum total BEV IoU (Hungarian); a pair counts
 when its BEV IoU is above zero. Reported per class and over all classes: ground truth and prediction counts, mean
-BEV and 3D IoU of matched pairs, recall and precision at BEV IoU 0.25 / 0.5 and 3D IoU 0.25 / 0.5, centre error
+BEV and 3D IoU of matched pairs, the mean over ground truth of its matched BEV IoU (misses count 0), recall and precision at BEV IoU 0.25 / 0.5 and 3D IoU 0.25 / 0.5, centre error
 (m, BEV), size error (mean |1 - predicted / true| of l, w, h) and orientation error (radians, modulo pi: a box
 and its half-turn are the same solid, and no LiDAR box fitter can tell front from back).
 """
@@ -80,7 +80,10 @@ class QualityAccumulator:
         n_pred = sum(self.n_pred[c] for c in classes)
         rows = [r for c in classes for r in self.pairs.get(c, [])]
         m = np.concatenate(rows) if rows else np.zeros((0, 6))
+        per_gt = [r for c in classes for r in self.per_gt.get(c, [])]
+        best = np.concatenate(per_gt)[:, 2] if per_gt else np.zeros(0)
         out = {"gt": n_gt, "pred": n_pred, "matched": int(len(m)),
+               "mean_gt_bev_iou": float(best.mean()) if len(best) else 0.0,
                "mean_bev_iou": float(m[:, 0].mean()) if len(m) else 0.0,
                "mean_3d_iou": float(m[:, 1].mean()) if len(m) else 0.0,
                "centre_error_m": float(m[:, 2].mean()) if len(m) else None,

@@ -8,9 +8,9 @@ counted in the summary. Novel-class ground truth of the dataset is never written
 
 Formats (see :mod:`hqov3d.data.exports`): ``mmdet3d`` (a v2 info ``.pkl``; where the dataset is itself a v2 info
 file its entries are kept and only ``instances`` / ``cam_instances`` change; otherwise sensor paths are written as
-mmdetection3d's converter writes them, file names that its nuScenes configs' ``data_prefix`` completes), ``openpcdet`` (nuScenes info
-``.pkl``) for nuScenes-like data, and ``kitti`` (a ``label_2`` folder; base-class lines copied verbatim, DontCare
-kept, last; ``ImageSets/train.txt`` lists the exported frames) for KITTI data. Entries built from frames carry the
+mmdetection3d's converter writes them, file names that its nuScenes configs' ``data_prefix`` completes),
+``openpcdet`` (nuScenes info ``.pkl``) for nuScenes-like data, and ``kitti`` (:mod:`hqov3d.pipeline.export_kitti`; ``ImageSets/train.txt`` lists
+the exported frames) for KITTI object and tracking and Argoverse data. Entries built from frames carry the
 keyframe sweep only: multi-sweep configs pad with it (mmdetection3d's ``pad_empty_sweeps``, OpenPCDet's converter).
 """
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hqov3d.classes import to_nuscenes_name
+from hqov3d.classes import resolve_present, to_nuscenes_name
 from hqov3d.data import DatasetSpec
 from hqov3d.data.errors import DataError
 from hqov3d.data.exports import (
@@ -31,15 +31,29 @@ from hqov3d.data.exports import (
     write_mmdet3d_infos, write_openpcdet_infos,
 )
 from hqov3d.data.io import write_atomic
-from hqov3d.data.writers import kitti_label_lines
 from hqov3d.geometry.boxes import count_points_in_boxes
+from hqov3d.pipeline.export_kitti import write_kitti_frame
 from hqov3d.pipeline.runner import record_path
 
 log = logging.getLogger(__name__)
+KITTI_SOURCES = ("kitti", "kitti-tracking", "argoverse")
 
 
-def _is_base(name: str, base: set[str]) -> bool:
-    return name in base or to_nuscenes_name(name) in base
+class BaseClasses:
+    """Which names are base classes: the dataset's native names of ``--base-classes`` (resolved as
+    :func:`hqov3d.classes.resolve_classes` does: on KITTI ``car`` is ``Car``, never ``Van``), and the run's classes
+    that cover one of them."""
+
+    def __init__(self, base_classes, dataset, run_classes) -> None:
+        where = f"{dataset.kind} data at {dataset.root}"
+        base_map, self.lacking = resolve_present(list(base_classes), dataset.vocabulary, where)
+        self.native = {n for ns in (base_map.members.values() if base_map else ()) for n in ns}
+        run_map, _ = resolve_present(list(run_classes or ()), dataset.vocabulary, where)
+        self.run = {c for c, ns in (run_map.members.items() if run_map else ()) if set(ns) & self.native}
+        self.names = sorted(base_map.classes) if base_map else []
+
+    def __call__(self, name: str) -> bool:
+        return name in self.native or name in self.run
 
 
 def _relative(path: Path, roots: list[Path]) -> str:
@@ -59,14 +73,13 @@ def _mmdet3d_path(path: Path, roots: list[Path]) -> str:
     return parts[-1] if len(parts) == 3 and parts[0] == "samples" else rel
 
 
-def frame_labels(frame, record: dict, base: set[str], score_threshold: float) -> tuple[FrameLabels, dict]:
+def frame_labels(frame, record: dict, is_base, score_threshold: float) -> tuple[FrameLabels, dict]:
     """Base GT + pseudo-labels of one loaded frame and its run record; also counts of what was left out."""
-    gt_keep = np.array([_is_base(n, base) for n in frame.gt_names], dtype=bool)
+    gt_keep = np.array([is_base(n) for n in frame.gt_names], dtype=bool)
     props = record.get("proposals", [])
-    kept = [p for p in props if p["score"] >= score_threshold and not _is_base(p["name"], base)]
+    kept = [p for p in props if p["score"] >= score_threshold and not is_base(p["name"])]
     dropped = {"below_threshold": sum(p["score"] < score_threshold for p in props),
-               "base_class_predictions": sum(p["score"] >= score_threshold and _is_base(p["name"], base)
-                                             for p in props),
+               "base_class_predictions": sum(p["score"] >= score_threshold and is_base(p["name"]) for p in props),
                "novel_ground_truth_withheld": int((~gt_keep).sum())}
     boxes = np.concatenate([frame.gt_boxes[gt_keep], np.array([p["box"] for p in kept]).reshape(-1, 7)])
     names = tuple(np.array(frame.gt_names, dtype=object)[gt_keep]) + tuple(p["name"] for p in kept)
@@ -103,10 +116,10 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
         raise DataError("not a propose/refine output folder (no summary.json)", predictions)
     run = json.loads((predictions / "summary.json").read_text())
     dataset = dataclasses.replace(spec, sweeps=1).open()  # counts and paths refer to the keyframe sweep
-    if (fmt == "kitti") != (dataset.kind == "kitti"):
-        raise DataError(f"--format {fmt} does not fit {dataset.kind} data: KITTI data exports as 'kitti', "
-                        "nuScenes-like data as 'mmdet3d' or 'openpcdet'", spec.path)
-    base = set(base_classes)
+    if (fmt == "kitti") != (dataset.kind in KITTI_SOURCES):
+        raise DataError(f"--format {fmt} does not fit {dataset.kind} data: KITTI (object, tracking) and Argoverse "
+                        "data export as 'kitti', nuScenes-like data as 'mmdet3d' or 'openpcdet'", spec.path)
+    base = BaseClasses(base_classes, dataset, run.get("config", {}).get("classes"))
     v2_source = isinstance(dataset, Mmdet3dInfoDataset) and dataset.layout == "v2"
     roots = dataset.roots if isinstance(dataset, Mmdet3dInfoDataset) else [dataset.root]
     entries, infos, missing, counts = [], [], [], {"base": 0, "pseudo": 0}
@@ -132,7 +145,11 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
         counts["base"] += int((~labels.pseudo).sum())
         counts["pseudo"] += int(labels.pseudo.sum())
         if fmt == "kitti":
-            _write_kitti(out, dataset, frame, labels, base)
+            if not frame.cameras:
+                log.warning("leaving frame %s out of the export: it has no camera for KITTI's image frame", fid)
+                missing.append(fid)
+                continue
+            write_kitti_frame(out, dataset, frame, labels, base)
         elif fmt == "openpcdet":
             infos.append(openpcdet_info(fid, _relative(dataset.point_file(fid), roots), frame.timestamp or 0.0,
                                         frame.lidar2global if frame.lidar2global is not None else np.eye(4), labels))
@@ -147,7 +164,7 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
         data_list = [_mmdet3d_entry(dataset, v2_source, roots, i, fid, frame, labels, cats, base)
                      for i, fid, frame, labels in entries]
         write_mmdet3d_infos(out, data_list, cats, {"version": "hqov3d-export", "pseudo_labels": {
-            "method": run.get("method"), "score_threshold": score_threshold, "base_classes": sorted(base),
+            "method": run.get("method"), "score_threshold": score_threshold, "base_classes": base.names,
             "source": str(predictions.resolve())}})
     elif fmt == "openpcdet":
         write_openpcdet_infos(out, infos)
@@ -156,7 +173,7 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
         write_atomic(out / "ImageSets" / "train.txt", "".join(f + "\n" for f in exported))
     summary = {"format": fmt, "out": str(out), "frames": len(dataset.frame_ids()) - len(missing),
                "frames_left_out": len(missing), "left_out_examples": missing[:5], "labels": counts,
-               "not_written": dropped_total, "score_threshold": score_threshold, "base_classes": sorted(base)}
+               "not_written": dropped_total, "score_threshold": score_threshold, "base_classes": base.names}
     if missing:
         log.warning("%d frames have no complete record in %s and are left out of the export (e.g. %s)",
                     len(missing), predictions, missing[:3])
@@ -166,17 +183,17 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
 
 
 def _mmdet3d_entry(dataset, v2_source: bool, roots, index: int, fid: str, frame, labels: FrameLabels,
-                   cats: dict[str, int], base: set[str]) -> dict:
+                   cats: dict[str, int], base: BaseClasses) -> dict:
     instances = mmdet3d_instances(_labelled(labels, cats), cats)
     if v2_source:
         entry = copy.deepcopy(dataset._entry(fid))
         gt_vel = [inst.get("velocity", [0.0, 0.0]) for inst in entry.get("instances", [])
-                  if _is_base(dataset.categories.get(int(inst["bbox_label_3d"]), "other"), base)]
+                  if base(dataset.categories.get(int(inst["bbox_label_3d"]), "other"))]
         for inst, vel in zip(instances, gt_vel):  # base instances come first, in the file's order
             inst["velocity"] = [float(v) for v in vel]
         entry["instances"] = instances
-        entry["cam_instances"] = {cam: [c for c in items if _is_base(
-            dataset.categories.get(int(c.get("bbox_label_3d", -1)), "other"), base)]
+        entry["cam_instances"] = {cam: [c for c in items if base(
+            dataset.categories.get(int(c.get("bbox_label_3d", -1)), "other"))]
             for cam, items in entry.get("cam_instances", {}).items()}
         return entry
     cams = {name: (_mmdet3d_path(cam.image_path, roots) if cam.image_path else "", cam.intrinsics, cam.lidar2cam)
@@ -184,22 +201,3 @@ def _mmdet3d_entry(dataset, v2_source: bool, roots, index: int, fid: str, frame,
     return mmdet3d_entry(index, fid, frame.timestamp or 0.0,
                          frame.lidar2global if frame.lidar2global is not None else np.eye(4),
                          _mmdet3d_path(dataset.point_file(fid), roots), frame.points.shape[1], cams, instances)
-
-
-def _write_kitti(out: Path, dataset, frame, labels: FrameLabels, base: set[str]) -> None:
-    source = dataset.root / "label_2" / f"{frame.frame_id}.txt"
-    lines, dont_care = [], []
-    if source.is_file():
-        for line in source.read_text().splitlines():
-            fields = line.split()
-            if fields and fields[0] == "DontCare":
-                dont_care.append(line)
-            elif fields and _is_base(fields[0], base):
-                lines.append(line)
-    pseudo = labels.pseudo
-    if pseudo.any():
-        cam = next(iter(frame.cameras.values()))
-        boxes = labels.boxes[pseudo]
-        lines += kitti_label_lines(boxes, [n for n, p in zip(labels.names, pseudo) if p], labels.scores[pseudo],
-                                   frame.meta["rect_from_lidar"], cam.project_boxes(boxes)[0])
-    write_atomic(out / "label_2" / f"{frame.frame_id}.txt", "".join(line + "\n" for line in lines + dont_care))

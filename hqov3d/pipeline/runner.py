@@ -6,7 +6,9 @@ Output layout (``OUT``)::
                              per-stage timings; written atomically, so a killed run leaves no partial file
     results_nusc.json        nuScenes detection results (global frame, wlh, quaternion) for nuScenes-like data,
                              with every frame's sample token present
-    kitti/<frame id>.txt     KITTI label_2 files with a score column, for KITTI data
+    kitti/<frame id>.txt     KITTI label_2 files with a score column, for KITTI (object and tracking) data
+    argoverse/<log>/per_sweep_annotations_amodal/tracked_object_labels_<ns>.json
+                             Argoverse 1 label records with a score, for Argoverse data
     summary.json             config, counts, mean stage timings, failed frames
 
 A frame whose record exists with the same configuration fingerprint is not processed again; a frame that failed
@@ -30,7 +32,9 @@ from hqov3d.classes import resolve_classes
 from hqov3d.data import DatasetSpec
 from hqov3d.data.errors import DataError
 from hqov3d.data.io import write_atomic
-from hqov3d.data.writers import kitti_label_lines, nuscenes_result_boxes, write_nuscenes_results
+from hqov3d.data.writers import (
+    argoverse_label_records, kitti_label_lines, nuscenes_result_boxes, write_nuscenes_results,
+)
 from hqov3d.pipeline.propose import ProposeConfig, propose_frame
 from hqov3d.seeker import detections_for_frame, make_mask_source, make_seeker
 
@@ -108,10 +112,12 @@ def _process(frame_id: str) -> dict:
             lidar2global=None if frame.lidar2global is None else frame.lidar2global.tolist(),
             proposals=[_proposal_json(p) for p in result["proposals"]], skipped=result["skipped"],
             timings_ms={k: round(v, 3) for k, v in timings.items()})
+        props = result["proposals"]
         if "rect_from_lidar" in frame.meta:  # KITTI object / tracking
-            props = result["proposals"]
             write_kitti(st["out"], frame, np.array([p.box for p in props]), [p.name for p in props],
                         np.array([p.score for p in props]))
+        if frame.dataset == "argoverse":
+            write_argoverse(st["out"], frame, props)
     except Exception as exc:
         mark_failed(rec, frame_id, exc)
     write_atomic(record_path(st["out"], frame_id), json.dumps(rec))
@@ -138,9 +144,19 @@ def write_kitti(out: Path, frame, boxes: np.ndarray, names: list[str], scores: n
     write_atomic(out / "kitti" / f"{frame.frame_id}.txt", "".join(line + "\n" for line in lines))
 
 
+def write_argoverse(out: Path, frame, props) -> None:
+    """An Argoverse sweep's boxes in the log's own layout:
+    ``argoverse/<log>/per_sweep_annotations_amodal/tracked_object_labels_<ns>.json``."""
+    recs = argoverse_label_records(np.array([p.box for p in props]).reshape(-1, 7), [p.name for p in props],
+                                   np.array([p.score for p in props]), int(frame.frame_id))
+    folder = out / "argoverse" / str(frame.meta.get("log_id", "log")) / "per_sweep_annotations_amodal"
+    write_atomic(folder / f"tracked_object_labels_{frame.frame_id}.json", json.dumps(recs))
+
+
 def remove_stale_temporaries(out: Path) -> int:
     """Delete the temporary files of atomic writes that a killed run left behind (one writer per folder)."""
-    stale = [p for sub in ("frames", "kitti") for p in (out / sub).glob(".*.tmp")] + list(out.glob(".*.tmp"))
+    stale = [p for sub in ("frames", "kitti", "argoverse/*/per_sweep_annotations_amodal")
+             for p in out.glob(f"{sub}/.*.tmp")] + list(out.glob(".*.tmp"))
     for path in stale:
         path.unlink(missing_ok=True)
     if stale:
