@@ -257,6 +257,8 @@ def evaluate(
     base: Annotated[Optional[str], typer.Option(help="Base classes (default: the paper's among --classes).")] = None,
     novel: Annotated[Optional[str], typer.Option(help="Novel classes (default: the paper's among --classes).")] = None,
     min_points: Annotated[int, typer.Option(help="Ground truth with fewer LiDAR points is left out.")] = 1,
+    all_gt: Annotated[bool, typer.Option("--all-gt", help="Count ground truth no camera of its frame sees too "
+                                                          "(default: only what a camera sees can be found).")] = False,
     fmt: FormatOpt = "auto", version: VersionOpt = None, split: SplitOpt = None, sweeps: SweepsOpt = 1,
     data_root: DataRootOpt = None, box_convention: ConventionOpt = "auto", nonfinite: NonfiniteOpt = "error",
 ) -> None:
@@ -274,7 +276,7 @@ def evaluate(
     else:
         cls = classes.split(",")
     report = run_evaluate(ds, pred, list(cls), out, base.split(",") if base else None,
-                          novel.split(",") if novel else None, split, min_points)
+                          novel.split(",") if novel else None, split, min_points, camera_view=not all_gt)
     for name, s in report["detection"]["subsets"].items():
         q = report["quality"]["subsets"][name]
         typer.echo(f"{name:<6} mAP {s['mAP']:.3f}  NDS {s['NDS']:.3f}  |  mean BEV IoU {q['mean_bev_iou']:.3f}  "

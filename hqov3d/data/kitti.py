@@ -211,7 +211,10 @@ class KittiDataset(Dataset):
         return self.root / "label_2" / f"{frame_id}.txt"
 
     def _image_path(self, frame_id: str) -> Path:
-        return self.root / self.camera / f"{frame_id}.png"
+        """KITTI's ``.png``; a ``.jpg`` where only that exists (converted data sets, ``hqov3d export --to kitti``)."""
+        png = self.root / self.camera / f"{frame_id}.png"
+        jpg = png.with_suffix(".jpg")
+        return jpg if not png.exists() and jpg.exists() else png
 
     def calib(self, frame_id: str) -> KittiCalib:
         return KittiCalib(self.root / "calib" / f"{frame_id}.txt", frame_id, self.camera)

@@ -96,7 +96,8 @@ def _metrics(gt, pred, cfg, geometric_only: bool, kind_of: dict[str, str | None]
 
 
 def detection_metrics(dataset: Dataset, records: dict[str, dict], cmap: ClassMap, results_json: Path | None = None,
-                      split: str | None = None, min_points: int = 1) -> tuple[dict, object, dict[str, str]]:
+                      split: str | None = None, min_points: int = 1,
+                      ground_truth: dict | None = None) -> tuple[dict, object, dict[str, str]]:
     """Per-class AP and TP errors for proposals of a dataset.
 
     Args:
@@ -106,6 +107,8 @@ def detection_metrics(dataset: Dataset, records: dict[str, dict], cmap: ClassMap
         results_json: the run's nuScenes results file (used with the devkit's DetectionEval).
         split: the devkit split the run covered (DetectionEval needs it).
         min_points: ground truth with fewer LiDAR points is not scored (the devkit's rule is 1).
+        ground_truth: frame id -> :func:`~hqov3d.evaluation.groundtruth.frame_ground_truth` of it, where the
+            caller has it (else computed, camera view only); given, it also rules out the devkit's own GT.
 
     Returns:
         per-class metrics ``{"classes": {cls: {"ap", "ap_by_distance", "trans_err", "scale_err", "orient_err",
@@ -121,7 +124,7 @@ def detection_metrics(dataset: Dataset, records: dict[str, dict], cmap: ClassMap
     devkit = getattr(dataset, "nusc", None)
     identity = all(cmap.members[c] == (slot,) for c, slot in slots.items())
     if devkit is not None and split is not None and results_json is not None and results_json.is_file() \
-            and identity and min_points == 1:
+            and identity and min_points == 1 and ground_truth is None:
         from nuscenes.eval.detection.evaluate import DetectionEval
 
         with tempfile.TemporaryDirectory() as tmp:
@@ -136,7 +139,8 @@ def detection_metrics(dataset: Dataset, records: dict[str, dict], cmap: ClassMap
         for fid in sorted(records):
             rec = records[fid]
             pose = rec.get("lidar2global")
-            boxes, names, num = frame_ground_truth(dataset, fid, cmap, min_points)
+            boxes, names, num = (ground_truth[fid] if ground_truth is not None
+                                 else frame_ground_truth(dataset, fid, cmap, min_points))
             gt.add_boxes(fid, _detection_boxes(fid, boxes, [slots[n] for n in names], None, pose, num))
             props = rec.get("proposals", [])
             pred.add_boxes(fid, _detection_boxes(fid, np.array([p["box"] for p in props]).reshape(-1, 7),

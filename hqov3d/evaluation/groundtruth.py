@@ -1,5 +1,11 @@
 """Ground truth as every evaluation sees it: the requested classes under the names the user typed, with LiDAR point
-counts (counted in the frame where the dataset does not state them), so quality tables and mAP count the same boxes."""
+counts (counted in the frame where the dataset does not state them), so quality tables and mAP count the same boxes.
+
+Pseudo-labels start from 2D boxes, so only objects that some camera of the frame sees can be found: by default the
+ground truth is what at least one camera sees (its box projects into the image). On nuScenes the six cameras see
+all around and nothing changes; on Argoverse, whose shared log has only the front stereo camera while its amodal
+boxes go all around, this keeps the 360-degree labels out of the denominator. KITTI labels cover the camera only.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -9,9 +15,20 @@ from hqov3d.data.dataset import Dataset
 from hqov3d.geometry.boxes import count_points_in_boxes
 
 
-def frame_ground_truth(dataset: Dataset, frame_id: str, cmap: ClassMap,
-                       min_points: int = 1) -> tuple[np.ndarray, list[str], np.ndarray]:
-    """The frame's boxes of the requested classes with at least ``min_points`` LiDAR points.
+def in_camera_view(frame, boxes: np.ndarray) -> np.ndarray:
+    """(M,) which of (M, 7) boxes some camera of the frame sees (all, for a frame without cameras)."""
+    if not frame.cameras:
+        return np.ones(len(boxes), bool)
+    seen = np.zeros(len(boxes), bool)
+    for cam in frame.cameras.values():
+        seen |= cam.project_boxes(boxes)[1]
+    return seen
+
+
+def frame_ground_truth(dataset: Dataset, frame_id: str, cmap: ClassMap, min_points: int = 1,
+                       camera_view: bool = True) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """The frame's boxes of the requested classes with at least ``min_points`` LiDAR points (and, with
+    ``camera_view``, seen by a camera of the frame).
 
     Returns:
         (G, 7) boxes, G user class names and (G,) point counts.
@@ -22,10 +39,15 @@ def frame_ground_truth(dataset: Dataset, frame_id: str, cmap: ClassMap,
     if not keep.any():
         return np.zeros((0, 7)), [], np.zeros(0, np.int64)
     num = ann.num_points
+    frame = None
     if num is None:  # KITTI / Argoverse labels do not say: count the returns (the devkit drops empty boxes too)
+        frame = dataset.load_frame(frame_id)
         num = np.zeros(len(ann.boxes), np.int64)
-        num[keep] = count_points_in_boxes(dataset.load_frame(frame_id).xyz, ann.boxes[keep])
+        num[keep] = count_points_in_boxes(frame.xyz, ann.boxes[keep])
     keep &= np.asarray(num) >= min_points
+    if camera_view and keep.any():
+        frame = frame or dataset.load_frame(frame_id)
+        keep[keep] = in_camera_view(frame, ann.boxes[keep])
     return ann.boxes[keep], [n for n, k in zip(names, keep) if k], np.asarray(num, dtype=np.int64)[keep]
 
 

@@ -14,7 +14,7 @@ from hqov3d.pipeline.runner import record_path
 
 
 def evaluate_output(dataset: Dataset, out: str | Path, classes: tuple[str, ...], min_points: int = 1,
-                    frame_ids: list[str] | None = None) -> dict:
+                    frame_ids: list[str] | None = None, camera_view: bool = True) -> dict:
     """Match an output folder's proposals to the ground truth of ``classes`` (user names, resolved against the
     dataset's own as :func:`hqov3d.classes.resolve_classes` does).
 
@@ -28,7 +28,7 @@ def evaluate_output(dataset: Dataset, out: str | Path, classes: tuple[str, ...],
     acc = QualityAccumulator()
     ids = frame_ids if frame_ids is not None else dataset.frame_ids()
     for fid in ids:
-        gt, names, num = frame_ground_truth(dataset, fid, cmap, min_points)
+        gt, names, num = frame_ground_truth(dataset, fid, cmap, min_points, camera_view)
         try:
             rec = json.loads(record_path(Path(out), fid).read_text())
         except (OSError, ValueError):

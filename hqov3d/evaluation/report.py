@@ -58,8 +58,13 @@ def records_from_results(path: Path, dataset: Dataset) -> dict[str, dict]:
 
 def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: list[str] | None = None,
              novel: list[str] | None = None, split: str | None = None, min_points: int = 1,
-             pictures: bool = True) -> dict:
-    """Evaluate a run (see the module docstring); returns what ``metrics.json`` holds."""
+             pictures: bool = True, camera_view: bool = True) -> dict:
+    """Evaluate a run (see the module docstring); returns what ``metrics.json`` holds.
+
+    ``camera_view``: only ground truth some camera of its frame sees counts (:mod:`hqov3d.evaluation.groundtruth`).
+    Where the dataset is a devkit release with ``split`` and the default filters, the devkit's DetectionEval scores
+    the results JSON with its own ground truth.
+    """
     pred, out = Path(pred), Path(out)
     if pred.is_dir():
         records = load_records(pred)
@@ -84,14 +89,17 @@ def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: 
     base = _subset(cmap, base, BASE_CLASSES, "--base")
     novel = _subset(cmap, novel, NOVEL_CLASSES, "--novel")
     acc = QualityAccumulator()
+    truth = {}
     for fid in sorted(records):
-        gt, names, num = frame_ground_truth(dataset, fid, cmap, min_points)
+        gt, names, num = truth[fid] = frame_ground_truth(dataset, fid, cmap, min_points, camera_view)
         props = records[fid].get("proposals", [])
         acc.add(np.array([p["box"] for p in props]).reshape(-1, 7), [p["name"] for p in props], gt, names, num, fid)
     quality = acc.summary()
     subsets = {"all": classes, "base": base, "novel": novel}
     quality["subsets"] = {k: acc.summary_of(v) for k, v in subsets.items() if v}
-    det, mdl, slots = detection_metrics(dataset, records, cmap, results_json, split, min_points)
+    devkit_gt = getattr(dataset, "nusc", None) is not None and split is not None and camera_view
+    det, mdl, slots = detection_metrics(dataset, records, cmap, results_json, split, min_points,
+                                        None if devkit_gt else truth)
     det["subsets"] = {k: summarise(det["classes"], v, det["mean_ap_weight"], det["geometric_only"])
                       for k, v in subsets.items() if v}
     report = {"pred": str(pred), "dataset": str(dataset.root), "frames": len(records), "classes": list(classes),

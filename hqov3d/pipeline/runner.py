@@ -190,10 +190,10 @@ def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, workers:
     from tqdm import tqdm
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(out)
     dataset = spec.open()
     cmap = resolve_classes(cfg.classes, dataset.vocabulary, f"{dataset.kind} data at {spec.path}")
+    out.mkdir(parents=True, exist_ok=True)  # only once the input and the classes are known to be good
+    remove_stale_temporaries(out)
     # the run's config carries every class's effective prior (the dataset's own where it has one)
     cfg = dataclasses.replace(cfg, priors={**cfg.priors, **{c: tuple(float(v) for v in cfg.prior(c, cmap.members[c]))
                                                              for c in cmap.classes}})

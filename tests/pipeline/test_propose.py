@@ -123,9 +123,9 @@ def test_unknown_class_and_extra_prior():
         ProposeConfig(classes=("Gizmo",))
     cfg = ProposeConfig(classes=("Gizmo", "Car", "truck"), priors={"Gizmo": (1.5, 1.5, 1.5)})
     np.testing.assert_allclose(cfg.prior("Gizmo"), [1.5, 1.5, 1.5])
-    np.testing.assert_allclose(cfg.prior("Car"), [3.88, 1.63, 1.53])  # KITTI's own (Frustum PointNets statistics)
+    np.testing.assert_allclose(cfg.prior("Car"), [3.90, 1.62, 1.50])  # KITTI's own (measured on the shared boxes)
     np.testing.assert_allclose(cfg.prior("truck"), [6.93, 2.51, 2.84])  # the paper's
-    np.testing.assert_allclose(cfg.prior("car", ("Car",)), [3.88, 1.63, 1.53])  # a native member's prior first
+    np.testing.assert_allclose(cfg.prior("car", ("Car",)), [3.90, 1.62, 1.50])  # a native member's prior first
 
 
 def test_bad_frame_is_recorded_and_the_run_goes_on(nuscenes_demo_info, tmp_path):
