@@ -1,12 +1,13 @@
 """Regenerate BENCHMARKS.md and bench/results/benchmarks.json: paper-shaped quality tables, ablations, the
 confidence-weight sweep, IMCV with all ten classes novel, and speed.
 
-    .venv/bin/python bench/benchmarks.py [--shared ../shared] [--scenes 48] [--epochs 80]
+    .venv/bin/python bench/benchmarks.py [--shared ../shared] [--scenes 48] [--epochs 80] [--only real]
 
 Everything uses GT2D boxes, the same boxes for every row. Datasets: held-out synthetic scenes (a world of
 ``--scenes`` scenes x 3 keyframes, seed 3; the denoiser trains on the base classes of its ``synth_train`` scenes
-only), the real nuScenes keyframe and the real KITTI frames (the denoiser never saw real data). Runs ~30 minutes on
-2 cores. Metrics: nuScenes AP / mAP / NDS through nuscenes-devkit (``hqov3d evaluate``) and pseudo-label quality.
+only), the real nuScenes keyframe and the real KITTI frames (the denoiser never saw real data); and the "Real data"
+tables of ``bench/real_data.py`` (baseline vs IMCV on every real set in ../shared). Runs ~30 minutes on 2 cores;
+``--only real`` reruns just the real-data tables (a minute or two) and keeps the rest of the last run's JSON. Metrics: nuScenes AP / mAP / NDS through nuscenes-devkit (``hqov3d evaluate``) and pseudo-label quality.
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ from hqov3d.pipeline.propose import ProposeConfig
 from hqov3d.pipeline.refine import run_refine
 from hqov3d.pipeline.runner import run_propose
 from hqov3d.synth.world import SynthConfig, generate_world
+from real_data import render_real, run_real  # bench/ is on the path when this file runs as a script
 
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist", "Truck")
 DENOISERS = {"HQ-OV3D": [], "no-super": ["model.super_category=false"], "direct": ['model.mode="direct"']}
@@ -69,8 +71,19 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=80)
     ap.add_argument("--json", type=Path, default=Path("bench/results/benchmarks.json"))
     ap.add_argument("--markdown", type=Path, default=Path("BENCHMARKS.md"))
+    ap.add_argument("--only", choices=("real",), help="rerun only these tables; the rest comes from --json")
     args = ap.parse_args()
     started = time.time()
+    if args.only == "real":
+        res = json.loads(args.json.read_text())
+        with tempfile.TemporaryDirectory() as tmp:
+            res["tables"]["real"] = run_real(args.shared, Path(tmp))
+        res["real_data_run"] = {"date": time.strftime("%Y-%m-%d"), "minutes": (time.time() - started) / 60,
+                                "git": _git()}
+        args.json.write_text(json.dumps(res, indent=1))
+        args.markdown.write_text(render(res))
+        print("\n".join(render_real(res["tables"]["real"])))
+        return
     res: dict = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
                  f"Python {platform.python_version()}", "command": "python bench/benchmarks.py", "tables": {}}
     demo_info = args.shared / "data" / "nuscenes_demo" / "n015-2018-07-24-11-22-45+0800.pkl"
@@ -193,12 +206,17 @@ def main() -> None:
         speed["growth"] = growth
         speed["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         res["speed"] = speed
+        res["tables"]["real"] = run_real(args.shared, work / "real")
     res["total_minutes"] = (time.time() - started) / 60
-    res["git"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    res["git"] = _git()
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(res, indent=1))
     args.markdown.write_text(render(res))
     print(render(res))
+
+
+def _git() -> str:
+    return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
 
 
 def _f(v, d=3):
@@ -287,6 +305,12 @@ def render(res: dict) -> str:
           f"{28130 * per_frame / 3600 / (16 * 8):.2f} h on 8 such machines with `--backend ray` "
           "(frames are independent; add the 2D detector's time, which dominates on a GPU-less machine).", ""]
     L += [f"Peak memory of the whole benchmark process: {sp['peak_memory_mb']:.0f} MB.", ""]
+    if "real" in res["tables"]:
+        run = res.get("real_data_run")
+        if run:
+            L += [f"(The real-data tables below were regenerated on {run['date']} at commit {run['git']} with "
+                  f"`python bench/benchmarks.py --only real`, {run['minutes']:.1f} minutes.)", ""]
+        L += render_real(res["tables"]["real"])
     return "\n".join(L)
 
 

@@ -87,7 +87,7 @@ def synth_stats(
 
 @app.command()
 def info(
-    data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl or KITTI root.")],
+    data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl, KITTI (object or tracking) root or Argoverse 1 log(s).")],
     fmt: FormatOpt = "auto", version: VersionOpt = None, split: SplitOpt = None, sweeps: SweepsOpt = 1,
     data_root: DataRootOpt = None, box_convention: ConventionOpt = "auto", nonfinite: NonfiniteOpt = "error",
 ) -> None:
@@ -98,7 +98,7 @@ def info(
 
 @app.command()
 def show(
-    data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl or KITTI root.")],
+    data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl, KITTI (object or tracking) root or Argoverse 1 log(s).")],
     out: Annotated[Path, typer.Option("--out", help="Folder for the PNGs.")],
     frame: Annotated[str, typer.Option("--frame", help="Frame id / sample token, or an index.")] = "0",
     predictions: Annotated[Optional[Path], typer.Option(help="A propose/refine output folder or a nuScenes results "
@@ -118,7 +118,7 @@ def show(
 
 @app.command()
 def propose(
-    data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl or KITTI root.")],
+    data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl, KITTI (object or tracking) root or Argoverse 1 log(s).")],
     out: Annotated[Path, typer.Option("--out", help="Output folder (resumable).")],
     classes: Annotated[Optional[str], typer.Option(help="Comma-separated classes (default: the paper's novel "
                                                         "classes truck,bus,motorcycle,traffic_cone).")] = None,

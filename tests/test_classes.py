@@ -1,0 +1,49 @@
+"""One class vocabulary: what the user typed, resolved against each dataset's native names, both ways."""
+from __future__ import annotations
+
+import pytest
+
+from hqov3d.classes import (
+    ARGOVERSE_CLASSES, KITTI_CLASSES, NUSCENES_CLASSES, UnknownClassError, resolve_classes, resolve_present,
+)
+from hqov3d.evaluation.groundtruth import devkit_slots
+
+
+def test_native_names_exactly_and_case_insensitively():
+    cmap = resolve_classes(["Car", "person sitting", "CYCLIST"], KITTI_CLASSES)
+    assert cmap.classes == ("Car", "person sitting", "CYCLIST")
+    assert cmap.members == {"Car": ("Car",), "person sitting": ("Person_sitting",), "CYCLIST": ("Cyclist",)}
+    assert cmap.class_of("Person_sitting") == "person sitting" and cmap.class_of("Van") is None
+    assert cmap.user_names(["Van", "Car", "DontCare"]) == [None, "Car", None]
+
+
+def test_a_native_class_is_never_pulled_in_through_an_unrequested_mapping():
+    assert resolve_classes(["car"], KITTI_CLASSES).members == {"car": ("Car",)}  # Van maps to car too, not asked
+    both = resolve_classes(["car", "Van"], KITTI_CLASSES)
+    assert both.members == {"car": ("Car",), "Van": ("Van",)}
+
+
+def test_nuscenes_names_reach_other_vocabularies_and_back():
+    cmap = resolve_classes(["traffic_cone", "truck", "pedestrian"], ARGOVERSE_CLASSES)
+    assert cmap.members == {"traffic_cone": ("ON_ROAD_OBSTACLE",), "truck": ("LARGE_VEHICLE",),
+                            "pedestrian": ("PEDESTRIAN",)}
+    assert cmap.label_to_class()["ON_ROAD_OBSTACLE"] == "traffic_cone"
+    assert resolve_classes(["LARGE_VEHICLE"], ARGOVERSE_CLASSES).nuscenes_name("LARGE_VEHICLE") == "truck"
+    assert resolve_classes(["traffic cone"], NUSCENES_CLASSES).members == {"traffic cone": ("traffic_cone",)}
+
+
+def test_unknown_empty_and_overlapping_requests_are_errors():
+    with pytest.raises(UnknownClassError, match=r"unknown class 'motorcycle' for KITTI: its classes are Car, Van"):
+        resolve_classes(["motorcycle"], KITTI_CLASSES, "KITTI")
+    with pytest.raises(UnknownClassError, match="no classes"):
+        resolve_classes([" ", ""], KITTI_CLASSES)
+    with pytest.raises(UnknownClassError, match="both cover"):
+        resolve_classes(["Car", "car"], KITTI_CLASSES)
+    present, lacking = resolve_present(["car", "barrier", "pedestrian"], KITTI_CLASSES)
+    assert present.classes == ("car", "pedestrian") and lacking == ["barrier"]
+
+
+def test_devkit_slots_are_distinct_and_prefer_the_nuscenes_name():
+    slots = devkit_slots(resolve_classes(["Car", "Van", "Truck", "Tram"], KITTI_CLASSES))
+    assert slots["Car"] == "car" and slots["Truck"] == "truck" and slots["Tram"] == "bus"
+    assert len(set(slots.values())) == 4 and slots["Van"] in NUSCENES_CLASSES
