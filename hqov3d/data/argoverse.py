@@ -28,7 +28,7 @@ from hqov3d.data.frame import Camera, Frame
 from hqov3d.data.io import image_size_of
 from hqov3d.data.ply import read_ply_vertices
 from hqov3d.geometry.boxes import wrap_angle
-from hqov3d.geometry.transforms import invert_rigid
+from hqov3d.geometry.transforms import invert_rigid, quaternion_matrix
 
 log = logging.getLogger(__name__)
 
@@ -39,19 +39,6 @@ LABEL_DIR = "per_sweep_annotations_amodal"
 MAX_POSE_GAP_S = 0.05
 #: Largest roll/pitch tilt (rad) of a labelled box; real labels reach 0.067 rad, a swapped quaternion ~pi.
 MAX_BOX_TILT = 0.15
-
-
-def quaternion_matrix(wxyz: np.ndarray) -> np.ndarray:
-    """(..., 4) quaternions (w, x, y, z) -> (..., 3, 3) rotations; raises ValueError if far from unit norm."""
-    q = np.asarray(wxyz, dtype=np.float64)
-    norm = np.linalg.norm(q, axis=-1, keepdims=True)
-    if not np.all(np.isfinite(q)) or np.any(np.abs(norm - 1.0) > 1e-3):
-        raise ValueError(f"not a unit quaternion (norm {np.ravel(norm)[:3].tolist()})")
-    w, x, y, z = np.moveaxis(q / norm, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
 
 
 def se3(rotation_wxyz, translation) -> np.ndarray:

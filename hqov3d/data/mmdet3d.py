@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hqov3d.classes import NUSCENES_CLASSES
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
 from hqov3d.data.errors import DataError
 from hqov3d.data.frame import Camera, Frame
@@ -104,12 +105,15 @@ class Mmdet3dInfoDataset(Dataset):
         self.nonfinite = nonfinite
         self.roots = [Path(data_root)] if data_root is not None else [info_path.parent, info_path.parent.parent]
         raw = load_pickle_safely(info_path)
+        self.vocabulary = NUSCENES_CLASSES
         self.categories: dict[int, str] = {}
         if isinstance(raw, dict) and "data_list" in raw:
             self.layout = "v2"
             self.entries = list(raw["data_list"])
             cats = raw.get("metainfo", {}).get("categories", {})
             self.categories = {int(v): str(k) for k, v in cats.items()}
+            # the file's own label map is its vocabulary (a KITTI info file names Car, Pedestrian, ...)
+            self.vocabulary = tuple(self.categories[i] for i in sorted(self.categories)) or NUSCENES_CLASSES
             self.convention = "lwh"
         elif isinstance(raw, dict) and "infos" in raw:
             self.layout = "legacy"

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hqov3d.classes import NUSCENES_CLASSES
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
 from hqov3d.data.errors import DataError
 from hqov3d.data.frame import Camera, Frame
@@ -49,6 +50,7 @@ class NuScenesDataset(Dataset):
     """
 
     kind = "nuscenes"
+    vocabulary = NUSCENES_CLASSES
 
     def __init__(self, dataroot: str | Path, version: str | None = None, split: str | None = None,
                  sweeps: int = 1, nonfinite: str = "error"):

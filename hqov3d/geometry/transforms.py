@@ -88,3 +88,16 @@ def rotation_to_quaternion(rotation: np.ndarray) -> list[float]:
 
     q = Quaternion(matrix=np.asarray(rotation, dtype=np.float64), rtol=1e-5, atol=1e-5)
     return [float(q.w), float(q.x), float(q.y), float(q.z)]
+
+
+def quaternion_matrix(wxyz: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions (w, x, y, z) -> (..., 3, 3) rotations; raises ValueError if far from unit norm."""
+    q = np.asarray(wxyz, dtype=np.float64)
+    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    if not np.all(np.isfinite(q)) or np.any(np.abs(norm - 1.0) > 1e-3):
+        raise ValueError(f"not a unit quaternion (norm {np.ravel(norm)[:3].tolist()})")
+    w, x, y, z = np.moveaxis(q / norm, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
