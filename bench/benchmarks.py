@@ -3,6 +3,8 @@ confidence-weight sweep, IMCV with all ten classes novel, and speed.
 
     .venv/bin/python bench/benchmarks.py [--shared ../shared] [--scenes 48] [--epochs 80] [--only real]
 
+(``--only real`` also refits and checks the proposal confidence, ``bench/confidence.py``.)
+
 Everything uses GT2D boxes, the same boxes for every row. Datasets: held-out synthetic scenes (a world of
 ``--scenes`` scenes x 3 keyframes, seed 3; the denoiser trains on the base classes of its ``synth_train`` scenes
 only), the real nuScenes keyframe and the real KITTI frames (the denoiser never saw real data); and the "Real data"
@@ -33,7 +35,8 @@ from hqov3d.pipeline.propose import ProposeConfig
 from hqov3d.pipeline.refine import run_refine
 from hqov3d.pipeline.runner import run_propose
 from hqov3d.synth.world import SynthConfig, generate_world
-from real_data import render_real, run_real  # bench/ is on the path when this file runs as a script
+from confidence import analyse, proposal_rows, render_confidence  # bench/ is on the path as a script's folder
+from real_data import render_real, run_real
 
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist", "Truck")
 DENOISERS = {"HQ-OV3D": [], "no-super": ["model.super_category=false"], "direct": ['model.mode="direct"']}
@@ -78,6 +81,7 @@ def main() -> None:
         res = json.loads(args.json.read_text())
         with tempfile.TemporaryDirectory() as tmp:
             res["tables"]["real"] = run_real(args.shared, Path(tmp))
+            res["tables"]["confidence"] = analyse(proposal_rows(args.shared, Path(tmp)))
         res["real_data_run"] = {"date": time.strftime("%Y-%m-%d"), "minutes": (time.time() - started) / 60,
                                 "git": _git()}
         args.json.write_text(json.dumps(res, indent=1))
@@ -207,6 +211,7 @@ def main() -> None:
         speed["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         res["speed"] = speed
         res["tables"]["real"] = run_real(args.shared, work / "real")
+        res["tables"]["confidence"] = analyse(proposal_rows(args.shared, work / "real"))
     res["total_minutes"] = (time.time() - started) / 60
     res["git"] = _git()
     args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -311,6 +316,8 @@ def render(res: dict) -> str:
             L += [f"(The real-data tables below were regenerated on {run['date']} at commit {run['git']} with "
                   f"`python bench/benchmarks.py --only real`, {run['minutes']:.1f} minutes.)", ""]
         L += render_real(res["tables"]["real"])
+    if "confidence" in res["tables"]:
+        L += render_confidence(res["tables"]["confidence"])
     return "\n".join(L)
 
 

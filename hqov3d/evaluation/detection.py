@@ -59,6 +59,27 @@ def _detection_boxes(sample_token: str, boxes: np.ndarray, names: list[str], sco
     return out
 
 
+def proposal_key(p: dict) -> tuple:
+    """A stable order of a frame's proposals that does not depend on how a file lists them: score first (the devkit
+    breaks equal scores by position), then class and box."""
+    return (-float(p["score"]), str(p["name"]), *(round(float(v), 4) for v in p["box"]))
+
+
+def canonical_results(path: Path, folder: Path) -> Path:
+    """A copy of a nuScenes results file with samples sorted by token and each sample's boxes by score, class and
+    position, so DetectionEval's tie-breaking by position cannot depend on the file's order."""
+    data = json.loads(Path(path).read_text())
+
+    def key(b: dict) -> tuple:
+        return (-float(b["detection_score"]), b["detection_name"], *(round(float(v), 4) for v in b["translation"]),
+                *(round(float(v), 4) for v in b["size"]), *(round(float(v), 5) for v in b["rotation"]))
+
+    data["results"] = {t: sorted(data["results"][t], key=key) for t in sorted(data.get("results", {}))}
+    out = folder / "results_canonical.json"
+    out.write_text(json.dumps(data))
+    return out
+
+
 def _filter(boxes, cfg, is_gt: bool):
     """The devkit's class-range and no-point filters (``filter_eval_boxes``, without the bike-rack rule)."""
     from nuscenes.eval.common.data_classes import EvalBoxes
@@ -128,7 +149,8 @@ def detection_metrics(dataset: Dataset, records: dict[str, dict], cmap: ClassMap
         from nuscenes.eval.detection.evaluate import DetectionEval
 
         with tempfile.TemporaryDirectory() as tmp:
-            ev = DetectionEval(devkit, cfg, str(results_json), split, tmp, verbose=False)
+            ev = DetectionEval(devkit, cfg, str(canonical_results(results_json, Path(tmp))), split, tmp,
+                               verbose=False)
             metrics, mdl = ev.evaluate()
         geometric_only = False
         evaluator = "nuscenes-devkit DetectionEval"
@@ -142,7 +164,7 @@ def detection_metrics(dataset: Dataset, records: dict[str, dict], cmap: ClassMap
             boxes, names, num = (ground_truth[fid] if ground_truth is not None
                                  else frame_ground_truth(dataset, fid, cmap, min_points))
             gt.add_boxes(fid, _detection_boxes(fid, boxes, [slots[n] for n in names], None, pose, num))
-            props = rec.get("proposals", [])
+            props = sorted(rec.get("proposals", []), key=proposal_key)
             pred.add_boxes(fid, _detection_boxes(fid, np.array([p["box"] for p in props]).reshape(-1, 7),
                                                  [slots.get(p["name"]) for p in props],
                                                  np.array([p["score"] for p in props]), pose))

@@ -51,6 +51,9 @@ class QualityAccumulator:
         ground truth's (G,) LiDAR point counts where known."""
         pred, gt = np.asarray(pred).reshape(-1, 7), np.asarray(gt).reshape(-1, 7)
         pred_names, gt_names = np.asarray(pred_names, dtype=object), np.asarray(gt_names, dtype=object)
+        # a canonical order of the predictions, so no sum depends on how a file listed them
+        order = sorted(range(len(pred)), key=lambda i: (str(pred_names[i]), *pred[i].round(6).tolist()))
+        pred, pred_names = pred[order], pred_names[order]
         points = np.full(len(gt), -1.0) if gt_points is None else np.asarray(gt_points, dtype=np.float64)
         frame_ious, frame_missed = [], 0
         for cls in set(pred_names.tolist()) | set(gt_names.tolist()):

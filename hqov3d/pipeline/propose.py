@@ -11,12 +11,14 @@ import numpy as np
 from hqov3d.baseline import BaselineConfig, find_and_propagate
 from hqov3d.classes import NOVEL_CLASSES, size_prior
 from hqov3d.data.frame import Frame
+from hqov3d.geometry.boxes import count_points_in_boxes
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.localizer import (
     GroundConfig, GroundModel, LocalizerConfig, cluster_candidates, fit_box, fits_prior, merge_clusters,
 )
 from hqov3d.seeker import Detection2D, SeekerConfig
 from hqov3d.selector import SelectorConfig, select
+from hqov3d.selector.confidence import ConfidenceConfig, proposal_confidence
 
 log = logging.getLogger(__name__)
 METHODS = ("imcv", "baseline")
@@ -32,8 +34,8 @@ class ProposeConfig:
         priors: class -> (l, w, h) in metres, overriding the built-in priors (the paper's Appendix table and the
             native classes' in :data:`hqov3d.classes.PRIORS`); a run fills in every class's effective prior.
         nms_iou: proposals of one class overlapping more than this in BEV are one object (seen by two cameras).
-        imcv_score: IMCV confidence: ``2d`` (the detector's score, as the baseline) or ``2d_x_total``
-            (2D score x S_total).
+        confidence: how each proposal's score is made (:mod:`hqov3d.selector.confidence`): by default the 2D score
+            times a calibrated probability that the box is right, from the generator's own evidence.
     """
 
     classes: tuple[str, ...] = NOVEL_CLASSES
@@ -45,14 +47,12 @@ class ProposeConfig:
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
     priors: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     nms_iou: float = 0.1
-    imcv_score: str = "2d"
+    confidence: ConfidenceConfig = field(default_factory=ConfidenceConfig)
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
-        if self.imcv_score not in ("2d", "2d_x_total"):
-            raise ValueError(f"imcv_score must be '2d' or '2d_x_total', got {self.imcv_score!r}")
         self.classes = tuple(self.classes)
         self.priors = {k: tuple(float(x) for x in v) for k, v in self.priors.items()}
         bad = {k: v for k, v in self.priors.items() if len(v) != 3 or not all(0 < x < 50 for x in v)}
@@ -120,6 +120,11 @@ def propose_frame(frame: Frame, detections: list[Detection2D], cfg: ProposeConfi
             found.append(item)
     t = _timer()
     kept = _fuse_views(found, points, ground, cfg) if cfg.method == "imcv" else _nms(found, cfg.nms_iou)
+    if kept:  # the evidence every confidence is built from
+        inside = count_points_in_boxes(points, np.array([p.box for p in kept]))
+        for prop, n in zip(kept, inside):
+            prop.provenance.update(points_in_box=int(n), range_m=float(np.hypot(prop.box[0], prop.box[1])))
+            prop.score = proposal_confidence(prop.score, prop.provenance, cfg.method, cfg.confidence)
     timings["nms"] = t()
     return {"proposals": kept, "skipped": skipped, "timings_ms": timings, "detections": len(detections)}
 
@@ -164,8 +169,7 @@ def _imcv(det, cam, proj, points, prior, ground, cfg: ProposeConfig, timings, ba
     prov = {**base, "s_geo": loc.s_geo, "s_iou_fit": loc.s_iou, "points_in_mask": loc.candidates,
             "clusters": loc.clusters, "merged_clusters": loc.merged, "cluster_points": int(len(loc.points)),
             "seed": seed, **extra}
-    score = det.score * (rank if cfg.imcv_score == "2d_x_total" else 1.0)
-    prop = Proposal(np.asarray(box, dtype=np.float64), det.class_name, float(score), prov)
+    prop = Proposal(np.asarray(box, dtype=np.float64), det.class_name, float(det.score), prov)
     return _Found(prop, rank, loc.indices, [(det.box, cam)]), None
 
 
@@ -178,7 +182,7 @@ def _baseline(det, cam, proj, points, prior, cfg: ProposeConfig, timings, base):
         return None, ("no LiDAR points in the box" if len(in_box) == 0
                       else f"no candidate with projected IoU >= {cfg.baseline.min_iou}")
     prov = {**base, "s_pts": res.s_pts, "s_iou": res.s_iou, "score_fnp": res.score,
-            "points_in_box": int(len(in_box)), "candidates": res.candidates}
+            "points_in_2d_box": int(len(in_box)), "candidates": res.candidates}
     return _Found(Proposal(np.asarray(res.box, dtype=np.float64), det.class_name, float(det.score), prov),
                   res.score), None
 

@@ -13,6 +13,7 @@ from hqov3d.evaluation.quality import QualityAccumulator
 from hqov3d.evaluation.report import evaluate
 from hqov3d.pipeline.propose import ProposeConfig
 from hqov3d.pipeline.runner import run_propose
+from hqov3d.selector.confidence import ConfidenceConfig
 
 
 def _gt_records(ds, classes, jitter=0.0):
@@ -66,9 +67,12 @@ def test_detection_eval_path_matches_the_generic_path(synth_world, tmp_path):
     devkit = evaluate(ds, out, ["car", "pedestrian"], tmp_path / "a", split="synth_val", pictures=False)
     generic = evaluate(ds, out, ["car", "pedestrian"], tmp_path / "b", split=None, pictures=False)
     assert devkit["detection"]["evaluator"] == "nuscenes-devkit DetectionEval"
-    for cls in ("car", "pedestrian"):  # same boxes, same filters: the same AP
-        assert devkit["detection"]["classes"][cls]["ap"] == pytest.approx(generic["detection"]["classes"][cls]["ap"],
-                                                                          abs=0.02)
+    # same boxes, same filters: the same AP, but for a box right at a class range (50 m for cars), which the devkit
+    # measures from the ego origin and the generic path from the LiDAR (about 1 m apart): one car here
+    assert devkit["detection"]["classes"]["pedestrian"]["ap"] == pytest.approx(
+        generic["detection"]["classes"]["pedestrian"]["ap"], abs=1e-6)
+    assert devkit["detection"]["classes"]["car"]["ap"] == pytest.approx(generic["detection"]["classes"]["car"]["ap"],
+                                                                        abs=0.03)
     from_json = evaluate(ds, out / "results_nusc.json", ["car", "pedestrian"], tmp_path / "c", pictures=False)
     assert from_json["quality"]["subsets"]["all"]["recall_bev@0.5"] == pytest.approx(
         generic["quality"]["subsets"]["all"]["recall_bev@0.5"])
@@ -135,3 +139,45 @@ def test_compare_and_show_from_results_json(synth_world, tmp_path):
     b, names_b = load_predictions(tmp_path / "imcv" / "results_nusc.json", fid, ds)
     assert names_a == names_b
     np.testing.assert_allclose(a, b, atol=1e-4)
+
+
+def _shuffled_copy(src, dst, seed):
+    """The same run with every frame's proposals and the results JSON's samples and boxes in another order."""
+    import random
+    import shutil
+
+    rng = random.Random(seed)
+    shutil.copytree(src, dst)
+    for path in sorted((dst / "frames").glob("*.json")):
+        rec = json.loads(path.read_text())
+        rng.shuffle(rec.get("proposals", []))
+        path.write_text(json.dumps(rec))
+    data = json.loads((dst / "results_nusc.json").read_text())
+    tokens = list(data["results"])
+    rng.shuffle(tokens)
+    data["results"] = {t: rng.sample(data["results"][t], len(data["results"][t])) for t in tokens}
+    (dst / "results_nusc.json").write_text(json.dumps(data))
+
+
+@pytest.mark.parametrize("mode", ["2d", "calibrated"])
+def test_metrics_do_not_depend_on_file_order(synth_world, tmp_path, mode):
+    spec = DatasetSpec(str(synth_world), split="synth_val")
+    cfg = ProposeConfig(classes=("car", "truck", "pedestrian"), confidence=ConfidenceConfig(mode=mode))
+    run_propose(spec, cfg, tmp_path / "run", progress=False)
+    ds = spec.open()
+    reports = []
+    for i, seed in enumerate((None, 1, 2)):
+        folder = tmp_path / "run"
+        if seed is not None:
+            folder = tmp_path / f"shuffled{seed}"
+            _shuffled_copy(tmp_path / "run", folder, seed)
+        for split in ("synth_val", None):  # the devkit's DetectionEval, and accumulate/calc_ap on loader GT
+            rep = evaluate(ds, folder, ["car", "truck", "pedestrian"], tmp_path / f"e{i}{split}", split=split,
+                           pictures=False)
+            reports.append((split, rep["detection"]["classes"], rep["detection"]["subsets"], rep["quality"]))
+    for split in ("synth_val", None):
+        same = [r[1:] for r in reports if r[0] == split]
+        assert all(r == same[0] for r in same[1:]), split
+    scores = [p["score"] for f in (tmp_path / "run" / "frames").glob("*.json")
+              for p in json.loads(f.read_text())["proposals"]]
+    assert (len(set(scores)) == 1) == (mode == "2d")  # GT2D: without calibration every score ties
