@@ -110,6 +110,13 @@ class UnknownClassError(ValueError):
     """A class name the dataset does not have or that has no size prior (a user's mistake: one line, exit 2)."""
 
 
+#: Native class names of the vocabularies this project knows that are not nuScenes names by their words: they never
+#: stand for a nuScenes class in another dataset (``Van`` is KITTI's, ``VEHICLE`` Argoverse's; ``Truck`` is a truck).
+FOREIGN_NATIVE = frozenset(n for n in KITTI_CLASSES + ARGOVERSE_CLASSES
+                           if " ".join(n.lower().replace("_", " ").split()) not in
+                           {c.replace("_", " ") for c in NUSCENES_CLASSES})
+
+
 def name_words(name: str) -> str:
     """A name reduced to lower-case words: ``Person_sitting``, ``person sitting`` and ``PERSON-SITTING`` agree."""
     return " ".join(name.strip().lower().replace("_", " ").replace("-", " ").split())
@@ -159,9 +166,10 @@ def resolve_classes(requested, vocabulary, dataset: str = "this dataset") -> Cla
     """Resolve user-typed class names against a dataset's native names.
 
     A requested name matches, in this order: a native name exactly; a native name case- and separator-insensitively
-    (``car`` -> KITTI ``Car``, ``person sitting`` -> ``Person_sitting``); else every native name whose nuScenes
-    detection name it is or aliases (``traffic_cone`` -> Argoverse ``ON_ROAD_OBSTACLE``). A native class is never
-    pulled in any other way: on KITTI ``Car`` does not bring ``Van``.
+    (``car`` -> KITTI ``Car``, ``person sitting`` -> ``Person_sitting``); else, unless it is another dataset's own
+    class name (Argoverse ``VEHICLE`` on KITTI), every native name whose nuScenes detection name it is or aliases
+    (``traffic_cone`` -> Argoverse ``ON_ROAD_OBSTACLE``). A native class is never pulled in any other way: on KITTI
+    ``Car`` does not bring ``Van``.
 
     Raises:
         ValueError: an empty list, an unknown name (the one-line message lists the dataset's names) or two requested
@@ -181,6 +189,8 @@ def resolve_classes(requested, vocabulary, dataset: str = "this dataset") -> Cla
             found = [cls]
         elif name_words(cls) in by_words:
             found = by_words[name_words(cls)]
+        elif cls in FOREIGN_NATIVE:  # another dataset's own class means that class only (VEHICLE is not KITTI's Car)
+            found = []
         else:
             nus = to_nuscenes_name(cls)
             found = [n for n in vocab if nus is not None and to_nuscenes_name(n) == nus]

@@ -158,7 +158,8 @@ def propose(
 
 @app.command("train-denoiser")
 def train_denoiser_cmd(
-    data: Annotated[Path, typer.Argument(help="Training data (its base-class annotations only are read).")],
+    data: Annotated[list[Path], typer.Argument(help="Training data, one dataset or several mixed (each auto-detected; "
+                                                    "only their base-class annotations are read).")],
     out: Annotated[Path, typer.Option("--out", help="Checkpoint folder (resumes when it holds one).")],
     base_classes: Annotated[Optional[str], typer.Option(help="Comma-separated annotated classes (default: the "
                                                              "paper's six).")] = None,
@@ -174,7 +175,7 @@ def train_denoiser_cmd(
     data_root: DataRootOpt = None, box_convention: ConventionOpt = "auto", nonfinite: NonfiniteOpt = "error",
     config: ConfigOpt = None, set_: SetOpt = None,
 ) -> None:
-    """Train the ACA denoiser on base-class ground truth (multi-GPU: run it under torchrun)."""
+    """Train the ACA denoiser on base-class ground truth of one or more datasets (multi-GPU: run it under torchrun)."""
     from hqov3d.config import load_config
     from hqov3d.data import DatasetSpec
     from hqov3d.denoiser.config import DenoiserConfig
@@ -186,8 +187,9 @@ def train_denoiser_cmd(
                       base_classes=base_classes.split(",") if base_classes else None,
                       novel_classes=novel_classes.split(",") if novel_classes else None,
                       **({"train": train} if train else {}))
-    spec = DatasetSpec(str(data), fmt, version, split, sweeps, data_root and str(data_root), box_convention, nonfinite)
-    summary = train_denoiser(spec, cfg, out, restart=restart)
+    specs = [DatasetSpec(str(d), fmt, version, split, sweeps, data_root and str(data_root), box_convention, nonfinite)
+             for d in data]
+    summary = train_denoiser(specs, cfg, out, restart=restart)
     last = summary["history"][-1] if summary["history"] else {}
     typer.echo(f"trained {summary['epochs']} epochs on {summary['frames']} frames -> {out} "
                f"(last loss {last.get('loss') or float('nan'):.4f}, {last.get('steps_per_second') or 0:.1f} steps/s)")

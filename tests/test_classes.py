@@ -47,3 +47,11 @@ def test_devkit_slots_are_distinct_and_prefer_the_nuscenes_name():
     slots = devkit_slots(resolve_classes(["Car", "Van", "Truck", "Tram"], KITTI_CLASSES))
     assert slots["Car"] == "car" and slots["Truck"] == "truck" and slots["Tram"] == "bus"
     assert len(set(slots.values())) == 4 and slots["Van"] in NUSCENES_CLASSES
+
+
+def test_another_datasets_own_class_does_not_map_through_nuscenes():
+    with pytest.raises(UnknownClassError, match="unknown class 'VEHICLE'"):
+        resolve_classes(["VEHICLE"], KITTI_CLASSES)  # Argoverse's VEHICLE is not KITTI's Car (nor Van)
+    with pytest.raises(UnknownClassError, match="unknown class 'Van'"):
+        resolve_classes(["Van"], ARGOVERSE_CLASSES)
+    assert resolve_classes(["Truck"], ARGOVERSE_CLASSES).members == {"Truck": ("LARGE_VEHICLE",)}  # a truck

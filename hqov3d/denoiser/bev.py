@@ -1,8 +1,11 @@
 """BEV input of the denoiser: a point cloud rasterised into height-slice occupancy and cell statistics.
 
 Array layout ``(C, H, W)``: row = y cell, column = x cell, over ``[-extent, extent]^2`` of the LiDAR frame; channels are
-``z_bins`` occupancy slices between ``z_min`` and ``z_max``, then log(1 + points), mean intensity (scaled to [0, 1])
-and the highest point's height (scaled to [0, 1]). ``grid_sample`` coordinates of a LiDAR position are simply
+``z_bins`` occupancy slices between ``z_min`` and ``z_max``, then log(1 + points), mean intensity in [0, 1] and the
+highest point's height (scaled to [0, 1]). Intensity (``BevConfig.intensity``): ``auto`` divides by 255 where the
+frame's values exceed 1.5 (nuScenes, Argoverse) and keeps KITTI's 0-1 reflectance; ``rank`` replaces each value by
+its quantile in the frame, which means the same on any sensor whatever its scale or calibration; ``none`` leaves the
+channel at 0. ``grid_sample`` coordinates of a LiDAR position are simply
 ``(x / extent, y / extent)``.
 """
 from __future__ import annotations
@@ -28,15 +31,28 @@ def bev_input(points: np.ndarray, intensity: np.ndarray | None, cfg: BevConfig) 
     occupancy[zb[in_z], cell[in_z]] = 1.0
     count = np.bincount(cell, minlength=n * n).astype(np.float32)
     out[cfg.z_bins] = np.log1p(count).reshape(n, n)
-    if intensity is not None and len(intensity):
-        inten = np.asarray(intensity, dtype=np.float64)[ok]
-        scale = 255.0 if inten.max(initial=0.0) > 1.5 else 1.0  # nuScenes 0-255, KITTI 0-1
-        total = np.bincount(cell, weights=inten / scale, minlength=n * n)
+    if intensity is not None and len(intensity) and cfg.intensity != "none":
+        inten = np.asarray(intensity, dtype=np.float64)
+        if cfg.intensity == "rank":
+            inten = intensity_quantiles(inten)[ok]
+        else:
+            inten = inten[ok]
+            inten = inten / (255.0 if inten.max(initial=0.0) > 1.5 else 1.0)  # nuScenes 0-255, KITTI 0-1
+        total = np.bincount(cell, weights=inten, minlength=n * n)
         out[cfg.z_bins + 1] = (total / np.maximum(count, 1)).reshape(n, n)
     top = np.full(n * n, -np.inf)
     np.maximum.at(top, cell, np.clip((z - cfg.z_min) / (cfg.z_max - cfg.z_min), 0.0, 1.0))
     out[cfg.z_bins + 2] = np.where(np.isfinite(top), top, 0.0).reshape(n, n)
     return out
+
+
+def intensity_quantiles(intensity: np.ndarray) -> np.ndarray:
+    """(N,) each value's quantile in [0, 1] among the (N,) values (ties share their mean rank)."""
+    from scipy.stats import rankdata
+
+    if len(intensity) < 2:
+        return np.zeros(len(intensity))
+    return (rankdata(intensity) - 1) / (len(intensity) - 1)
 
 
 def frame_bev(frame, cfg: BevConfig) -> np.ndarray:

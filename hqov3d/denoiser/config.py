@@ -20,6 +20,11 @@ class BevConfig:
     z_min: float = -3.0
     z_max: float = 2.0
     z_bins: int = 8
+    intensity: str = "auto"  # auto (0-255 or 0-1 by the frame's range), rank (per-frame quantile) or none
+
+    def __post_init__(self) -> None:
+        if self.intensity not in ("auto", "rank", "none"):
+            raise ValueError(f"bev.intensity must be 'auto', 'rank' or 'none', got {self.intensity!r}")
 
     @property
     def size(self) -> int:
@@ -80,6 +85,9 @@ class TrainConfig:
     t_max: int = 600
     augment: bool = True
     augment_shift: float = 2.0
+    point_dropout: float = 0.0
+    beam_dropout: float = 0.0
+    range_thinning: float = 0.0
     prior_jitter: float = 0.15
     max_boxes_per_frame: int = 64
     min_points: int = 3

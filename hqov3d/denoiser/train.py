@@ -27,122 +27,20 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hqov3d.classes import UnknownClassError, resolve_present
 from hqov3d.data import DatasetSpec
 from hqov3d.data.errors import DataError
-from hqov3d.denoiser.bev import bev_input
 from hqov3d.denoiser.boxcodec import apply_tangent, residual_to_tangent, tangent_between, tangent_to_residual
 from hqov3d.denoiser.checkpoint import (
     architecture_differences, config_of, fingerprint, load_optimizer_state, read_checkpoint_json, save_checkpoint,
 )
 from hqov3d.denoiser.config import DenoiserConfig
+from hqov3d.denoiser.frames import FrameSet
 from hqov3d.denoiser.diffusion import cosine_alpha_bar, noise_level
 from hqov3d.denoiser.losses import residual_l1, varifocal
 from hqov3d.denoiser.model import AcaDenoiser
-from hqov3d.geometry.boxes import wrap_angle
 from hqov3d.geometry.iou import iou_3d_paired
 
 log = logging.getLogger(__name__)
-
-
-def base_native_names(dataset, cfg: DenoiserConfig) -> tuple[frozenset[str], frozenset[str]]:
-    """The dataset's native names of the base and of the novel classes (:func:`hqov3d.classes.resolve_classes`).
-
-    Base or novel names the dataset lacks are logged and left out (the paper's split names nuScenes classes).
-
-    Raises:
-        UnknownClassError: none of the base classes is in the dataset, or a native class is both base and novel.
-    """
-    where = f"{dataset.kind} data at {dataset.root}"
-    base, lacking = resolve_present(cfg.base_classes, dataset.vocabulary, where)
-    if base is None:
-        raise UnknownClassError(f"none of the base classes {', '.join(cfg.base_classes)} is in {where}: its classes "
-                                f"are {', '.join(dataset.vocabulary)}")
-    if lacking:
-        log.info("base classes not in %s: %s", where, ", ".join(lacking))
-    novel, _ = resolve_present(cfg.novel_classes, dataset.vocabulary, where)
-    base_names = frozenset(n for ns in base.members.values() for n in ns)
-    novel_names = frozenset(n for ns in novel.members.values() for n in ns) if novel else frozenset()
-    if base_names & novel_names:
-        raise UnknownClassError(f"{', '.join(sorted(base_names & novel_names))} would be both base and novel")
-    return base_names, novel_names
-
-
-def training_targets(frame, cfg: DenoiserConfig, base_names: frozenset[str],
-                     novel_names: frozenset[str]) -> tuple[np.ndarray, list[str]]:
-    """The frame's base-class boxes (native names in ``base_names``) with at least ``train.min_points`` points:
-    (M, 7) and M native names."""
-    names = np.array(frame.gt_names, dtype=object)
-    keep = np.isin(names, list(base_names))
-    num = frame.gt_num_points
-    if num is None and keep.any():  # KITTI / Argoverse labels do not say: count the returns
-        from hqov3d.geometry.boxes import count_points_in_boxes
-
-        num = np.zeros(len(names), np.int64)
-        num[keep] = count_points_in_boxes(frame.xyz, frame.gt_boxes[keep])
-    if num is not None:
-        keep &= num >= cfg.train.min_points
-    chosen = list(names[keep])
-    assert not set(chosen) & (novel_names | set(cfg.novel_classes)), "novel-class ground truth must never reach training"
-    return frame.gt_boxes[keep], chosen
-
-
-class FrameSet(torch.utils.data.Dataset):
-    """Training frames as (BEV input, base boxes, priors, super categories, names).
-
-    With ``augment`` every access rotates the whole frame about the sensor by a random yaw, mirrors it across the
-    x axis half of the time and shifts it by up to ``augment_shift`` metres, then rasterises it: a small dataset
-    otherwise teaches the network its scenes by heart instead of how boxes sit on returns. The draw depends only on
-    (seed, epoch, frame), so it is the same whatever the worker count. Small datasets stay cached in memory.
-    """
-
-    def __init__(self, spec: DatasetSpec, cfg: DenoiserConfig, augment: bool = True, cache_limit: int = 2048):
-        self.spec, self.cfg, self.augment = spec, cfg, augment
-        self._dataset = None
-        dataset = spec.open()
-        self.ids = dataset.frame_ids()
-        self.base_names, self.novel_names = base_native_names(dataset, cfg)
-        self.cache: dict[int, tuple] | None = {} if len(self.ids) <= cache_limit else None
-        self.epoch = 0
-
-    def __len__(self) -> int:
-        return len(self.ids)
-
-    def _raw(self, i: int) -> tuple:
-        if self.cache is not None and i in self.cache:
-            return self.cache[i]
-        if self._dataset is None:
-            self._dataset = self.spec.open()
-        frame = self._dataset.load_frame(self.ids[i])
-        boxes, names = training_targets(frame, self.cfg, self.base_names, self.novel_names)
-        intensity = frame.channel("intensity") if "intensity" in frame.point_channels else None
-        priors = np.array([self.cfg.prior(n) for n in names]).reshape(-1, 3)
-        supers = np.array([self.cfg.super_category(n) for n in names], dtype=np.int64)
-        raw = (frame.xyz.copy(), intensity, boxes, priors, supers, names)
-        if self.cache is not None:
-            self.cache[i] = raw
-        return raw
-
-    def __getitem__(self, i: int):
-        xyz, intensity, boxes, priors, supers, names = self._raw(i)
-        if self.augment:
-            rng = np.random.default_rng((self.cfg.train.seed, self.epoch, i))
-            yaw = rng.uniform(-np.pi, np.pi)
-            c, s = np.cos(yaw), np.sin(yaw)
-            shift = rng.uniform(-1, 1, 2) * self.cfg.train.augment_shift
-            flip = rng.random() < 0.5
-            xyz = xyz.astype(np.float64)
-            boxes = boxes.copy()
-            if flip:
-                xyz[:, 1] *= -1
-                boxes[:, 1] *= -1
-                boxes[:, 6] *= -1
-            xyz[:, :2] = xyz[:, :2] @ np.array([[c, s], [-s, c]]) + shift
-            boxes[:, :2] = boxes[:, :2] @ np.array([[c, s], [-s, c]]) + shift
-            boxes[:, 6] = wrap_angle(boxes[:, 6] + yaw)
-        bev = bev_input(xyz, intensity, self.cfg.bev)
-        return (torch.from_numpy(bev), torch.from_numpy(boxes).float(), torch.from_numpy(priors).float(),
-                torch.from_numpy(supers), names, i)
 
 
 def _distributed(device: str) -> tuple[int, int, int]:
@@ -177,9 +75,11 @@ def noisy_batch(boxes: torch.Tensor, priors: torch.Tensor, cfg: DenoiserConfig, 
     return noisy, t, target
 
 
-def train_denoiser(spec: DatasetSpec, cfg: DenoiserConfig, out: str | Path, progress: bool = True,
+def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, out: str | Path, progress: bool = True,
                    restart: bool = False) -> dict:
-    """Train (or resume) and return the training summary (also in ``out/checkpoint.json``)."""
+    """Train (or resume) on one dataset or several mixed (:class:`~hqov3d.denoiser.frames.FrameSet`) and return the
+    training summary (also in ``out/checkpoint.json``)."""
+    specs = [spec] if isinstance(spec, DatasetSpec) else list(spec)
     from tqdm import tqdm
 
     out = Path(out)
@@ -208,9 +108,9 @@ def train_denoiser(spec: DatasetSpec, cfg: DenoiserConfig, out: str | Path, prog
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if device.type == "cuda" else None)
-    frames = FrameSet(spec, cfg, augment=tc.augment)
+    frames = FrameSet(specs, cfg, augment=tc.augment)
     if len(frames) == 0:
-        raise DataError("no frames to train on", spec.path)
+        raise DataError("no frames to train on", ", ".join(s.path for s in specs))
     alpha_bar = cosine_alpha_bar(cfg.diffusion.steps)
     order_rng = np.random.default_rng(tc.seed)
     for _ in range(start_epoch):
@@ -247,11 +147,13 @@ def train_denoiser(spec: DatasetSpec, cfg: DenoiserConfig, out: str | Path, prog
             counts: dict[str, int] = {}
             if frames.cache is not None:
                 for item in frames.cache.values():
-                    for n in item[5]:
+                    for n in item[-1]:
                         counts[n] = counts.get(n, 0) + 1
             save_checkpoint(out, model, optimizer, cfg, {
                 "epoch": epoch + 1, "history": history,
-                "trained_on": {"dataset": dataclasses.asdict(spec), "frames": len(frames), "box_counts": counts}})
+                "trained_on": {"dataset": dataclasses.asdict(specs[0]),
+                               "datasets": [dataclasses.asdict(s) for s in specs], "frames": len(frames),
+                               "box_counts": counts}})
             log.info("epoch %d: loss %.4f (%d steps, %.1f steps/s)", epoch + 1, entry["loss"] or float("nan"),
                      entry["steps"], entry["steps_per_second"] or 0.0)
     if world > 1:

@@ -14,7 +14,8 @@ from hqov3d.classes import NOVEL_CLASSES
 from hqov3d.data import DataError, DatasetSpec, open_dataset
 from hqov3d.denoiser.checkpoint import load_model
 from hqov3d.denoiser.config import BevConfig, DenoiserConfig, ModelConfig, TrainConfig
-from hqov3d.denoiser.train import base_native_names, train_denoiser, training_targets
+from hqov3d.denoiser.frames import base_native_names, training_targets
+from hqov3d.denoiser.train import train_denoiser
 from hqov3d.pipeline.propose import ProposeConfig
 from hqov3d.pipeline.refine import run_refine
 from hqov3d.pipeline.runner import run_propose

@@ -196,3 +196,20 @@ def test_missing_scans_are_reported_by_info_and_propose(tmp_path):
     summary = run_propose(DatasetSpec(str(dst.parent)), ProposeConfig(classes=("Car", "Van")), tmp_path / "p",
                           progress=False)
     assert summary["frames"] == 9 and list(summary["missing_frames"]) == ["0000_000004"]
+
+
+def test_train_denoiser_mixes_datasets_and_stays_base_only(tmp_path):
+    _need(ARGO), _need(KITTI), _need(LIDAR_ONLY)
+    args = ["train-denoiser", str(KITTI), str(LIDAR_ONLY), str(ARGO), "--out", str(tmp_path / "ck"), "--epochs", "1",
+            "--batch", "4", "--set", "bev.extent=40.0", "--set", "model.channels=8", "--set", "model.d_model=16",
+            "--set", 'bev.intensity="rank"', "--set", "train.beam_dropout=0.2", "--set", "train.range_thinning=0.5"]
+    res = runner.invoke(app, args + ["--base-classes", "Car,VEHICLE,PEDESTRIAN",
+                                     "--novel-classes", "Van,LARGE_VEHICLE,ON_ROAD_OBSTACLE"])
+    assert res.exit_code == 0, res.output
+    meta = json.loads((tmp_path / "ck" / "checkpoint.json").read_text())
+    counts = meta["trained_on"]["box_counts"]
+    assert len(meta["trained_on"]["datasets"]) == 3 and meta["trained_on"]["frames"] == 6 + 6 + 20
+    # Van maps to car but was not asked for; Cyclist / BICYCLIST were not asked for either
+    assert set(counts) == {"Car", "Pedestrian", "VEHICLE", "PEDESTRIAN"}, counts
+    proc = _cli(*args[:1], str(KITTI), str(ARGO), "--out", str(tmp_path / "ck2"), "--base-classes", "Car,Gizmo")
+    assert proc.returncode == 2 and "Gizmo" in proc.stderr and "none of the datasets" in proc.stderr, proc.stderr

@@ -1,0 +1,167 @@
+"""Training frames of the denoiser: base-class boxes of one or more datasets, cached, augmented, rasterised.
+
+Several datasets train one model (``hqov3d train-denoiser A B C``): each is opened with its own loader, its base
+classes resolve against its own names (:func:`base_native_names`), and frames are indexed ``0..N-1`` over the
+datasets in the order given. Novel-class ground truth of every dataset never reaches a batch.
+
+Sensor differences (nuScenes 32 beams, KITTI 64, Argoverse 2 x 32; intensities 0-255 or 0-1): ``bev.intensity``
+normalises the intensity channel (:mod:`hqov3d.denoiser.bev`), and the optional augmentations thin a frame the way a
+sparser sensor would: ``train.point_dropout`` drops a random share of the points, ``train.beam_dropout`` whole beams
+(where the points carry a ``ring`` channel), ``train.range_thinning`` keeps a point at range r with probability
+``exp(-range_thinning * r / 50)``. Every draw depends only on (seed, epoch, frame index), as before.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import torch
+
+from hqov3d.classes import BASE_CLASSES, UnknownClassError, resolve_present
+from hqov3d.data import DatasetSpec
+from hqov3d.denoiser.bev import bev_input
+from hqov3d.denoiser.config import DenoiserConfig
+from hqov3d.geometry.boxes import count_points_in_boxes, wrap_angle
+
+log = logging.getLogger(__name__)
+
+
+def base_native_names(dataset, cfg: DenoiserConfig, strict: bool = True) -> tuple[frozenset[str], frozenset[str]]:
+    """The dataset's native names of the base and of the novel classes (:func:`hqov3d.classes.resolve_classes`).
+
+    Base or novel names the dataset lacks are left out (the paper's split names nuScenes classes; with several
+    datasets a class may exist in one only).
+
+    Raises:
+        UnknownClassError: ``strict`` and none of the base classes is in the dataset, or a native class is both
+            base and novel.
+    """
+    where = f"{dataset.kind} data at {dataset.root}"
+    base, lacking = resolve_present(cfg.base_classes, dataset.vocabulary, where)
+    if base is None and strict:
+        raise UnknownClassError(f"none of the base classes {', '.join(cfg.base_classes)} is in {where}: its classes "
+                                f"are {', '.join(dataset.vocabulary)}")
+    if lacking:
+        log.info("base classes not in %s: %s", where, ", ".join(lacking))
+    novel, _ = resolve_present(cfg.novel_classes, dataset.vocabulary, where)
+    base_names = frozenset(n for ns in base.members.values() for n in ns) if base else frozenset()
+    novel_names = frozenset(n for ns in novel.members.values() for n in ns) if novel else frozenset()
+    if base_names & novel_names:
+        raise UnknownClassError(f"{', '.join(sorted(base_names & novel_names))} would be both base and novel")
+    return base_names, novel_names
+
+
+def training_targets(frame, cfg: DenoiserConfig, base_names: frozenset[str],
+                     novel_names: frozenset[str]) -> tuple[np.ndarray, list[str]]:
+    """The frame's base-class boxes (native names in ``base_names``) with at least ``train.min_points`` points:
+    (M, 7) and M native names."""
+    names = np.array(frame.gt_names, dtype=object)
+    keep = np.isin(names, list(base_names))
+    num = frame.gt_num_points
+    if num is None and keep.any():  # KITTI / Argoverse labels do not say: count the returns
+        num = np.zeros(len(names), np.int64)
+        num[keep] = count_points_in_boxes(frame.xyz, frame.gt_boxes[keep])
+    if num is not None:
+        keep &= num >= cfg.train.min_points
+    chosen = list(names[keep])
+    assert not set(chosen) & (novel_names | set(cfg.novel_classes)), "novel-class ground truth must never reach training"
+    return frame.gt_boxes[keep], chosen
+
+
+def thin_points(xyz: np.ndarray, ring: np.ndarray | None, cfg, rng: np.random.Generator) -> np.ndarray:
+    """(N,) which points a sparser sensor would have kept (see the module docstring); all with the defaults."""
+    keep = np.ones(len(xyz), bool)
+    if cfg.point_dropout > 0:
+        keep &= rng.random(len(xyz)) >= cfg.point_dropout
+    if cfg.beam_dropout > 0 and ring is not None:
+        beams = np.unique(ring.astype(np.int64))
+        dropped = beams[rng.random(len(beams)) < cfg.beam_dropout]
+        keep &= ~np.isin(ring.astype(np.int64), dropped)
+    if cfg.range_thinning > 0:
+        r = np.hypot(xyz[:, 0], xyz[:, 1])
+        keep &= rng.random(len(xyz)) < np.exp(-cfg.range_thinning * r / 50.0)
+    return keep
+
+
+class FrameSet(torch.utils.data.Dataset):
+    """Training frames as (BEV input, base boxes, priors, super categories, names).
+
+    With ``augment`` every access rotates the whole frame about the sensor by a random yaw, mirrors it across the
+    x axis half of the time, shifts it by up to ``augment_shift`` metres and thins it (module docstring), then
+    rasterises it: a small dataset otherwise teaches the network its scenes by heart instead of how boxes sit on
+    returns. The draw depends only on (seed, epoch, frame), so it is the same whatever the worker count. Small
+    datasets stay cached in memory.
+    """
+
+    def __init__(self, specs: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, augment: bool = True,
+                 cache_limit: int = 2048):
+        self.specs = [specs] if isinstance(specs, DatasetSpec) else list(specs)
+        self.cfg, self.augment = cfg, augment
+        self._datasets: list | None = None
+        self.ids: list[tuple[int, str]] = []
+        self.names: list[tuple[frozenset[str], frozenset[str]]] = []
+        datasets = [spec.open() for spec in self.specs]
+        for k, dataset in enumerate(datasets):
+            self.ids += [(k, f) for f in dataset.frame_ids()]
+            self.names.append(base_native_names(dataset, cfg, strict=len(datasets) == 1))
+        if not any(base for base, _ in self.names):
+            raise UnknownClassError(f"none of the base classes {', '.join(cfg.base_classes)} is in any of "
+                                    f"{', '.join(s.path for s in self.specs)}")
+        self._check_every_base_class_exists(datasets)
+        self.cache: dict[int, tuple] | None = {} if len(self.ids) <= cache_limit else None
+        self.epoch = 0
+
+    def _check_every_base_class_exists(self, datasets) -> None:
+        found = set()
+        for dataset in datasets:
+            known, _ = resolve_present(self.cfg.base_classes, dataset.vocabulary)
+            found |= set(known.classes) if known else set()
+        missing = [c for c in self.cfg.base_classes if c not in found]
+        if missing and len(datasets) > 1 and tuple(self.cfg.base_classes) != BASE_CLASSES:  # named by the user
+            raise UnknownClassError(f"base classes {', '.join(missing)} are in none of the datasets "
+                                    f"{', '.join(s.path for s in self.specs)}")
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def _raw(self, i: int) -> tuple:
+        if self.cache is not None and i in self.cache:
+            return self.cache[i]
+        if self._datasets is None:
+            self._datasets = [spec.open() for spec in self.specs]
+        k, frame_id = self.ids[i]
+        frame = self._datasets[k].load_frame(frame_id)
+        boxes, names = training_targets(frame, self.cfg, *self.names[k])
+        intensity = frame.channel("intensity") if "intensity" in frame.point_channels else None
+        ring = frame.channel("ring") if "ring" in frame.point_channels else None
+        priors = np.array([self.cfg.prior(n) for n in names]).reshape(-1, 3)
+        supers = np.array([self.cfg.super_category(n) for n in names], dtype=np.int64)
+        raw = (frame.xyz.copy(), intensity, ring, boxes, priors, supers, names)
+        if self.cache is not None:
+            self.cache[i] = raw
+        return raw
+
+    def __getitem__(self, i: int):
+        xyz, intensity, ring, boxes, priors, supers, names = self._raw(i)
+        if self.augment:
+            tc = self.cfg.train
+            rng = np.random.default_rng((tc.seed, self.epoch, i))
+            yaw = rng.uniform(-np.pi, np.pi)
+            c, s = np.cos(yaw), np.sin(yaw)
+            shift = rng.uniform(-1, 1, 2) * tc.augment_shift
+            flip = rng.random() < 0.5
+            xyz = xyz.astype(np.float64)
+            boxes = boxes.copy()
+            if flip:
+                xyz[:, 1] *= -1
+                boxes[:, 1] *= -1
+                boxes[:, 6] *= -1
+            xyz[:, :2] = xyz[:, :2] @ np.array([[c, s], [-s, c]]) + shift
+            boxes[:, :2] = boxes[:, :2] @ np.array([[c, s], [-s, c]]) + shift
+            boxes[:, 6] = wrap_angle(boxes[:, 6] + yaw)
+            if tc.point_dropout > 0 or tc.beam_dropout > 0 or tc.range_thinning > 0:
+                keep = thin_points(xyz - np.r_[shift, 0.0], ring, tc, np.random.default_rng((tc.seed, self.epoch, i, 1)))
+                xyz, intensity = xyz[keep], None if intensity is None else intensity[keep]
+        bev = bev_input(xyz, intensity, self.cfg.bev)
+        return (torch.from_numpy(bev), torch.from_numpy(boxes).float(), torch.from_numpy(priors).float(),
+                torch.from_numpy(supers), names, i)
