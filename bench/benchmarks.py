@@ -61,7 +61,7 @@ def refine_batch_speed(spec: DatasetSpec, ckpt: Path, n: int = 2000) -> float:
     noise = np.random.default_rng(0).normal(0, 0.2, (n, 7)) * [1, 1, 0, 0, 0, 0, 0.1]
     boxes = np.repeat(frame.gt_boxes[:1], n, axis=0) + noise
     names = [frame.gt_names[0]] * n
-    refiner.refine(frame, boxes[:10], names[:10], np.ones(10))  # warm-up
+    refiner.refine(frame, boxes[:10], names[:10], np.ones(10))  # warm-up (returns boxes, IoU, score, refined)
     start = time.perf_counter()
     refiner.refine(frame, boxes, names, np.ones(n))
     return n / (time.perf_counter() - start)

@@ -205,6 +205,8 @@ def refine(
     steps: Annotated[Optional[int], typer.Option(help="DDIM steps (default: the checkpoint's).")] = None,
     iou_weight: Annotated[Optional[float], typer.Option(help="Fused score weight of the predicted IoU "
                                                              "(default 0.6).")] = None,
+    gate: Annotated[bool, typer.Option("--gate/--no-gate", help="Keep a proposal unrefined unless the denoiser rates "
+                                                                "its refined box higher.")] = False,
     device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
     backend: BackendOpt = "local", address: RayAddressOpt = None,
     workers: Annotated[int, typer.Option(min=1, help="CPUs of the local Ray instance (--backend ray).")] = 1,
@@ -217,7 +219,7 @@ def refine(
 
     spec = DatasetSpec(str(data), fmt, version, split, sweeps, data_root and str(data_root), box_convention, nonfinite)
     summary = run_refine(proposals, spec, checkpoint, out, device, t_start, steps, iou_weight, backend=backend,
-                         ray_address=address, workers=workers)
+                         ray_address=address, workers=workers, gate=gate)
     rate = summary.get("boxes_per_second")
     typer.echo(f"refined {summary['proposals']} boxes in {summary['frames'] - len(summary['failed'])}/"
                f"{summary['frames']} frames -> {out}" + (f" ({rate:.0f} boxes/s)" if rate else ""))

@@ -20,10 +20,13 @@ class Refiner:
         device: torch device.
         t_start, ddim_steps: override the checkpoint's inference schedule.
         iou_weight: fused score = w * predicted IoU + (1 - w) * 2D score (paper: 0.6).
+        gate: keep a proposal unrefined unless the network rates its refined box higher (both rated by the IoU head
+            at step 1, where the correction it predicts is nearly none): refinement then never trades a box for
+            one the model itself expects to be worse.
     """
 
     def __init__(self, checkpoint: str | Path, device: str = "cpu", t_start: int | None = None,
-                 ddim_steps: int | None = None, iou_weight: float | None = None):
+                 ddim_steps: int | None = None, iou_weight: float | None = None, gate: bool = False):
         self.model, self.cfg, self.meta = load_model(Path(checkpoint), device)
         self.device = torch.device(device)
         d = self.cfg.diffusion
@@ -33,17 +36,19 @@ class Refiner:
         if not 0.0 <= self.iou_weight <= 1.0:
             raise ValueError(f"iou_weight must lie in [0, 1], got {self.iou_weight}")
         self.alpha_bar = cosine_alpha_bar(d.steps).to(self.device)
+        self.gate = bool(gate)
 
     @torch.no_grad()
     def refine(self, frame, boxes: np.ndarray, names: list[str], scores_2d: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Refine one frame's (K, 7) boxes of classes ``names`` with 2D scores (K,).
 
         Returns:
-            refined boxes (K, 7), predicted IoU (K,), fused confidence (K,).
+            boxes (K, 7), predicted IoU (K,), fused confidence (K,) and (K,) which boxes are refined ones (all but
+            those the gate kept as proposed).
         """
         if len(boxes) == 0:
-            return np.zeros((0, 7)), np.zeros(0), np.zeros(0)
+            return np.zeros((0, 7)), np.zeros(0), np.zeros(0), np.zeros(0, bool)
         dev = self.device
         bev = torch.from_numpy(frame_bev(frame, self.cfg.bev))[None].to(dev)
         feats = self.model.features(bev)
@@ -64,5 +69,15 @@ class Refiner:
                     noise_level(self.alpha_bar, torch.tensor([t], device=dev))
                 x = apply_tangent(x0, tangent_between(x0, x, priors) * ratio, priors)
         iou = torch.sigmoid(iou_logit).cpu().numpy().astype(np.float64)
+        out = x.cpu().double().numpy()
+        refined = np.ones(len(out), bool)
+        if self.gate:
+            one = torch.ones(len(x), dtype=torch.long, device=dev)
+            start = torch.as_tensor(np.asarray(boxes), dtype=torch.float32, device=dev)
+            rate = [torch.sigmoid(self.model(bev, frame_idx, b, priors, one, supers, feats=feats)[1]).cpu().numpy()
+                    for b in (start, x)]
+            refined = rate[1] > rate[0]
+            out = np.where(refined[:, None], out, np.asarray(boxes, dtype=np.float64))
+            iou = np.where(refined, iou, rate[0].astype(np.float64))
         fused = self.iou_weight * iou + (1 - self.iou_weight) * np.asarray(scores_2d, dtype=np.float64)
-        return x.cpu().double().numpy(), iou, fused
+        return out, iou, fused, refined

@@ -13,6 +13,7 @@ import json
 import logging
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -20,7 +21,7 @@ from hqov3d.data import DatasetSpec
 from hqov3d.data.errors import DataError
 from hqov3d.data.io import write_atomic
 from hqov3d.pipeline.runner import (
-    mark_failed, record_path, remove_stale_temporaries, write_kitti, write_outputs,
+    mark_failed, record_path, remove_stale_temporaries, write_argoverse, write_kitti, write_outputs,
 )
 
 log = logging.getLogger(__name__)
@@ -41,16 +42,16 @@ def _read_proposals(folder: Path) -> tuple[dict, dict[str, dict]]:
 _STATE: dict = {}
 
 
-def _state(spec: DatasetSpec, checkpoint: str, device: str, t_start, ddim_steps, iou_weight) -> dict:
+def _state(spec: DatasetSpec, checkpoint: str, device: str, t_start, ddim_steps, iou_weight, gate=False) -> dict:
     """This process's refiner and dataset, built once per setting."""
     from hqov3d.denoiser.refine import Refiner
 
     weights = Path(checkpoint) / "model.safetensors"
     stamp = weights.stat().st_mtime_ns if weights.is_file() else None  # a checkpoint retrained in place
-    key = json.dumps([dataclasses.asdict(spec), str(checkpoint), stamp, device, t_start, ddim_steps, iou_weight])
+    key = json.dumps([dataclasses.asdict(spec), str(checkpoint), stamp, device, t_start, ddim_steps, iou_weight, gate])
     if _STATE.get("key") != key:
         _STATE.clear()
-        _STATE.update(key=key, refiner=Refiner(checkpoint, device, t_start, ddim_steps, iou_weight),
+        _STATE.update(key=key, refiner=Refiner(checkpoint, device, t_start, ddim_steps, iou_weight, gate),
                       dataset=spec.open())
     return _STATE
 
@@ -71,7 +72,7 @@ def refine_frame_task(spec: DatasetSpec, settings: tuple, out: str, job: tuple[s
 def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path, out: str | Path,
                device: str = "cpu", t_start: int | None = None, ddim_steps: int | None = None,
                iou_weight: float | None = None, progress: bool = True, backend: str = "local",
-               ray_address: str | None = None, workers: int = 1) -> dict:
+               ray_address: str | None = None, workers: int = 1, gate: bool = False) -> dict:
     """Refine every frame's proposals; returns the summary (also ``out/summary.json``).
 
     ``backend="ray"`` refines frames as Ray tasks (a local instance of ``workers`` CPUs when ``ray_address`` is
@@ -86,12 +87,12 @@ def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path,
     if out.is_dir():
         remove_stale_temporaries(out)
     _STATE.clear()
-    settings_args = (str(checkpoint), device, t_start, ddim_steps, iou_weight)
+    settings_args = (str(checkpoint), device, t_start, ddim_steps, iou_weight, gate)
     refiner = _state(spec, *settings_args)["refiner"]
     dataset = _STATE["dataset"]
     known = set(dataset.frame_ids())
     settings = {"checkpoint": refiner.meta["fingerprint"], "t_start": refiner.t_start, "steps": refiner.steps,
-                "iou_weight": refiner.iou_weight, "proposals": src_summary.get("fingerprint")}
+                "iou_weight": refiner.iou_weight, "gate": refiner.gate, "proposals": src_summary.get("fingerprint")}
     fp = hashlib.md5(json.dumps(settings, sort_keys=True).encode()).hexdigest()
     frame_ids = [f for f in src if src[f].get("status") == "ok"] + [f for f in src if src[f].get("status") != "ok"]
     records: dict[str, dict] = {}
@@ -155,15 +156,18 @@ def _refine_frame(dataset, frame_id: str, source: dict, refiner, out: Path) -> d
     boxes = np.array([p["box"] for p in props]).reshape(-1, 7)
     names = [p["name"] for p in props]
     scores_2d = np.array([p["provenance"].get("score_2d", p["score"]) for p in props])
-    refined, iou, fused = refiner.refine(frame, boxes, names, scores_2d)
+    refined, iou, fused, changed = refiner.refine(frame, boxes, names, scores_2d)
     t2 = time.perf_counter()
     new = []
-    for p, b, q, s in zip(props, refined, iou, fused):
-        prov = {**p["provenance"], "box_before": p["box"], "score_before": p["score"], "iou_pred": round(float(q), 5)}
+    for p, b, q, s, c in zip(props, refined, iou, fused, changed):
+        prov = {**p["provenance"], "box_before": p["box"], "score_before": p["score"], "iou_pred": round(float(q), 5),
+                "refined": bool(c)}
         new.append({"box": [round(float(v), 5) for v in b], "name": p["name"], "score": round(float(s), 6),
                     "provenance": prov})
-    if frame.dataset == "kitti":
+    if "rect_from_lidar" in frame.meta:  # KITTI object / tracking
         write_kitti(out, frame, refined, names, fused)
+    if frame.dataset == "argoverse":
+        write_argoverse(out, frame, [SimpleNamespace(box=b, name=n, score=s) for b, n, s in zip(refined, names, fused)])
     return {"dataset": frame.dataset, "detections": source.get("detections", len(props)),
             "lidar2global": None if frame.lidar2global is None else frame.lidar2global.tolist(),
             "proposals": new, "skipped": source.get("skipped", []),

@@ -143,9 +143,17 @@ def test_ablation_modes_train_and_refine(synth_world, tmp_path):
         refiner = Refiner(tmp_path / name)
         frame = open_dataset(synth_world).load_frame(open_dataset(synth_world).frame_ids()[0])
         boxes = frame.gt_boxes[:3]
-        refined, iou, fused = refiner.refine(frame, boxes, list(frame.gt_names[:3]), np.ones(3))
+        refined, iou, fused, changed = refiner.refine(frame, boxes, list(frame.gt_names[:3]), np.ones(3))
+        assert changed.all()  # no gate: every box is the refined one
         assert refined.shape == (3, 7) and np.all(np.isfinite(refined))
         assert refiner.steps == (1 if name == "direct" else 2)
+        gated = Refiner(tmp_path / name, gate=True)
+        noisy = boxes + np.array([0.6, -0.4, 0.0, 0.0, 0.0, 0.0, 0.3])
+        out, iou_g, _, kept_refined = gated.refine(frame, noisy, list(frame.gt_names[:3]), np.ones(3))
+        np.testing.assert_array_equal(out[~kept_refined], noisy[~kept_refined])  # the gate keeps proposals as they are
+        np.testing.assert_allclose(out[kept_refined], refiner.refine(frame, noisy, list(frame.gt_names[:3]),
+                                                                     np.ones(3))[0][kept_refined], atol=1e-6)
+        assert np.all((iou_g >= 0) & (iou_g <= 1))
 
 
 def test_torchrun_ddp_on_cpu_matches_one_process(synth_world, tmp_path):
