@@ -162,14 +162,16 @@ class ClassMap:
         return None
 
 
-def resolve_classes(requested, vocabulary, dataset: str = "this dataset") -> ClassMap:
+def resolve_classes(requested, vocabulary, dataset: str = "this dataset",
+                    native_elsewhere: frozenset[str] = frozenset()) -> ClassMap:
     """Resolve user-typed class names against a dataset's native names.
 
     A requested name matches, in this order: a native name exactly; a native name case- and separator-insensitively
     (``car`` -> KITTI ``Car``, ``person sitting`` -> ``Person_sitting``); else, unless it is another dataset's own
     class name (Argoverse ``VEHICLE`` on KITTI), every native name whose nuScenes detection name it is or aliases
     (``traffic_cone`` -> Argoverse ``ON_ROAD_OBSTACLE``). A native class is never pulled in any other way: on KITTI
-    ``Car`` does not bring ``Van``.
+    ``Car`` does not bring ``Van``. ``native_elsewhere``: more names to treat as other datasets' own (several
+    datasets train one model: KITTI's ``Car`` must not bring Argoverse's EMERGENCY_VEHICLE through ``car``).
 
     Raises:
         ValueError: an empty list, an unknown name (the one-line message lists the dataset's names) or two requested
@@ -189,7 +191,7 @@ def resolve_classes(requested, vocabulary, dataset: str = "this dataset") -> Cla
             found = [cls]
         elif name_words(cls) in by_words:
             found = by_words[name_words(cls)]
-        elif cls in FOREIGN_NATIVE:  # another dataset's own class means that class only (VEHICLE is not KITTI's Car)
+        elif cls in FOREIGN_NATIVE or cls in native_elsewhere:  # another dataset's own class means only that class
             found = []
         else:
             nus = to_nuscenes_name(cls)
@@ -224,15 +226,21 @@ def size_prior(cls: str, overrides: dict | None = None, members: tuple[str, ...]
                             f"(built in: {', '.join(sorted(PRIORS))})")
 
 
-def resolve_present(requested, vocabulary, dataset: str = "this dataset") -> tuple[ClassMap | None, list[str]]:
+def resolve_present(requested, vocabulary, dataset: str = "this dataset",
+                    native_elsewhere: frozenset[str] = frozenset()) -> tuple[ClassMap | None, list[str]]:
     """Like :func:`resolve_classes`, but names the dataset lacks are returned apart instead of raising (the paper's
-    default split on a dataset without some of its classes). Returns (the map of the others or None, the lacking)."""
+    default split on a dataset without some of its classes; several datasets' base classes), and a name covering
+    native classes an earlier name already covers (``PEDESTRIAN`` after ``Pedestrian`` on KITTI) adds nothing.
+    Returns (the map of the others or None, the lacking)."""
     vocab = tuple(dict.fromkeys(vocabulary)) or NUSCENES_CLASSES
-    known, lacking = [], []
+    known, lacking, covered = [], [], set()
     for cls in requested:
         try:
-            resolve_classes([cls], vocab, dataset)
-            known.append(cls)
+            members = set(resolve_classes([cls], vocab, dataset, native_elsewhere).members[cls])
         except UnknownClassError:
             lacking.append(cls)
-    return (resolve_classes(known, vocab, dataset) if known else None), lacking
+            continue
+        if not members & covered:
+            known.append(cls)
+            covered |= members
+    return (resolve_classes(known, vocab, dataset, native_elsewhere) if known else None), lacking

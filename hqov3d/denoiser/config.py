@@ -85,6 +85,7 @@ class TrainConfig:
     t_max: int = 600
     augment: bool = True
     augment_shift: float = 2.0
+    init_from: str | None = None  # a train-denoiser folder whose weights start the run (fine-tuning)
     point_dropout: float = 0.0
     beam_dropout: float = 0.0
     range_thinning: float = 0.0

@@ -26,24 +26,26 @@ from hqov3d.geometry.boxes import count_points_in_boxes, wrap_angle
 log = logging.getLogger(__name__)
 
 
-def base_native_names(dataset, cfg: DenoiserConfig, strict: bool = True) -> tuple[frozenset[str], frozenset[str]]:
+def base_native_names(dataset, cfg: DenoiserConfig, strict: bool = True,
+                      native_elsewhere: frozenset[str] = frozenset()) -> tuple[frozenset[str], frozenset[str]]:
     """The dataset's native names of the base and of the novel classes (:func:`hqov3d.classes.resolve_classes`).
 
     Base or novel names the dataset lacks are left out (the paper's split names nuScenes classes; with several
-    datasets a class may exist in one only).
+    datasets a class may exist in one only, and ``native_elsewhere`` holds the other datasets' own names, which
+    never reach this one through a nuScenes mapping).
 
     Raises:
         UnknownClassError: ``strict`` and none of the base classes is in the dataset, or a native class is both
             base and novel.
     """
     where = f"{dataset.kind} data at {dataset.root}"
-    base, lacking = resolve_present(cfg.base_classes, dataset.vocabulary, where)
+    base, lacking = resolve_present(cfg.base_classes, dataset.vocabulary, where, native_elsewhere)
     if base is None and strict:
         raise UnknownClassError(f"none of the base classes {', '.join(cfg.base_classes)} is in {where}: its classes "
                                 f"are {', '.join(dataset.vocabulary)}")
     if lacking:
         log.info("base classes not in %s: %s", where, ", ".join(lacking))
-    novel, _ = resolve_present(cfg.novel_classes, dataset.vocabulary, where)
+    novel, _ = resolve_present(cfg.novel_classes, dataset.vocabulary, where, native_elsewhere)
     base_names = frozenset(n for ns in base.members.values() for n in ns) if base else frozenset()
     novel_names = frozenset(n for ns in novel.members.values() for n in ns) if novel else frozenset()
     if base_names & novel_names:
@@ -101,9 +103,12 @@ class FrameSet(torch.utils.data.Dataset):
         self.ids: list[tuple[int, str]] = []
         self.names: list[tuple[frozenset[str], frozenset[str]]] = []
         datasets = [spec.open() for spec in self.specs]
+        self.native_elsewhere = frozenset(n for d in datasets for n in d.vocabulary) if len(datasets) > 1 \
+            else frozenset()
         for k, dataset in enumerate(datasets):
             self.ids += [(k, f) for f in dataset.frame_ids()]
-            self.names.append(base_native_names(dataset, cfg, strict=len(datasets) == 1))
+            self.names.append(base_native_names(dataset, cfg, len(datasets) == 1,
+                                                self.native_elsewhere - set(dataset.vocabulary)))
         if not any(base for base, _ in self.names):
             raise UnknownClassError(f"none of the base classes {', '.join(cfg.base_classes)} is in any of "
                                     f"{', '.join(s.path for s in self.specs)}")
@@ -112,11 +117,11 @@ class FrameSet(torch.utils.data.Dataset):
         self.epoch = 0
 
     def _check_every_base_class_exists(self, datasets) -> None:
-        found = set()
-        for dataset in datasets:
-            known, _ = resolve_present(self.cfg.base_classes, dataset.vocabulary)
-            found |= set(known.classes) if known else set()
-        missing = [c for c in self.cfg.base_classes if c not in found]
+        missing = []
+        for cls in self.cfg.base_classes:
+            if all(resolve_present([cls], d.vocabulary, "", self.native_elsewhere - set(d.vocabulary))[0] is None
+                   for d in datasets):
+                missing.append(cls)
         if missing and len(datasets) > 1 and tuple(self.cfg.base_classes) != BASE_CLASSES:  # named by the user
             raise UnknownClassError(f"base classes {', '.join(missing)} are in none of the datasets "
                                     f"{', '.join(s.path for s in self.specs)}")

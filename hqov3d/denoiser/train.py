@@ -105,6 +105,17 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
         load_optimizer_state(out, optimizer, meta)
         history, start_epoch = meta["history"], meta["epoch"]
         log.info("resuming %s after epoch %d", out, start_epoch)
+    elif tc.init_from:  # fine-tuning: another run's weights (same architecture), a fresh optimiser
+        init = Path(tc.init_from)
+        if not (init / "model.safetensors").is_file():
+            raise DataError("train.init_from holds no model.safetensors", init)
+        differ = architecture_differences(cfg, config_of(read_checkpoint_json(init)))
+        if differ:
+            raise DataError("train.init_from has another architecture (" + "; ".join(differ) + ")", init)
+        from safetensors.torch import load_file
+
+        model.load_state_dict(load_file(str(init / "model.safetensors")))
+        log.info("starting from the weights of %s", init)
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if device.type == "cuda" else None)

@@ -1,0 +1,167 @@
+"""Does the ACA denoiser help on real LiDAR? Train on real base classes, refine IMCV proposals of held-out real data.
+
+    .venv/bin/python bench/aca_real.py [--shared ../shared] [--epochs 60] [--out bench/results/aca_real.json]
+
+Held out by log / sequence, never by box:
+* ``KITTI tracking 0000`` (novel Van): trained on KITTI object + LiDAR-only frames and the Argoverse log;
+* ``Argoverse log`` (novel LARGE_VEHICLE, ON_ROAD_OBSTACLE): trained on the three KITTI folders;
+* ``nuScenes keyframe`` (novel truck, bus, traffic_cone): the first protocol's models.
+Base classes: KITTI Car, Pedestrian, Cyclist; Argoverse VEHICLE, PEDESTRIAN, BICYCLIST (their other classes are
+novel and never reach a batch). Variants: real only; synthetic pre-training then real fine-tuning; synthetic only.
+Rows before / after refinement (and with ``--gate``) per novel class: matched mean 3D / BEV IoU, recall at 3D IoU 0.5
+and 0.25, centre / size / yaw errors, Spearman of the predicted IoU with the true 3D IoU, devkit mAP.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hqov3d.classes import resolve_classes
+from hqov3d.config import build, parse_overrides
+from hqov3d.data import DatasetSpec
+from hqov3d.denoiser.config import DenoiserConfig
+from hqov3d.denoiser.train import train_denoiser
+from hqov3d.evaluation.groundtruth import frame_ground_truth
+from hqov3d.evaluation.report import evaluate
+from hqov3d.geometry.iou import iou_3d_paired
+from hqov3d.pipeline.propose import ProposeConfig
+from hqov3d.pipeline.refine import run_refine
+from hqov3d.pipeline.runner import run_propose
+from hqov3d.synth.world import SynthConfig, generate_world
+
+BASE = ("Car", "Pedestrian", "Cyclist", "VEHICLE", "PEDESTRIAN", "BICYCLIST")
+NOVEL = ("Van", "Truck", "Tram", "LARGE_VEHICLE", "ON_ROAD_OBSTACLE", "MOTORCYCLE")
+EVAL = {  # name: (path below data/, classes proposed, novel classes, training folders)
+    "KITTI tracking 0000": ("kitti_tracking", ("Car", "Van", "Pedestrian", "Cyclist"), ("Van",),
+                            ("kitti", "kitti_lidar_only", "argoverse1/sample_log")),
+    "Argoverse log": ("argoverse1/sample_log", ("VEHICLE", "PEDESTRIAN", "LARGE_VEHICLE", "ON_ROAD_OBSTACLE"),
+                      ("LARGE_VEHICLE", "ON_ROAD_OBSTACLE"), ("kitti", "kitti_lidar_only", "kitti_tracking")),
+    "nuScenes keyframe": ("nuscenes_demo/n015-2018-07-24-11-22-45+0800.pkl",
+                          ("car", "pedestrian", "truck", "bus", "traffic_cone"), ("truck", "bus", "traffic_cone"),
+                          ("kitti", "kitti_lidar_only", "argoverse1/sample_log")),
+}
+KEYS = ("gt", "mean_3d_iou", "mean_bev_iou", "recall_3d@0.5", "recall_3d@0.25", "centre_error_m", "size_error",
+        "orientation_error_rad")
+
+
+def predicted_iou_rho(ds, folder: Path, classes) -> float | None:
+    """Spearman of each refined box's predicted IoU with its true 3D IoU (best over its class's ground truth)."""
+    from scipy.stats import spearmanr
+
+    cmap = resolve_classes(classes, ds.vocabulary)
+    pred, true = [], []
+    for fid in ds.frame_ids():
+        gt, names, _ = frame_ground_truth(ds, fid, cmap, 0, camera_view=False)
+        names = np.array(names, dtype=object)
+        for p in json.loads((folder / "frames" / f"{fid}.json").read_text()).get("proposals", []):
+            g = gt[names == p["name"]]
+            if "iou_pred" not in p["provenance"]:
+                continue
+            pred.append(p["provenance"]["iou_pred"])
+            true.append(float(iou_3d_paired(np.repeat([p["box"]], len(g), 0), g).max()) if len(g) else 0.0)
+    return float(spearmanr(pred, true).correlation) if len(pred) > 3 and np.ptp(pred) > 0 else None
+
+
+def scores(ds, folder: Path, classes, novel, work: Path) -> dict:
+    rep = evaluate(ds, folder, list(classes), work / f"eval-{folder.name}", novel=list(novel), pictures=False)
+    q = rep["quality"]
+    out = {"novel": {k: q["subsets"]["novel"].get(k) for k in KEYS},
+           "per_class": {c: {k: q["classes"].get(c, {}).get(k) for k in KEYS} for c in novel},
+           "mAP_novel": rep["detection"]["subsets"]["novel"]["mAP"],
+           "ap": {c: rep["detection"]["classes"][c]["ap"] for c in novel}}
+    out["iou_rho"] = predicted_iou_rho(ds, folder, novel)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--shared", type=Path, default=Path(os.environ.get("HQOV3D_SHARED", "../shared")))
+    ap.add_argument("--epochs", type=int, default=60)
+    ap.add_argument("--set", action="append", default=[], help="denoiser config overrides for every variant")
+    ap.add_argument("--variants", default="real,synth+real,synth")
+    ap.add_argument("--out", type=Path, default=Path("bench/results/aca_real.json"))
+    args = ap.parse_args()
+    data = args.shared / "data"
+    res: dict = {"date": time.strftime("%Y-%m-%d"), "epochs": args.epochs, "overrides": args.set, "protocols": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        common = [f"train.epochs={args.epochs}", "train.lr=0.003", *args.set]
+
+        def real_cfg(train_on, extra=()):
+            vocab = {n for f in train_on for n in DatasetSpec(str(data / f)).open().vocabulary}
+            base = [c for c in BASE if c in vocab]  # the base classes these training sets have
+            return build(DenoiserConfig, {**parse_overrides(common + list(extra)), "base_classes": base,
+                                          "novel_classes": list(NOVEL)})
+        ckpts: dict[tuple, Path] = {}
+        variants = args.variants.split(",")
+        if "synth" in variants or "synth+real" in variants:
+            world = work / "world"
+            generate_world(world, SynthConfig(scenes=12, samples_per_scene=3, seed=11, workers=2), progress=False)
+            t = time.perf_counter()
+            synth_cfg = build(DenoiserConfig, parse_overrides(common))  # the paper's split on the synthetic world
+            train_denoiser(DatasetSpec(str(world)), synth_cfg, work / "ck-synth", progress=False)
+            res["synth_training_s"] = time.perf_counter() - t
+        for name, (rel, classes, novel, train_on) in EVAL.items():
+            if not (data / rel).exists():
+                continue
+            spec = DatasetSpec(str(data / rel))
+            ds = spec.open()
+            props = work / f"props-{rel.replace('/', '_')}"
+            run_propose(spec, ProposeConfig(classes=classes), props, progress=False)
+            rows = {"IMCV": scores(ds, props, classes, novel, work)}
+            for variant in variants:
+                key = (variant, train_on)
+                if key not in ckpts:
+                    if variant == "synth":
+                        ckpts[key] = work / "ck-synth"
+                    else:
+                        cfg = real_cfg(train_on, () if variant == "real" else
+                                       [f'train.init_from="{work / "ck-synth"}"'])
+                        folder = work / f"ck-{variant}-{len(ckpts)}"
+                        t = time.perf_counter()
+                        summary = train_denoiser([DatasetSpec(str(data / f)) for f in train_on], cfg, folder,
+                                                 progress=False)
+                        res.setdefault("training", {})[f"{variant} on {', '.join(train_on)}"] = {
+                            "seconds": time.perf_counter() - t, "frames": summary["frames"],
+                            "boxes": sum(json.loads((folder / "checkpoint.json").read_text())["trained_on"]
+                                         ["box_counts"].values())}
+                        ckpts[key] = folder
+                for gate in (False, True):
+                    out = work / f"ref-{rel.replace('/', '_')}-{variant}-{gate}"
+                    run_refine(props, spec, ckpts[key], out, progress=False, gate=gate)
+                    rows[f"IMCV + ACA ({variant}{', gate' if gate else ''})"] = scores(ds, out, classes, novel, work)
+            res["protocols"][name] = {"train_on": list(train_on), "novel": list(novel), "rows": rows}
+            print(f"done {name}", flush=True)
+    print("\n".join(render(res)))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(res, indent=1))
+
+
+def _f(v) -> str:
+    return "-" if v is None else (str(v) if isinstance(v, int) else f"{v:.3f}")
+
+
+def render(res: dict) -> list[str]:
+    lines = ["## ACA on real data, held out by log / sequence", "",
+             f"`python bench/aca_real.py --epochs {res['epochs']}`"
+             + (f" with {' '.join('--set ' + s for s in res['overrides'])}" if res["overrides"] else "") + ".", ""]
+    for name, p in res["protocols"].items():
+        lines += [f"### {name} (novel {', '.join(p['novel'])}; denoiser trained on {', '.join(p['train_on'])})", "",
+                  "| row | GT | mean 3D IoU | mean BEV IoU | R 3D@0.5 | R 3D@0.25 | centre m | size | yaw | IoU-pred rho "
+                  "| mAP |", "| --- " * 11 + "|"]
+        for row, s in p["rows"].items():
+            n = s["novel"]
+            lines.append(f"| {row} | {n['gt']} | " + " | ".join(_f(n[k]) for k in KEYS[1:]) +
+                         f" | {_f(s['iou_rho'])} | {_f(s['mAP_novel'])} |")
+        lines.append("")
+    return lines
+
+
+if __name__ == "__main__":
+    main()
