@@ -92,3 +92,38 @@ def test_step_with_frames_without_boxes():
     alone, parts_alone = _step(model, [full], cfg, alpha_bar, 0, torch.device("cpu"))
     assert torch.isfinite(loss) and parts["l1"] == pytest.approx(parts_alone["l1"], rel=1e-5)
     loss.backward()
+
+
+def test_rank_intensity_means_the_same_on_any_sensor_scale():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-20, 20, (5000, 3))
+    reflect = rng.uniform(0, 1, 5000) ** 2  # a KITTI-like 0-1 reflectance
+    rank = BevConfig(extent=25.0, cell=0.5, intensity="rank")
+    a = bev_input(pts, reflect, rank)
+    b = bev_input(pts, 255 * reflect, rank)  # the same returns on a 0-255 sensor
+    c = bev_input(pts, np.sqrt(reflect), rank)  # another monotone calibration
+    ch = rank.z_bins + 1
+    np.testing.assert_allclose(a[ch], b[ch], atol=1e-6)
+    np.testing.assert_allclose(a[ch], c[ch], atol=1e-6)
+    assert 0.4 < a[ch][a[rank.z_bins] > 0].mean() < 0.6
+    assert not bev_input(pts, reflect, BevConfig(extent=25.0, cell=0.5, intensity="none"))[ch].any()
+    with pytest.raises(ValueError, match="bev.intensity"):
+        BevConfig(intensity="loud")
+
+
+def test_thinning_augmentations():
+    from hqov3d.denoiser.config import TrainConfig
+    from hqov3d.denoiser.frames import thin_points
+
+    rng = np.random.default_rng(1)
+    xyz = np.c_[rng.uniform(0, 80, 20000), np.zeros(20000), np.zeros(20000)]
+    ring = rng.integers(0, 32, 20000).astype(np.float32)
+    assert thin_points(xyz, ring, TrainConfig(), rng).all()  # off by default
+    keep = thin_points(xyz, ring, TrainConfig(range_thinning=1.0), np.random.default_rng(2))
+    near, far = xyz[:, 0] < 20, xyz[:, 0] > 60
+    assert keep[near].mean() > keep[far].mean() + 0.3
+    keep = thin_points(xyz, ring, TrainConfig(beam_dropout=0.5), np.random.default_rng(3))
+    gone = set(np.unique(ring[~keep]).tolist())
+    assert gone and not gone & set(np.unique(ring[keep]).tolist())  # whole beams go, no beam goes in part
+    keep = thin_points(xyz, None, TrainConfig(point_dropout=0.25), np.random.default_rng(4))
+    assert 0.72 < keep.mean() < 0.78
