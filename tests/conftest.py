@@ -14,7 +14,8 @@ MINI_INFOS = DATA / "nuscenes_mini_infos"
 KITTI_ROOT = DATA / "kitti"
 
 
-def _need(path: Path) -> Path:
+def need(path: Path) -> Path:
+    """``path`` of the shared real data, or skip the test saying where it was looked for."""
     if not path.exists():
         pytest.skip(f"real sample data not found at {path} (set HQOV3D_SHARED to the shared/ folder)")
     return path
@@ -22,17 +23,17 @@ def _need(path: Path) -> Path:
 
 @pytest.fixture(scope="session")
 def nuscenes_demo_info() -> Path:
-    return _need(NUSCENES_DEMO_INFO)
+    return need(NUSCENES_DEMO_INFO)
 
 
 @pytest.fixture(scope="session")
 def mini_infos() -> Path:
-    return _need(MINI_INFOS)
+    return need(MINI_INFOS)
 
 
 @pytest.fixture(scope="session")
 def kitti_root() -> Path:
-    return _need(KITTI_ROOT / "training")
+    return need(KITTI_ROOT / "training")
 
 
 @pytest.fixture(scope="session")

@@ -14,7 +14,7 @@ from hqov3d.data.kitti_tracking import KittiTrackingDataset
 from hqov3d.geometry.boxes import count_points_in_boxes, points_in_boxes
 from hqov3d.geometry.iou import iou_2d_paired
 from hqov3d.seeker.gt2d import GroundTruthSeeker
-from tests.conftest import DATA
+from tests.conftest import DATA, need
 
 TRACKING = DATA / "kitti_tracking" / "training"
 LIDAR_ONLY = DATA / "kitti_lidar_only" / "training"
@@ -23,15 +23,9 @@ RIGHT = [f"0000_{i:06d}" for i in range(140, 145)]
 LIDAR_ONLY_IDS = ["000142", "000152", "000157", "000177", "000190", "007475"]
 
 
-def _need(path: Path) -> Path:
-    if not path.is_dir():
-        pytest.skip(f"shared sample data not found at {path} (set HQOV3D_SHARED to the shared/ folder)")
-    return path
-
-
 @pytest.fixture(scope="module")
 def tracking_root() -> Path:
-    return _need(TRACKING)
+    return need(TRACKING)
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +40,7 @@ def frames(tracking) -> dict:
 
 @pytest.fixture(scope="module")
 def lidar_only_root() -> Path:
-    return _need(LIDAR_ONLY)
+    return need(LIDAR_ONLY)
 
 
 def _link_copy(src: Path, dst: Path, skip: tuple[str, ...] = (), drop: tuple[str, ...] = ()) -> Path:

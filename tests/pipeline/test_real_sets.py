@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,19 +16,13 @@ from hqov3d.data import DatasetSpec, open_dataset
 from hqov3d.evaluation.records import evaluate_output
 from hqov3d.pipeline.propose import ProposeConfig
 from hqov3d.pipeline.runner import run_propose
-from tests.conftest import DATA
+from tests.conftest import DATA, need
 
 runner = CliRunner()
 ARGO = DATA / "argoverse1" / "sample_log"
 TRACKING = DATA / "kitti_tracking"
 LIDAR_ONLY = DATA / "kitti_lidar_only"
 KITTI = DATA / "kitti"
-
-
-def _need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"real sample data not found at {path} (set HQOV3D_SHARED to the shared/ folder)")
-    return path
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
@@ -40,7 +33,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def argo_runs(tmp_path_factory):
-    _need(ARGO)
+    need(ARGO)
     out = tmp_path_factory.mktemp("argo")
     classes = ("LARGE_VEHICLE", "ON_ROAD_OBSTACLE", "VEHICLE")
     res = runner.invoke(app, ["propose", str(ARGO), "--seeker", "gt2d", "--classes", ",".join(classes),
@@ -100,7 +93,7 @@ def test_argoverse_evaluate_and_kitti_export_round_trip(argo_runs, tmp_path):
 
 @pytest.mark.slow
 def test_argoverse_train_denoiser_and_refine(tmp_path):
-    _need(ARGO)
+    need(ARGO)
     base = "VEHICLE,PEDESTRIAN,BICYCLIST"
     res = runner.invoke(app, ["train-denoiser", str(ARGO), "--out", str(tmp_path / "ck"), "--base-classes", base,
                               "--novel-classes", "LARGE_VEHICLE,ON_ROAD_OBSTACLE", "--epochs", "1", "--batch", "4",
@@ -120,7 +113,7 @@ def test_argoverse_train_denoiser_and_refine(tmp_path):
 
 
 def test_kitti_tracking_imcv_beats_the_baseline(tmp_path):
-    _need(TRACKING)
+    need(TRACKING)
     spec = DatasetSpec(str(TRACKING))
     ds = spec.open()
     classes = ("Car", "Van", "Cyclist", "Pedestrian")
@@ -137,7 +130,7 @@ def test_kitti_tracking_imcv_beats_the_baseline(tmp_path):
 
 
 def test_class_names_as_typed_on_kitti(tmp_path):
-    _need(KITTI)
+    need(KITTI)
     res = runner.invoke(app, ["propose", str(KITTI), "--classes", "car,PEDESTRIAN", "--out", str(tmp_path / "p")])
     assert res.exit_code == 0, res.output
     summary = json.loads((tmp_path / "p" / "summary.json").read_text())
@@ -157,7 +150,7 @@ def test_class_names_as_typed_on_kitti(tmp_path):
 
 
 def test_unknown_class_is_one_line_listing_the_dataset_names(tmp_path):
-    _need(KITTI)
+    need(KITTI)
     proc = _cli("propose", str(KITTI), "--classes", "motorcycle", "--out", str(tmp_path / "p"))
     assert proc.returncode == 2
     assert "unknown class 'motorcycle'" in proc.stderr and "Car, Van, Truck, Pedestrian" in proc.stderr
@@ -165,7 +158,7 @@ def test_unknown_class_is_one_line_listing_the_dataset_names(tmp_path):
 
 
 def test_lidar_only_frames_fail_propose_with_the_reason_and_train(tmp_path):
-    _need(LIDAR_ONLY)
+    need(LIDAR_ONLY)
     res = runner.invoke(app, ["info", str(LIDAR_ONLY)])
     assert res.exit_code == 0 and "frames       6" in res.output and "no image_2/" in res.output, res.output
     summary = run_propose(DatasetSpec(str(LIDAR_ONLY)), ProposeConfig(classes=("Car",)), tmp_path / "p",
@@ -184,7 +177,7 @@ def test_lidar_only_frames_fail_propose_with_the_reason_and_train(tmp_path):
 
 
 def test_missing_scans_are_reported_by_info_and_propose(tmp_path):
-    _need(TRACKING)
+    need(TRACKING)
     src = TRACKING / "training"
     dst = tmp_path / "tracking" / "training"
     for path in src.rglob("*"):
@@ -199,7 +192,7 @@ def test_missing_scans_are_reported_by_info_and_propose(tmp_path):
 
 
 def test_train_denoiser_mixes_datasets_and_stays_base_only(tmp_path):
-    _need(ARGO), _need(KITTI), _need(LIDAR_ONLY)
+    need(ARGO), need(KITTI), need(LIDAR_ONLY)
     args = ["train-denoiser", str(KITTI), str(LIDAR_ONLY), str(ARGO), "--out", str(tmp_path / "ck"), "--epochs", "1",
             "--batch", "4", "--set", "bev.extent=40.0", "--set", "model.channels=8", "--set", "model.d_model=16",
             "--set", 'bev.intensity="rank"', "--set", "train.beam_dropout=0.2", "--set", "train.range_thinning=0.5"]
