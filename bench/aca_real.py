@@ -153,8 +153,8 @@ def render(res: dict) -> list[str]:
              + (f" with {' '.join('--set ' + s for s in res['overrides'])}" if res["overrides"] else "") + ".", ""]
     for name, p in res["protocols"].items():
         lines += [f"### {name} (novel {', '.join(p['novel'])}; denoiser trained on {', '.join(p['train_on'])})", "",
-                  "| row | GT | mean 3D IoU | mean BEV IoU | R 3D@0.5 | R 3D@0.25 | centre m | size | yaw | IoU-pred rho "
-                  "| mAP |", "| --- " * 11 + "|"]
+                  "| row | GT | mean 3D IoU | mean BEV IoU | R 3D@0.5 | R 3D@0.25 | centre m | size | yaw "
+                  "| IoU-pred rho | mAP |", "| --- " * 11 + "|"]
         for row, s in p["rows"].items():
             n = s["novel"]
             lines.append(f"| {row} | {n['gt']} | " + " | ".join(_f(n[k]) for k in KEYS[1:]) +

@@ -9,7 +9,8 @@ Everything uses GT2D boxes, the same boxes for every row. Datasets: held-out syn
 ``--scenes`` scenes x 3 keyframes, seed 3; the denoiser trains on the base classes of its ``synth_train`` scenes
 only), the real nuScenes keyframe and the real KITTI frames (the denoiser never saw real data); and the "Real data"
 tables of ``bench/real_data.py`` (baseline vs IMCV on every real set in ../shared). Runs ~30 minutes on 2 cores;
-``--only real`` reruns just the real-data tables (a minute or two) and keeps the rest of the last run's JSON. Metrics: nuScenes AP / mAP / NDS through nuscenes-devkit (``hqov3d evaluate``) and pseudo-label quality.
+``--only real`` reruns just the real-data tables (a minute or two) and keeps the rest of the last run's JSON. Metrics:
+nuScenes AP / mAP / NDS through nuscenes-devkit (``hqov3d evaluate``) and pseudo-label quality.
 """
 from __future__ import annotations
 
@@ -243,7 +244,8 @@ def render(res: dict) -> str:
         classes = list(first["ap"])
         L += [f"## Novel classes: {dname}", "",
               f"AP per class, mAP and NDS ({first['evaluator']}); {first['gt']} novel GT boxes.", "",
-              "| method | " + " | ".join(classes) + " | mAP | NDS | mean BEV IoU | mean 3D IoU | R BEV@0.5 | R 3D@0.5 |",
+              "| method | " + " | ".join(classes)
+              + " | mAP | NDS | mean BEV IoU | mean 3D IoU | R BEV@0.5 | R 3D@0.5 |",
               "| --- " * (len(classes) + 7) + "|"]
         for row, s in rows.items():
             L.append(f"| {row} | " + " | ".join(_f(s["ap"][c]) for c in classes) + f" | {_f(s['mAP'])} | "
@@ -261,7 +263,8 @@ def render(res: dict) -> str:
     for w, s in res["tables"]["confidence_sweep"].items():
         L.append(f"| {w} | {1 - float(w):.1f} | {_f(s['mAP'])} | {_f(s['NDS'])} |")
     L += ["", "## DDIM start step and steps (synthetic, HQ-OV3D; default 150 / 2)", "",
-          "| t_start / steps | novel mAP | NDS | mean 3D IoU | R BEV@0.5 | R 3D@0.5 |", "| --- | --- | --- | --- | --- | --- |"]
+          "| t_start / steps | novel mAP | NDS | mean 3D IoU | R BEV@0.5 | R 3D@0.5 |",
+          "| --- | --- | --- | --- | --- | --- |"]
     for k, s in res["tables"]["t_start_sweep"].items():
         L.append(f"| {k} | {_f(s['mAP'])} | {_f(s['NDS'])} | {_f(s['mean_3d_iou'])} | {_f(s['recall_bev@0.5'])} | "
                  f"{_f(s['recall_3d@0.5'])} |")
@@ -296,7 +299,8 @@ def render(res: dict) -> str:
           f"{sp['refine_batch_boxes_per_second']:.0f} boxes/s. End to end the per-frame BEV raster + CNN dominates "
           "at a few novel boxes per frame.", ""]
     L += ["## Scaling out", "", "Local worker processes (`hqov3d propose --workers N`, process start included), every "
-          "synthetic frame, all ten classes:", "", "| workers | frames | wall s | frames/s |", "| --- | --- | --- | --- |"]
+          "synthetic frame, all ten classes:", "", "| workers | frames | wall s | frames/s |",
+          "| --- | --- | --- | --- |"]
     for w, g in sp["workers"].items():
         L.append(f"| {w} | {g['frames']} | {_f(g['wall_seconds'], 1)} | {_f(g['frames_per_second'], 2)} |")
     ten = sp["growth"]["10 sweeps"]["total"]

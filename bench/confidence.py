@@ -87,8 +87,9 @@ def analyse(rows: list[dict]) -> dict:
                "novel_rho": _rho(conf(novel), [r["iou"] for r in novel]), "per_class": {}, "held_out_set": {}}
         for cls in sorted({r["cls"] for r in mine}):
             rs = [r for r in mine if r["cls"] == cls]
-            res["per_class"][cls] = {"n": len(rs), "novel": rs[0]["novel"], "rho": _rho(conf(rs), [r["iou"] for r in rs]),
-                                     "rho_s_iou": _rho([r["s_iou"] for r in rs], [r["iou"] for r in rs])}
+            true = [r["iou"] for r in rs]
+            res["per_class"][cls] = {"n": len(rs), "novel": rs[0]["novel"], "rho": _rho(conf(rs), true),
+                                     "rho_s_iou": _rho([r["s_iou"] for r in rs], true)}
         for s in sets:
             train = [r for r in base if r["set"] != s]
             test = [r for r in mine if r["set"] == s]
@@ -115,7 +116,8 @@ def render_confidence(res: dict) -> list[str]:
                   "", "| class | novel | proposals | rho (confidence) | rho (S_IoU alone) |",
                   "| --- | --- | --- | --- | --- |"]
         for cls, c in r["per_class"].items():
-            lines.append(f"| {cls} | {'yes' if c['novel'] else ''} | {c['n']} | {_f(c['rho'])} | {_f(c['rho_s_iou'])} |")
+            novel = "yes" if c["novel"] else ""
+            lines.append(f"| {cls} | {novel} | {c['n']} | {_f(c['rho'])} | {_f(c['rho_s_iou'])} |")
         lines += ["", "Each set held out (weights fitted on the other sets' base classes): " + "; ".join(
             f"{s} {_f(v['rho'])} ({v['n']})" for s, v in r["held_out_set"].items()), ""]
     return lines

@@ -37,7 +37,8 @@ def sparsity(root: Path) -> dict[str, list]:
         for lo, hi in zip(SPARSITY_BINS[:-1], SPARSITY_BINS[1:]):
             m = (arr[:, 0] >= lo) & (arr[:, 0] < hi)
             med.append(float(np.median(arr[m, 1])) if m.sum() >= 3 else None)
-        out[cls] = {"boxes": len(arr), "median_points_by_range": med, "zero_point_fraction": float((arr[:, 1] == 0).mean())}
+        out[cls] = {"boxes": len(arr), "median_points_by_range": med,
+                    "zero_point_fraction": float((arr[:, 1] == 0).mean())}
     return out
 
 

@@ -17,6 +17,7 @@ log = logging.getLogger("hqov3d")
 
 ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="TOML config file (see hqov3d/config.py).")]
 SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a config key: key=value (TOML).")]
+DATA_HELP = "nuScenes dataroot, info .pkl, KITTI (object or tracking) root or Argoverse 1 log(s)."
 FormatOpt = Annotated[str, typer.Option("--format", help="auto, nuscenes, mmdet3d, kitti, kitti-tracking or "
                                                          "argoverse.")]
 VersionOpt = Annotated[Optional[str], typer.Option("--version", help="nuScenes table version (default: the only one).")]
@@ -74,7 +75,8 @@ def synth(
 
 @app.command("synth-stats")
 def synth_stats(
-    infos_dir: Annotated[Path, typer.Argument(help="Folder with nuscenes_infos_val.pkl and nuscenes_dbinfos_train.pkl.")],
+    infos_dir: Annotated[Path, typer.Argument(help="Folder with nuscenes_infos_val.pkl and "
+                                                   "nuscenes_dbinfos_train.pkl.")],
     out: Annotated[Path, typer.Option("--out", help="Where to write the statistics JSON.")],
 ) -> None:
     """Derive the synthetic world's statistics table from real nuScenes v1.0-mini annotations."""
@@ -87,7 +89,7 @@ def synth_stats(
 
 @app.command()
 def info(
-    data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl, KITTI (object or tracking) root or Argoverse 1 log(s).")],
+    data: Annotated[Path, typer.Argument(help=DATA_HELP)],
     fmt: FormatOpt = "auto", version: VersionOpt = None, split: SplitOpt = None, sweeps: SweepsOpt = 1,
     data_root: DataRootOpt = None, box_convention: ConventionOpt = "auto", nonfinite: NonfiniteOpt = "error",
 ) -> None:
@@ -98,11 +100,12 @@ def info(
 
 @app.command()
 def show(
-    data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl, KITTI (object or tracking) root or Argoverse 1 log(s).")],
+    data: Annotated[Path, typer.Argument(help=DATA_HELP)],
     out: Annotated[Path, typer.Option("--out", help="Folder for the PNGs.")],
     frame: Annotated[str, typer.Option("--frame", help="Frame id / sample token, or an index.")] = "0",
     predictions: Annotated[Optional[Path], typer.Option(help="A propose/refine output folder or a nuScenes results "
-                                                             "JSON to overlay (dashed in BEV, white in cameras).")] = None,
+                                                             "JSON to overlay (dashed in BEV, white in cameras).")
+                           ] = None,
     fmt: FormatOpt = "auto", version: VersionOpt = None, split: SplitOpt = None, sweeps: SweepsOpt = 1,
     data_root: DataRootOpt = None, box_convention: ConventionOpt = "auto", nonfinite: NonfiniteOpt = "error",
 ) -> None:
@@ -118,7 +121,7 @@ def show(
 
 @app.command()
 def propose(
-    data: Annotated[Path, typer.Argument(help="nuScenes dataroot, info .pkl, KITTI (object or tracking) root or Argoverse 1 log(s).")],
+    data: Annotated[Path, typer.Argument(help=DATA_HELP)],
     out: Annotated[Path, typer.Option("--out", help="Output folder (resumable).")],
     classes: Annotated[Optional[str], typer.Option(help="Comma-separated classes (default: the paper's novel "
                                                         "classes truck,bus,motorcycle,traffic_cone).")] = None,

@@ -143,5 +143,6 @@ class Dataset(abc.ABC):
         missing = self.missing_frames()
         if missing:
             shown = "; ".join(f"{k}: {v}" for k, v in list(missing.items())[:3])
-            out.details["not loadable"] = f"{len(missing)} labelled frames ({shown}{'; ...' if len(missing) > 3 else ''})"
+            more = "; ..." if len(missing) > 3 else ""
+            out.details["not loadable"] = f"{len(missing)} labelled frames ({shown}{more})"
         return out

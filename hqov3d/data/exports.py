@@ -114,7 +114,8 @@ def openpcdet_info(token: str, lidar_path: str, timestamp: float, lidar2global: 
     n = len(labels.boxes)
     gt_boxes = np.concatenate([np.asarray(labels.boxes, dtype=np.float64).reshape(-1, 7), np.zeros((n, 2))], axis=1)
     keyframe = {"lidar_path": lidar_path, "sample_data_token": "", "transform_matrix": None, "time_lag": 0.0}
-    return {"lidar_path": lidar_path, "token": token, "sweeps": [dict(keyframe) for _ in range(OPENPCDET_MAX_SWEEPS - 1)],
+    return {"lidar_path": lidar_path, "token": token,
+            "sweeps": [dict(keyframe) for _ in range(OPENPCDET_MAX_SWEEPS - 1)],
             "timestamp": float(timestamp),
             "ref_from_car": np.eye(4), "car_from_global": invert_rigid(np.asarray(lidar2global, dtype=np.float64)),
             "gt_boxes": gt_boxes, "gt_boxes_velocity": np.zeros((n, 3)), "gt_names": np.array(labels.names, dtype=str),

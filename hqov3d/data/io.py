@@ -59,7 +59,8 @@ def load_pickle_safely(path: str | Path):
             return _RestrictedUnpickler(f).load()
     except UnsafePickleError as exc:
         raise DataError(f"unsafe pickle: {exc}", path) from exc
-    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError, ImportError) as exc:
+    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError,
+            ImportError) as exc:
         raise DataError(f"truncated or corrupt pickle: {type(exc).__name__}: {exc}", path) from exc
 
 

@@ -4,9 +4,9 @@ A *residual* between two boxes is 8 numbers, expressed in the first box's own fr
 heading and across it, divided by the prior's length and width; the change of the box's *bottom* height in metres;
 the log size ratios; and the yaw change as (sin, cos). The bottom, not the centre, moves vertically, and in metres:
 every class stands on the same road, so what the network learns about where a car's bottom sits holds for a
-truck's, while a car-sized centre offset scaled by a truck's height would sink the truck. A *tangent* is the same with the yaw change as one angle (7 numbers): Gaussian noise
-lives there. The box encoder sees ``[x / E, y / E, z / 3, log(l / l_p), log(w / w_p), log(h / h_p), sin yaw,
-cos yaw]`` with E the BEV extent. Tensors are (B, 7) boxes, (B, 3) priors.
+truck's, while a car-sized centre offset scaled by a truck's height would sink the truck. A *tangent* is the same with
+the yaw change as one angle (7 numbers): Gaussian noise lives there. The box encoder sees ``[x / E, y / E, z / 3, log(l
+/ l_p), log(w / w_p), log(h / h_p), sin yaw, cos yaw]`` with E the BEV extent. Tensors are (B, 7) boxes, (B, 3) priors.
 """
 from __future__ import annotations
 

@@ -66,7 +66,7 @@ def training_targets(frame, cfg: DenoiserConfig, base_names: frozenset[str],
     if num is not None:
         keep &= num >= cfg.train.min_points
     chosen = list(names[keep])
-    assert not set(chosen) & (novel_names | set(cfg.novel_classes)), "novel-class ground truth must never reach training"
+    assert not set(chosen) & (novel_names | set(cfg.novel_classes)), "novel ground truth must never reach training"
     return frame.gt_boxes[keep], chosen
 
 
@@ -165,7 +165,8 @@ class FrameSet(torch.utils.data.Dataset):
             boxes[:, :2] = boxes[:, :2] @ np.array([[c, s], [-s, c]]) + shift
             boxes[:, 6] = wrap_angle(boxes[:, 6] + yaw)
             if tc.point_dropout > 0 or tc.beam_dropout > 0 or tc.range_thinning > 0:
-                keep = thin_points(xyz - np.r_[shift, 0.0], ring, tc, np.random.default_rng((tc.seed, self.epoch, i, 1)))
+                thin_rng = np.random.default_rng((tc.seed, self.epoch, i, 1))
+                keep = thin_points(xyz - np.r_[shift, 0.0], ring, tc, thin_rng)
                 xyz, intensity = xyz[keep], None if intensity is None else intensity[keep]
         bev = bev_input(xyz, intensity, self.cfg.bev)
         return (torch.from_numpy(bev), torch.from_numpy(boxes).float(), torch.from_numpy(priors).float(),

@@ -63,7 +63,8 @@ def frame_generator(seed: int, epoch: int, index: int) -> torch.Generator:
 
 
 def noisy_batch(boxes: torch.Tensor, priors: torch.Tensor, cfg: DenoiserConfig, alpha_bar: torch.Tensor,
-                generator: torch.Generator, t_max: int | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                generator: torch.Generator, t_max: int | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Perturb (B, 7) boxes at random steps in [1, t_max]: returns noisy boxes, steps (B,) and target residuals
     (B, 8)."""
     t_max = cfg.diffusion.steps if t_max is None else t_max
@@ -118,7 +119,8 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
         log.info("starting from the weights of %s", init)
     net = model
     if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if device.type == "cuda" else None)
+        ids = [local_rank] if device.type == "cuda" else None
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
     frames = FrameSet(specs, cfg, augment=tc.augment)
     if len(frames) == 0:
         raise DataError("no frames to train on", ", ".join(s.path for s in specs))

@@ -2,9 +2,10 @@
 
 Per class, predictions and ground truth are matched one-to-one by maximum total BEV IoU (Hungarian); a pair counts
 when its BEV IoU is above zero. Reported per class and over all classes: ground truth and prediction counts, mean
-BEV and 3D IoU of matched pairs, the mean over ground truth of its matched BEV IoU (misses count 0), recall and precision at BEV IoU 0.25 / 0.5 and 3D IoU 0.25 / 0.5, centre error
-(m, BEV), size error (mean |1 - predicted / true| of l, w, h) and orientation error (radians, modulo pi: a box
-and its half-turn are the same solid, and no LiDAR box fitter can tell front from back).
+BEV and 3D IoU of matched pairs, the mean over ground truth of its matched BEV IoU (misses count 0), recall and
+precision at BEV IoU 0.25 / 0.5 and 3D IoU 0.25 / 0.5, centre error (m, BEV), size error (mean |1 - predicted / true| of
+l, w, h) and orientation error (radians, modulo pi: a box and its half-turn are the same solid, and no LiDAR box fitter
+can tell front from back).
 """
 from __future__ import annotations
 

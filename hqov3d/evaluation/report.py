@@ -143,7 +143,8 @@ def markdown(report: dict) -> str:
         lines += ["", f"Recall at BEV IoU 0.5 and mean matched BEV IoU by {title} (all classes)", "",
                   f"| {title} | GT | recall BEV@0.5 | mean matched BEV IoU |", "| --- | --- | --- | --- |"]
         for b in q["breakdown"][key]:
-            lines.append(f"| {b['bin']} | {b['gt']} | {_fmt(b['recall_bev@0.5'])} | {_fmt(b['mean_matched_bev_iou'])} |")
+            lines.append(f"| {b['bin']} | {b['gt']} | {_fmt(b['recall_bev@0.5'])} | "
+                         f"{_fmt(b['mean_matched_bev_iou'])} |")
     lines += ["", "Worst frames (most missed boxes): " + ", ".join(
         f"`{f['frame_id']}` ({f['missed']} of {f['gt']} missed)" for f in report["worst_frames"]), ""]
     return "\n".join(lines)

@@ -6,5 +6,5 @@ from hqov3d.localizer.localizer import (
     Clusters, Localized, LocalizerConfig, cluster_candidates, fits_prior, geometry_scores, localize, merge_clusters,
 )
 
-__all__ = ["Clusters", "cluster_candidates", "merge_clusters", "GroundConfig", "GroundModel", "Localized", "LocalizerConfig", "fit_box", "fits_prior", "geometry_scores",
-           "localize"]
+__all__ = ["Clusters", "cluster_candidates", "merge_clusters", "GroundConfig", "GroundModel", "Localized",
+           "LocalizerConfig", "fit_box", "fits_prior", "geometry_scores", "localize"]

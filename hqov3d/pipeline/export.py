@@ -9,9 +9,10 @@ counted in the summary. Novel-class ground truth of the dataset is never written
 Formats (see :mod:`hqov3d.data.exports`): ``mmdet3d`` (a v2 info ``.pkl``; where the dataset is itself a v2 info
 file its entries are kept and only ``instances`` / ``cam_instances`` change; otherwise sensor paths are written as
 mmdetection3d's converter writes them, file names that its nuScenes configs' ``data_prefix`` completes),
-``openpcdet`` (nuScenes info ``.pkl``) for nuScenes-like data, and ``kitti`` (:mod:`hqov3d.pipeline.export_kitti`; ``ImageSets/train.txt`` lists
-the exported frames) for KITTI object and tracking and Argoverse data. Entries built from frames carry the
-keyframe sweep only: multi-sweep configs pad with it (mmdetection3d's ``pad_empty_sweeps``, OpenPCDet's converter).
+``openpcdet`` (nuScenes info ``.pkl``) for nuScenes-like data, and ``kitti`` (:mod:`hqov3d.pipeline.export_kitti`;
+``ImageSets/train.txt`` lists the exported frames) for KITTI object and tracking and Argoverse data. Entries built from
+frames carry the keyframe sweep only: multi-sweep configs pad with it (mmdetection3d's ``pad_empty_sweeps``, OpenPCDet's
+converter).
 """
 from __future__ import annotations
 

@@ -3,8 +3,8 @@
 KITTI frames use their label files' 2D boxes in the camera those boxes were drawn in (``meta["label_bbox2d"]``,
 ``meta["label_bbox2d_camera"]``); other cameras (a KITTI tracking frame with only the right image, nuScenes-like
 frames) get each requested GT box projected (the visible part, cut at the near plane and clipped to the image); an
-object seen by two cameras gives a box in each. Objects with fewer than ``min_points`` LiDAR points are left out: no LiDAR method can place them and the
-devkit's evaluation ignores them.
+object seen by two cameras gives a box in each. Objects with fewer than ``min_points`` LiDAR points are left out: no
+LiDAR method can place them and the devkit's evaluation ignores them.
 """
 from __future__ import annotations
 

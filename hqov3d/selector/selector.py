@@ -67,7 +67,8 @@ def candidate_boxes(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, s
     py = -points[None, :, 0] * s[:, None] + points[None, :, 1] * c[:, None]
     sx, sy = sensor[0] * c + sensor[1] * s, -sensor[0] * s + sensor[1] * c
     centre = []
-    for lo, hi, sensor_coord, extent in ((px.min(1), px.max(1), sx, size[:, 0]), (py.min(1), py.max(1), sy, size[:, 1])):
+    axes = ((px.min(1), px.max(1), sx, size[:, 0]), (py.min(1), py.max(1), sy, size[:, 1]))
+    for lo, hi, sensor_coord, extent in axes:
         mid = (lo + hi) / 2
         longer = extent > hi - lo
         near_lo = np.abs(sensor_coord - lo) < np.abs(sensor_coord - hi)

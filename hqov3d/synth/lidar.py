@@ -88,7 +88,8 @@ def _intersect_spheroids(o, d, center, size):
     return t, normal
 
 
-def _ray_pairs(prims: Primitives, origin: np.ndarray, lidar_yaw: float, spec: LidarSpec) -> tuple[np.ndarray, np.ndarray]:
+def _ray_pairs(prims: Primitives, origin: np.ndarray, lidar_yaw: float,
+               spec: LidarSpec) -> tuple[np.ndarray, np.ndarray]:
     """(primitive, ray) pairs worth testing: the azimuth columns a primitive's footprint covers times the
     beams its height range covers, seen from ``origin`` (azimuths in the LiDAR's frame)."""
     steps = spec.azimuth_steps

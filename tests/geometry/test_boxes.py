@@ -77,7 +77,8 @@ def test_membership_invariant_under_rigid_transform(bxs, transform, seed):
     moved_pts, moved_boxes = transform_points(pts, transform), transform_boxes(bxs, transform)
     # Points within a micrometre of a face may flip by rounding: compare strict against loose membership.
     strict_before, loose_before = points_in_boxes(pts, bxs, -1e-6), points_in_boxes(pts, bxs, 1e-6)
-    strict_after, loose_after = points_in_boxes(moved_pts, moved_boxes, -1e-6), points_in_boxes(moved_pts, moved_boxes, 1e-6)
+    strict_after = points_in_boxes(moved_pts, moved_boxes, -1e-6)
+    loose_after = points_in_boxes(moved_pts, moved_boxes, 1e-6)
     assert np.all(strict_before <= loose_after)
     assert np.all(strict_after <= loose_before)
 

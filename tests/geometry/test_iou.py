@@ -61,7 +61,7 @@ def test_invariant_under_rigid_transform(a, b, transform):
 @given(st.lists(st.tuples(st.floats(-10, 10), st.floats(-10, 10), st.floats(0.2, 6), st.floats(0.2, 6),
                           st.sampled_from([0.0, np.pi / 2, np.pi, -np.pi / 2])), min_size=2, max_size=2))
 def test_axis_aligned_bev_matches_iou_2d(rows):
-    bxs = np.array([[x, y, 0.0, l, w, 1.0, yaw] for x, y, l, w, yaw in rows])
+    bxs = np.array([[x, y, 0.0, length, w, 1.0, yaw] for x, y, length, w, yaw in rows])
     ext = np.where(np.isclose(np.abs(np.sin(bxs[:, 6])), 1.0)[:, None], bxs[:, [4, 3]], bxs[:, [3, 4]])
     rect = np.concatenate([bxs[:, :2] - ext / 2, bxs[:, :2] + ext / 2], axis=1)
     assert bev_iou_paired(bxs[:1], bxs[1:])[0] == pytest.approx(iou_2d(rect[:1], rect[1:])[0, 0], abs=1e-9)

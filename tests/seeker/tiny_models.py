@@ -62,7 +62,8 @@ def build_grounding_dino(out: Path) -> Path:
         encoder_n_points=2, decoder_n_points=2, max_text_len=32)
     torch.manual_seed(0)
     GroundingDinoForObjectDetection(cfg).save_pretrained(out)
-    GroundingDinoProcessor(image_processor=GroundingDinoImageProcessorPil(size={"shortest_edge": 64, "longest_edge": 96}),
+    image_processor = GroundingDinoImageProcessorPil(size={"shortest_edge": 64, "longest_edge": 96})
+    GroundingDinoProcessor(image_processor=image_processor,
                            tokenizer=BertTokenizer(str(out / "vocab.txt"))).save_pretrained(out)
     return out
 
