@@ -156,6 +156,7 @@ def test_ablation_modes_train_and_refine(synth_world, tmp_path):
         assert np.all((iou_g >= 0) & (iou_g <= 1))
 
 
+@pytest.mark.slow
 def test_torchrun_ddp_on_cpu_matches_one_process(synth_world, tmp_path):
     """Two gloo processes under torchrun train without code changes, write one checkpoint, and follow the loss
     curve and weights of one process with the same seed and global batch."""

@@ -27,6 +27,7 @@ def _boxes(folder):
     return out
 
 
+@pytest.mark.slow
 def test_ray_backend_matches_local_for_propose_and_refine(synth_world, tmp_path):
     spec = DatasetSpec(str(synth_world))
     cfg = ProposeConfig(classes=NOVEL_CLASSES + ("car",))
@@ -67,6 +68,7 @@ def test_unknown_backend():
         run_propose(DatasetSpec("nowhere"), ProposeConfig(), "out", backend="spark")
 
 
+@pytest.mark.slow
 def test_a_task_whose_worker_dies_is_a_failed_frame_not_a_lost_run():
     import os
 

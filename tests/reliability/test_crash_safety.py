@@ -56,6 +56,7 @@ def _temporaries(folder: Path) -> list[Path]:
     return [p for p in folder.rglob("*") if p.name.endswith((".tmp", ".next"))]
 
 
+@pytest.mark.slow
 def test_killed_propose_resumes_to_the_uninterrupted_output(synth_world, tmp_path):
     args = [str(synth_world), "--classes", ",".join(NUSCENES_CLASSES), "--sweeps", "2"]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
@@ -75,6 +76,7 @@ def test_killed_propose_resumes_to_the_uninterrupted_output(synth_world, tmp_pat
     assert not _temporaries(killed)
 
 
+@pytest.mark.slow
 def test_killed_training_resumes_the_same_loss_curve(synth_world, tmp_path):
     cfg = tmp_path / "small.toml"
     cfg.write_text(SMALL_TOML)
