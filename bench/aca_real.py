@@ -132,10 +132,11 @@ def main() -> None:
                             "boxes": sum(json.loads((folder / "checkpoint.json").read_text())["trained_on"]
                                          ["box_counts"].values())}
                         ckpts[key] = folder
-                for gate in (False, True):
-                    out = work / f"ref-{rel.replace('/', '_')}-{variant}-{gate}"
-                    run_refine(props, spec, ckpts[key], out, progress=False, gate=gate)
-                    rows[f"IMCV + ACA ({variant}{', gate' if gate else ''})"] = scores(ds, out, classes, novel, work)
+                for gate, fuse in ((False, "2d"), (True, "2d"), (True, "proposal")):
+                    out = work / f"ref-{rel.replace('/', '_')}-{variant}-{gate}-{fuse}"
+                    run_refine(props, spec, ckpts[key], out, progress=False, gate=gate, fuse_with=fuse)
+                    label = variant + (", gate" if gate else "") + (", fused w/ proposal score" if fuse != "2d" else "")
+                    rows[f"IMCV + ACA ({label})"] = scores(ds, out, classes, novel, work)
             res["protocols"][name] = {"train_on": list(train_on), "novel": list(novel), "rows": rows}
             print(f"done {name}", flush=True)
     print("\n".join(render(res)))

@@ -210,6 +210,8 @@ def refine(
                                                              "(default 0.6).")] = None,
     gate: Annotated[bool, typer.Option("--gate/--no-gate", help="Keep a proposal unrefined unless the denoiser rates "
                                                                 "its refined box higher.")] = False,
+    fuse_with: Annotated[str, typer.Option(help="Fuse the predicted IoU with the 2D score ('2d', the paper's) or "
+                                                "with the proposal's confidence ('proposal').")] = "2d",
     device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
     backend: BackendOpt = "local", address: RayAddressOpt = None,
     workers: Annotated[int, typer.Option(min=1, help="CPUs of the local Ray instance (--backend ray).")] = 1,
@@ -222,7 +224,7 @@ def refine(
 
     spec = DatasetSpec(str(data), fmt, version, split, sweeps, data_root and str(data_root), box_convention, nonfinite)
     summary = run_refine(proposals, spec, checkpoint, out, device, t_start, steps, iou_weight, backend=backend,
-                         ray_address=address, workers=workers, gate=gate)
+                         ray_address=address, workers=workers, gate=gate, fuse_with=fuse_with)
     rate = summary.get("boxes_per_second")
     typer.echo(f"refined {summary['proposals']} boxes in {summary['frames'] - len(summary['failed'])}/"
                f"{summary['frames']} frames -> {out}" + (f" ({rate:.0f} boxes/s)" if rate else ""))

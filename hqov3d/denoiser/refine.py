@@ -23,10 +23,14 @@ class Refiner:
         gate: keep a proposal unrefined unless the network rates its refined box higher (both rated by the IoU head
             at step 1, where the correction it predicts is nearly none): refinement then never trades a box for
             one the model itself expects to be worse.
+        fuse_with: what the predicted IoU is fused with: ``2d`` (the detector's score, the paper's) or
+            ``proposal`` (the proposal's own confidence, which carries the generator's evidence; with GT2D the 2D
+            score is 1 for every box).
     """
 
     def __init__(self, checkpoint: str | Path, device: str = "cpu", t_start: int | None = None,
-                 ddim_steps: int | None = None, iou_weight: float | None = None, gate: bool = False):
+                 ddim_steps: int | None = None, iou_weight: float | None = None, gate: bool = False,
+                 fuse_with: str = "2d"):
         self.model, self.cfg, self.meta = load_model(Path(checkpoint), device)
         self.device = torch.device(device)
         d = self.cfg.diffusion
@@ -37,6 +41,9 @@ class Refiner:
             raise ValueError(f"iou_weight must lie in [0, 1], got {self.iou_weight}")
         self.alpha_bar = cosine_alpha_bar(d.steps).to(self.device)
         self.gate = bool(gate)
+        if fuse_with not in ("2d", "proposal"):
+            raise ValueError(f"fuse_with must be '2d' or 'proposal', got {fuse_with!r}")
+        self.fuse_with = fuse_with
 
     @torch.no_grad()
     def refine(self, frame, boxes: np.ndarray, names: list[str], scores_2d: np.ndarray

@@ -42,16 +42,19 @@ def _read_proposals(folder: Path) -> tuple[dict, dict[str, dict]]:
 _STATE: dict = {}
 
 
-def _state(spec: DatasetSpec, checkpoint: str, device: str, t_start, ddim_steps, iou_weight, gate=False) -> dict:
+def _state(spec: DatasetSpec, checkpoint: str, device: str, t_start, ddim_steps, iou_weight, gate=False,
+           fuse_with="2d") -> dict:
     """This process's refiner and dataset, built once per setting."""
     from hqov3d.denoiser.refine import Refiner
 
     weights = Path(checkpoint) / "model.safetensors"
     stamp = weights.stat().st_mtime_ns if weights.is_file() else None  # a checkpoint retrained in place
-    key = json.dumps([dataclasses.asdict(spec), str(checkpoint), stamp, device, t_start, ddim_steps, iou_weight, gate])
+    key = json.dumps([dataclasses.asdict(spec), str(checkpoint), stamp, device, t_start, ddim_steps, iou_weight, gate,
+                      fuse_with])
     if _STATE.get("key") != key:
         _STATE.clear()
-        _STATE.update(key=key, refiner=Refiner(checkpoint, device, t_start, ddim_steps, iou_weight, gate),
+        _STATE.update(key=key, refiner=Refiner(checkpoint, device, t_start, ddim_steps, iou_weight, gate,
+                                                            fuse_with),
                       dataset=spec.open())
     return _STATE
 
@@ -72,7 +75,7 @@ def refine_frame_task(spec: DatasetSpec, settings: tuple, out: str, job: tuple[s
 def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path, out: str | Path,
                device: str = "cpu", t_start: int | None = None, ddim_steps: int | None = None,
                iou_weight: float | None = None, progress: bool = True, backend: str = "local",
-               ray_address: str | None = None, workers: int = 1, gate: bool = False) -> dict:
+               ray_address: str | None = None, workers: int = 1, gate: bool = False, fuse_with: str = "2d") -> dict:
     """Refine every frame's proposals; returns the summary (also ``out/summary.json``).
 
     ``backend="ray"`` refines frames as Ray tasks (a local instance of ``workers`` CPUs when ``ray_address`` is
@@ -87,12 +90,13 @@ def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path,
     if out.is_dir():
         remove_stale_temporaries(out)
     _STATE.clear()
-    settings_args = (str(checkpoint), device, t_start, ddim_steps, iou_weight, gate)
+    settings_args = (str(checkpoint), device, t_start, ddim_steps, iou_weight, gate, fuse_with)
     refiner = _state(spec, *settings_args)["refiner"]
     dataset = _STATE["dataset"]
     known = set(dataset.frame_ids())
     settings = {"checkpoint": refiner.meta["fingerprint"], "t_start": refiner.t_start, "steps": refiner.steps,
-                "iou_weight": refiner.iou_weight, "gate": refiner.gate, "proposals": src_summary.get("fingerprint")}
+                "iou_weight": refiner.iou_weight, "gate": refiner.gate,
+                "fuse_with": refiner.fuse_with, "proposals": src_summary.get("fingerprint")}
     fp = hashlib.md5(json.dumps(settings, sort_keys=True).encode()).hexdigest()
     frame_ids = [f for f in src if src[f].get("status") == "ok"] + [f for f in src if src[f].get("status") != "ok"]
     records: dict[str, dict] = {}
@@ -155,7 +159,8 @@ def _refine_frame(dataset, frame_id: str, source: dict, refiner, out: Path) -> d
     props = source.get("proposals", [])
     boxes = np.array([p["box"] for p in props]).reshape(-1, 7)
     names = [p["name"] for p in props]
-    scores_2d = np.array([p["provenance"].get("score_2d", p["score"]) for p in props])
+    scores_2d = np.array([p["score"] if refiner.fuse_with == "proposal" else p["provenance"].get("score_2d", p["score"])
+                          for p in props])
     refined, iou, fused, changed = refiner.refine(frame, boxes, names, scores_2d)
     t2 = time.perf_counter()
     new = []
