@@ -322,6 +322,12 @@ def render(res: dict) -> str:
         L += render_real(res["tables"]["real"])
     if "confidence" in res["tables"]:
         L += render_confidence(res["tables"]["confidence"])
+    aca = Path(__file__).parent / "results" / "aca_real.json"
+    if aca.is_file():  # bench/aca_real.py's own run (about 20 minutes), not repeated here
+        from aca_real import render as render_aca
+
+        run = json.loads(aca.read_text())
+        L += render_aca(run) + [f"(From `bench/results/aca_real.json`, {run['date']}.)", ""]
     return "\n".join(L)
 
 
