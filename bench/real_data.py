@@ -49,10 +49,8 @@ def run_real(shared: Path, work: Path) -> dict:
         for method in METHODS:
             folder = work / f"{rel.replace('/', '_')}-{method}"
             summary = run_propose(spec, ProposeConfig(classes=classes, method=method), folder, progress=False)
-            q = {"all": evaluate_output(dataset, folder, classes)}
-            q["novel"] = evaluate_output(dataset, folder, novel)["all"]
-            if base:
-                q["base"] = evaluate_output(dataset, folder, base)["all"]
+            q = {"all": evaluate_output(dataset, folder, classes, subsets={"novel": novel, "base": base})}
+            q.update(q["all"].pop("subsets"))  # one pass over the frames for all three
             out[name][method] = {"quality": q, "ms_per_frame": summary["mean_ms_per_frame"],
                                  "failed": len(summary["failed"])}
         print(f"done {name}", flush=True)

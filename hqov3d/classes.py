@@ -110,16 +110,15 @@ class UnknownClassError(ValueError):
     """A class name the dataset does not have or that has no size prior (a user's mistake: one line, exit 2)."""
 
 
-#: Native class names of the vocabularies this project knows that are not nuScenes names by their words: they never
-#: stand for a nuScenes class in another dataset (``Van`` is KITTI's, ``VEHICLE`` Argoverse's; ``Truck`` is a truck).
-FOREIGN_NATIVE = frozenset(n for n in KITTI_CLASSES + ARGOVERSE_CLASSES
-                           if " ".join(n.lower().replace("_", " ").split()) not in
-                           {c.replace("_", " ") for c in NUSCENES_CLASSES})
-
-
 def name_words(name: str) -> str:
     """A name reduced to lower-case words: ``Person_sitting``, ``person sitting`` and ``PERSON-SITTING`` agree."""
     return " ".join(name.strip().lower().replace("_", " ").replace("-", " ").split())
+
+
+#: Native class names of the vocabularies this project knows that are not nuScenes names by their words: they never
+#: stand for a nuScenes class in another dataset (``Van`` is KITTI's, ``VEHICLE`` Argoverse's; ``Truck`` is a truck).
+FOREIGN_NATIVE = frozenset(n for n in KITTI_CLASSES + ARGOVERSE_CLASSES
+                           if name_words(n) not in {name_words(c) for c in NUSCENES_CLASSES})
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,12 @@ def base_native_names(dataset, cfg: DenoiserConfig, strict: bool = True,
         UnknownClassError: ``strict`` and none of the base classes is in the dataset, or a native class is both
             base and novel.
     """
+    return _resolve_split(dataset, cfg, strict, native_elsewhere)[:2]
+
+
+def _resolve_split(dataset, cfg: DenoiserConfig, strict: bool, native_elsewhere: frozenset[str]
+                   ) -> tuple[frozenset[str], frozenset[str], list[str]]:
+    """:func:`base_native_names` and the base classes the dataset lacks."""
     where = f"{dataset.kind} data at {dataset.root}"
     base, lacking = resolve_present(cfg.base_classes, dataset.vocabulary, where, native_elsewhere)
     if base is None and strict:
@@ -50,7 +56,7 @@ def base_native_names(dataset, cfg: DenoiserConfig, strict: bool = True,
     novel_names = frozenset(n for ns in novel.members.values() for n in ns) if novel else frozenset()
     if base_names & novel_names:
         raise UnknownClassError(f"{', '.join(sorted(base_names & novel_names))} would be both base and novel")
-    return base_names, novel_names
+    return base_names, novel_names, lacking
 
 
 def training_targets(frame, cfg: DenoiserConfig, base_names: frozenset[str],
@@ -103,28 +109,22 @@ class FrameSet(torch.utils.data.Dataset):
         self.ids: list[tuple[int, str]] = []
         self.names: list[tuple[frozenset[str], frozenset[str]]] = []
         datasets = [spec.open() for spec in self.specs]
-        self.native_elsewhere = frozenset(n for d in datasets for n in d.vocabulary) if len(datasets) > 1 \
-            else frozenset()
+        native_elsewhere = frozenset(n for d in datasets for n in d.vocabulary) if len(datasets) > 1 else frozenset()
+        missing = set(cfg.base_classes)  # the base classes no dataset has
         for k, dataset in enumerate(datasets):
             self.ids += [(k, f) for f in dataset.frame_ids()]
-            self.names.append(base_native_names(dataset, cfg, len(datasets) == 1,
-                                                self.native_elsewhere - set(dataset.vocabulary)))
+            base, novel, lacking = _resolve_split(dataset, cfg, len(datasets) == 1,
+                                                  native_elsewhere - set(dataset.vocabulary))
+            self.names.append((base, novel))
+            missing &= set(lacking)
         if not any(base for base, _ in self.names):
             raise UnknownClassError(f"none of the base classes {', '.join(cfg.base_classes)} is in any of "
                                     f"{', '.join(s.path for s in self.specs)}")
-        self._check_every_base_class_exists(datasets)
+        if missing and len(datasets) > 1 and tuple(cfg.base_classes) != BASE_CLASSES:  # named by the user
+            raise UnknownClassError(f"base classes {', '.join(c for c in cfg.base_classes if c in missing)} are in "
+                                    f"none of the datasets {', '.join(s.path for s in self.specs)}")
         self.cache: dict[int, tuple] | None = {} if len(self.ids) <= cache_limit else None
         self.epoch = 0
-
-    def _check_every_base_class_exists(self, datasets) -> None:
-        missing = []
-        for cls in self.cfg.base_classes:
-            if all(resolve_present([cls], d.vocabulary, "", self.native_elsewhere - set(d.vocabulary))[0] is None
-                   for d in datasets):
-                missing.append(cls)
-        if missing and len(datasets) > 1 and tuple(self.cfg.base_classes) != BASE_CLASSES:  # named by the user
-            raise UnknownClassError(f"base classes {', '.join(missing)} are in none of the datasets "
-                                    f"{', '.join(s.path for s in self.specs)}")
 
     def __len__(self) -> int:
         return len(self.ids)

@@ -117,8 +117,8 @@ def _metrics(gt, pred, cfg, geometric_only: bool, kind_of: dict[str, str | None]
 
 
 def detection_metrics(dataset: Dataset, records: dict[str, dict], cmap: ClassMap, results_json: Path | None = None,
-                      split: str | None = None, min_points: int = 1,
-                      ground_truth: dict | None = None) -> tuple[dict, object, dict[str, str]]:
+                      split: str | None = None, min_points: int = 1, ground_truth: dict | None = None,
+                      use_devkit: bool = True) -> tuple[dict, object, dict[str, str]]:
     """Per-class AP and TP errors for proposals of a dataset.
 
     Args:
@@ -129,7 +129,9 @@ def detection_metrics(dataset: Dataset, records: dict[str, dict], cmap: ClassMap
         split: the devkit split the run covered (DetectionEval needs it).
         min_points: ground truth with fewer LiDAR points is not scored (the devkit's rule is 1).
         ground_truth: frame id -> :func:`~hqov3d.evaluation.groundtruth.frame_ground_truth` of it, where the
-            caller has it (else computed, camera view only); given, it also rules out the devkit's own GT.
+            caller has it (else computed, camera view only).
+        use_devkit: let the devkit's DetectionEval score with its own ground truth where it can (a devkit dataset,
+            ``split``, the results file, classes that are its own names, ``min_points`` 1).
 
     Returns:
         per-class metrics ``{"classes": {cls: {"ap", "ap_by_distance", "trans_err", "scale_err", "orient_err",
@@ -145,7 +147,7 @@ def detection_metrics(dataset: Dataset, records: dict[str, dict], cmap: ClassMap
     devkit = getattr(dataset, "nusc", None)
     identity = all(cmap.members[c] == (slot,) for c, slot in slots.items())
     if devkit is not None and split is not None and results_json is not None and results_json.is_file() \
-            and identity and min_points == 1 and ground_truth is None:
+            and identity and min_points == 1 and use_devkit:
         from nuscenes.eval.detection.evaluate import DetectionEval
 
         with tempfile.TemporaryDirectory() as tmp:

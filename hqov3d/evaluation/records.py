@@ -14,7 +14,8 @@ from hqov3d.pipeline.runner import record_path
 
 
 def evaluate_output(dataset: Dataset, out: str | Path, classes: tuple[str, ...], min_points: int = 1,
-                    frame_ids: list[str] | None = None, camera_view: bool = True) -> dict:
+                    frame_ids: list[str] | None = None, camera_view: bool = True,
+                    subsets: dict[str, tuple[str, ...]] | None = None) -> dict:
     """Match an output folder's proposals to the ground truth of ``classes`` (user names, resolved against the
     dataset's own as :func:`hqov3d.classes.resolve_classes` does).
 
@@ -22,7 +23,8 @@ def evaluate_output(dataset: Dataset, out: str | Path, classes: tuple[str, ...],
     nuScenes evaluation ignores it). Frames without a record count as frames without proposals.
 
     Returns:
-        :meth:`QualityAccumulator.summary` plus ``frames``.
+        :meth:`QualityAccumulator.summary` plus ``frames`` and, for each of ``subsets`` (name -> some of
+        ``classes``), ``subsets[name]``: :meth:`QualityAccumulator.summary_of` those classes.
     """
     cmap = resolve_classes(classes, dataset.vocabulary, f"{dataset.kind} data")
     acc = QualityAccumulator()
@@ -35,4 +37,5 @@ def evaluate_output(dataset: Dataset, out: str | Path, classes: tuple[str, ...],
             rec = {}
         props = rec.get("proposals", [])
         acc.add(np.array([p["box"] for p in props]).reshape(-1, 7), [p["name"] for p in props], gt, names, num, fid)
-    return {**acc.summary(), "frames": len(ids)}
+    return {**acc.summary(), "frames": len(ids),
+            "subsets": {name: acc.summary_of(list(c)) for name, c in (subsets or {}).items() if c}}

@@ -97,9 +97,9 @@ def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: 
     quality = acc.summary()
     subsets = {"all": classes, "base": base, "novel": novel}
     quality["subsets"] = {k: acc.summary_of(v) for k, v in subsets.items() if v}
-    devkit_gt = getattr(dataset, "nusc", None) is not None and split is not None and camera_view
-    det, mdl, slots = detection_metrics(dataset, records, cmap, results_json, split, min_points,
-                                        None if devkit_gt else truth)
+    # DetectionEval scores with the devkit's own ground truth where it can; --all-gt scores the loader's as it is
+    det, mdl, slots = detection_metrics(dataset, records, cmap, results_json, split, min_points, truth,
+                                        use_devkit=camera_view)
     det["subsets"] = {k: summarise(det["classes"], v, det["mean_ap_weight"], det["geometric_only"])
                       for k, v in subsets.items() if v}
     report = {"pred": str(pred), "dataset": str(dataset.root), "frames": len(records), "classes": list(classes),

@@ -47,7 +47,7 @@ class BaseClasses:
 
     def __init__(self, base_classes, dataset, run_classes) -> None:
         where = f"{dataset.kind} data at {dataset.root}"
-        base_map, self.lacking = resolve_present(list(base_classes), dataset.vocabulary, where)
+        base_map, _ = resolve_present(list(base_classes), dataset.vocabulary, where)
         self.native = {n for ns in (base_map.members.values() if base_map else ()) for n in ns}
         run_map, _ = resolve_present(list(run_classes or ()), dataset.vocabulary, where)
         self.run = {c for c, ns in (run_map.members.items() if run_map else ()) if set(ns) & self.native}

@@ -13,7 +13,6 @@ import json
 import logging
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -21,7 +20,7 @@ from hqov3d.data import DatasetSpec
 from hqov3d.data.errors import DataError
 from hqov3d.data.io import write_atomic
 from hqov3d.pipeline.runner import (
-    mark_failed, record_path, remove_stale_temporaries, write_argoverse, write_kitti, write_outputs,
+    mark_failed, record_path, remove_stale_temporaries, write_native_labels, write_outputs,
 )
 
 log = logging.getLogger(__name__)
@@ -169,10 +168,7 @@ def _refine_frame(dataset, frame_id: str, source: dict, refiner, out: Path) -> d
                 "refined": bool(c)}
         new.append({"box": [round(float(v), 5) for v in b], "name": p["name"], "score": round(float(s), 6),
                     "provenance": prov})
-    if "rect_from_lidar" in frame.meta:  # KITTI object / tracking
-        write_kitti(out, frame, refined, names, fused)
-    if frame.dataset == "argoverse":
-        write_argoverse(out, frame, [SimpleNamespace(box=b, name=n, score=s) for b, n, s in zip(refined, names, fused)])
+    write_native_labels(out, frame, refined, names, fused)
     return {"dataset": frame.dataset, "detections": source.get("detections", len(props)),
             "lidar2global": None if frame.lidar2global is None else frame.lidar2global.tolist(),
             "proposals": new, "skipped": source.get("skipped", []),

@@ -113,11 +113,8 @@ def _process(frame_id: str) -> dict:
             proposals=[_proposal_json(p) for p in result["proposals"]], skipped=result["skipped"],
             timings_ms={k: round(v, 3) for k, v in timings.items()})
         props = result["proposals"]
-        if "rect_from_lidar" in frame.meta:  # KITTI object / tracking
-            write_kitti(st["out"], frame, np.array([p.box for p in props]), [p.name for p in props],
-                        np.array([p.score for p in props]))
-        if frame.dataset == "argoverse":
-            write_argoverse(st["out"], frame, props)
+        write_native_labels(st["out"], frame, np.array([p.box for p in props]), [p.name for p in props],
+                            np.array([p.score for p in props]))
     except Exception as exc:
         mark_failed(rec, frame_id, exc)
     write_atomic(record_path(st["out"], frame_id), json.dumps(rec))
@@ -135,6 +132,15 @@ def mark_failed(rec: dict, frame_id: str, exc: Exception) -> None:
         rec.update(status="failed", error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
 
 
+def write_native_labels(out: Path, frame, boxes: np.ndarray, names: list[str], scores: np.ndarray) -> None:
+    """A frame's (N, 7) boxes in its dataset's own label layout too, where it has one: KITTI (object, tracking)
+    label files, Argoverse per-sweep records."""
+    if "rect_from_lidar" in frame.meta:
+        write_kitti(out, frame, boxes, names, scores)
+    if frame.dataset == "argoverse":
+        write_argoverse(out, frame, boxes, names, scores)
+
+
 def write_kitti(out: Path, frame, boxes: np.ndarray, names: list[str], scores: np.ndarray) -> None:
     """KITTI label file of one frame's boxes (LiDAR frame) with scores."""
     cam = next(iter(frame.cameras.values()))
@@ -144,11 +150,11 @@ def write_kitti(out: Path, frame, boxes: np.ndarray, names: list[str], scores: n
     write_atomic(out / "kitti" / f"{frame.frame_id}.txt", "".join(line + "\n" for line in lines))
 
 
-def write_argoverse(out: Path, frame, props) -> None:
+def write_argoverse(out: Path, frame, boxes: np.ndarray, names: list[str], scores: np.ndarray) -> None:
     """An Argoverse sweep's boxes in the log's own layout:
     ``argoverse/<log>/per_sweep_annotations_amodal/tracked_object_labels_<ns>.json``."""
-    recs = argoverse_label_records(np.array([p.box for p in props]).reshape(-1, 7), [p.name for p in props],
-                                   np.array([p.score for p in props]), int(frame.frame_id))
+    recs = argoverse_label_records(np.asarray(boxes).reshape(-1, 7), list(names), np.asarray(scores),
+                                   int(frame.frame_id))
     folder = out / "argoverse" / str(frame.meta.get("log_id", "log")) / "per_sweep_annotations_amodal"
     write_atomic(folder / f"tracked_object_labels_{frame.frame_id}.json", json.dumps(recs))
 
