@@ -33,6 +33,7 @@ from hqov3d.geometry.iou import iou_3d_paired
 from hqov3d.pipeline.propose import ProposeConfig
 from hqov3d.pipeline.refine import run_refine
 from hqov3d.pipeline.runner import run_propose
+from hqov3d.pipeline.train import run_train_denoiser
 from hqov3d.synth.world import SynthConfig, generate_world
 
 BASE = ("Car", "Pedestrian", "Cyclist", "VEHICLE", "PEDESTRIAN", "BICYCLIST")
@@ -45,6 +46,11 @@ EVAL = {  # name: (path below data/, classes proposed, novel classes, training f
     "nuScenes keyframe": ("nuscenes_demo/n015-2018-07-24-11-22-45+0800.pkl",
                           ("car", "pedestrian", "truck", "bus", "traffic_cone"), ("truck", "bus", "traffic_cone"),
                           ("kitti", "kitti_lidar_only", "argoverse1/sample_log")),
+}
+VARIANTS = {  # real-data variants: their extra denoiser settings
+    "real": lambda work: [],
+    "synth+real": lambda work: [f'train.init_from="{work / "ck-synth"}"'],
+    "real+pairs": lambda work: ["train.proposal_pairs=8"],
 }
 KEYS = ("gt", "mean_3d_iou", "mean_bev_iou", "recall_3d@0.5", "recall_3d@0.25", "centre_error_m", "size_error",
         "orientation_error_rad")
@@ -121,12 +127,11 @@ def main() -> None:
                     if variant == "synth":
                         ckpts[key] = work / "ck-synth"
                     else:
-                        cfg = real_cfg(train_on, () if variant == "real" else
-                                       [f'train.init_from="{work / "ck-synth"}"'])
+                        cfg = real_cfg(train_on, VARIANTS[variant](work))
                         folder = work / f"ck-{variant}-{len(ckpts)}"
                         t = time.perf_counter()
-                        summary = train_denoiser([DatasetSpec(str(data / f)) for f in train_on], cfg, folder,
-                                                 progress=False)
+                        summary = run_train_denoiser([DatasetSpec(str(data / f)) for f in train_on], cfg, folder,
+                                                     progress=False)
                         res.setdefault("training", {})[f"{variant} on {', '.join(train_on)}"] = {
                             "seconds": time.perf_counter() - t, "frames": summary["frames"],
                             "boxes": sum(json.loads((folder / "checkpoint.json").read_text())["trained_on"]

@@ -182,7 +182,7 @@ def train_denoiser_cmd(
     from hqov3d.config import load_config
     from hqov3d.data import DatasetSpec
     from hqov3d.denoiser.config import DenoiserConfig
-    from hqov3d.denoiser.train import train_denoiser
+    from hqov3d.pipeline.train import run_train_denoiser
 
     train = {k: v for k, v in {"epochs": epochs, "batch_frames": batch, "lr": lr, "device": device,
                                "seed": seed}.items() if v is not None}
@@ -192,7 +192,7 @@ def train_denoiser_cmd(
                       **({"train": train} if train else {}))
     specs = [DatasetSpec(str(d), fmt, version, split, sweeps, data_root and str(data_root), box_convention, nonfinite)
              for d in data]
-    summary = train_denoiser(specs, cfg, out, restart=restart)
+    summary = run_train_denoiser(specs, cfg, out, restart=restart)
     last = summary["history"][-1] if summary["history"] else {}
     typer.echo(f"trained {summary['epochs']} epochs on {summary['frames']} frames -> {out} "
                f"(last loss {last.get('loss') or float('nan'):.4f}, {last.get('steps_per_second') or 0:.1f} steps/s)")

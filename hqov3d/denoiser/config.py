@@ -75,6 +75,10 @@ class TrainConfig:
     Novel classes come with guessed priors (the paper's are GPT-4's, off by 10-40 % for some classes); a network
     that could trust base-class priors would learn to pull every size to its prior instead of reading it off the
     returns.
+    ``proposal_pairs``: also train on the proposal generator's own boxes of base-class objects (IMCV with GT2D
+    boxes of the base classes, :mod:`hqov3d.pipeline.train`), each at step ``diffusion.t_start`` where inference
+    starts, plus ``proposal_pairs - 1`` copies jittered by noise of a step in [1, t_start]; false proposals teach the
+    IoU head a 0. ``proposal_min_iou``: the BEV IoU a proposal needs with a base box to be that box's.
     """
 
     epochs: int = 20
@@ -90,6 +94,8 @@ class TrainConfig:
     beam_dropout: float = 0.0
     range_thinning: float = 0.0
     prior_jitter: float = 0.15
+    proposal_pairs: int = 0  # copies of each base-class IMCV proposal per frame (0: Gaussian noise around GT only)
+    proposal_min_iou: float = 0.1
     max_boxes_per_frame: int = 64
     min_points: int = 3
     iou_loss_weight: float = 1.0

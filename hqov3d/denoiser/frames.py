@@ -9,6 +9,13 @@ normalises the intensity channel (:mod:`hqov3d.denoiser.bev`), and the optional 
 sparser sensor would: ``train.point_dropout`` drops a random share of the points, ``train.beam_dropout`` whole beams
 (where the points carry a ``ring`` channel), ``train.range_thinning`` keeps a point at range r with probability
 ``exp(-range_thinning * r / 50)``. Every draw depends only on (seed, epoch, frame index), as before.
+
+Proposal pairs (``train.proposal_pairs > 0``): a frame may also carry the proposal generator's own boxes for its
+base-class objects (``proposals``: per dataset, frame id -> (P, 7) boxes and P native names, from
+:func:`hqov3d.pipeline.train.base_proposals`). Each is matched to the base box of its class it overlaps most in BEV
+(at least ``train.proposal_min_iou``, else it is a false box, index -1, whose only target is a predicted IoU of 0);
+one matched to a base box too sparse to train on is left out. Gaussian noise around ground truth is not what IMCV's
+errors look like (they are systematic: the visible face, the wrong cluster, a flipped heading), and these pairs are.
 """
 from __future__ import annotations
 
@@ -22,6 +29,7 @@ from hqov3d.data import DatasetSpec
 from hqov3d.denoiser.bev import bev_input
 from hqov3d.denoiser.config import DenoiserConfig
 from hqov3d.geometry.boxes import count_points_in_boxes, wrap_angle
+from hqov3d.geometry.iou import bev_iou
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +71,12 @@ def training_targets(frame, cfg: DenoiserConfig, base_names: frozenset[str],
                      novel_names: frozenset[str]) -> tuple[np.ndarray, list[str]]:
     """The frame's base-class boxes (native names in ``base_names``) with at least ``train.min_points`` points:
     (M, 7) and M native names."""
+    keep = training_mask(frame, cfg, base_names, novel_names)
+    return frame.gt_boxes[keep], list(np.array(frame.gt_names, dtype=object)[keep])
+
+
+def training_mask(frame, cfg: DenoiserConfig, base_names: frozenset[str], novel_names: frozenset[str]) -> np.ndarray:
+    """(G,) which of the frame's ground-truth boxes :func:`training_targets` trains on."""
     names = np.array(frame.gt_names, dtype=object)
     keep = np.isin(names, list(base_names))
     num = frame.gt_num_points
@@ -71,9 +85,8 @@ def training_targets(frame, cfg: DenoiserConfig, base_names: frozenset[str],
         num[keep] = count_points_in_boxes(frame.xyz, frame.gt_boxes[keep])
     if num is not None:
         keep &= num >= cfg.train.min_points
-    chosen = list(names[keep])
-    assert not set(chosen) & (novel_names | set(cfg.novel_classes)), "novel ground truth must never reach training"
-    return frame.gt_boxes[keep], chosen
+    assert not set(names[keep]) & (novel_names | set(cfg.novel_classes)), "novel ground truth must never reach training"
+    return keep
 
 
 def thin_points(xyz: np.ndarray, ring: np.ndarray | None, cfg, rng: np.random.Generator) -> np.ndarray:
@@ -91,8 +104,30 @@ def thin_points(xyz: np.ndarray, ring: np.ndarray | None, cfg, rng: np.random.Ge
     return keep
 
 
+def match_proposals(proposals: np.ndarray, proposal_names: list[str], boxes: np.ndarray, names: list[str],
+                    min_iou: float) -> np.ndarray:
+    """(P,) index of the box of (M, 7) ``boxes`` of the same class each of (P, 7) ``proposals`` overlaps most in
+    BEV, -1 where none overlaps at least ``min_iou``."""
+    match = np.full(len(proposals), -1, dtype=np.int64)
+    if len(proposals) == 0 or len(boxes) == 0:
+        return match
+    iou = bev_iou(np.asarray(proposals, dtype=np.float64), np.asarray(boxes, dtype=np.float64))
+    iou[np.array(proposal_names, dtype=object)[:, None] != np.array(names, dtype=object)[None, :]] = 0.0
+    best = iou.argmax(1)
+    ok = iou[np.arange(len(proposals)), best] >= min_iou
+    match[ok] = best[ok]
+    return match
+
+
+def dataset_splits(datasets: list, cfg: DenoiserConfig) -> list[tuple[frozenset[str], frozenset[str], list[str]]]:
+    """Per dataset: its native base names, novel names and the base classes it lacks. With several datasets a
+    class may exist in one only, and another dataset's own names never reach it through a nuScenes mapping."""
+    native = frozenset(n for d in datasets for n in d.vocabulary) if len(datasets) > 1 else frozenset()
+    return [_resolve_split(d, cfg, len(datasets) == 1, native - set(d.vocabulary)) for d in datasets]
+
+
 class FrameSet(torch.utils.data.Dataset):
-    """Training frames as (BEV input, base boxes, priors, super categories, names).
+    """Training frames as (BEV input, base boxes, priors, super categories, names, index, proposal pairs).
 
     With ``augment`` every access rotates the whole frame about the sensor by a random yaw, mirrors it across the
     x axis half of the time, shifts it by up to ``augment_shift`` metres and thins it (module docstring), then
@@ -102,19 +137,19 @@ class FrameSet(torch.utils.data.Dataset):
     """
 
     def __init__(self, specs: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, augment: bool = True,
-                 cache_limit: int = 2048):
+                 cache_limit: int = 2048, proposals: list[dict[str, tuple[np.ndarray, list[str]]]] | None = None):
         self.specs = [specs] if isinstance(specs, DatasetSpec) else list(specs)
         self.cfg, self.augment = cfg, augment
+        if proposals is not None and len(proposals) != len(self.specs):
+            raise ValueError(f"need one proposal table per dataset: {len(proposals)} for {len(self.specs)}")
+        self.proposals = proposals
         self._datasets: list | None = None
         self.ids: list[tuple[int, str]] = []
         self.names: list[tuple[frozenset[str], frozenset[str]]] = []
         datasets = [spec.open() for spec in self.specs]
-        native_elsewhere = frozenset(n for d in datasets for n in d.vocabulary) if len(datasets) > 1 else frozenset()
         missing = set(cfg.base_classes)  # the base classes no dataset has
-        for k, dataset in enumerate(datasets):
+        for k, (dataset, (base, novel, lacking)) in enumerate(zip(datasets, dataset_splits(datasets, cfg))):
             self.ids += [(k, f) for f in dataset.frame_ids()]
-            base, novel, lacking = _resolve_split(dataset, cfg, len(datasets) == 1,
-                                                  native_elsewhere - set(dataset.vocabulary))
             self.names.append((base, novel))
             missing &= set(lacking)
         if not any(base for base, _ in self.names):
@@ -136,18 +171,40 @@ class FrameSet(torch.utils.data.Dataset):
             self._datasets = [spec.open() for spec in self.specs]
         k, frame_id = self.ids[i]
         frame = self._datasets[k].load_frame(frame_id)
-        boxes, names = training_targets(frame, self.cfg, *self.names[k])
+        keep = training_mask(frame, self.cfg, *self.names[k])
+        boxes, names = frame.gt_boxes[keep], list(np.array(frame.gt_names, dtype=object)[keep])
         intensity = frame.channel("intensity") if "intensity" in frame.point_channels else None
         ring = frame.channel("ring") if "ring" in frame.point_channels else None
         priors = np.array([self.cfg.prior(n) for n in names]).reshape(-1, 3)
         supers = np.array([self.cfg.super_category(n) for n in names], dtype=np.int64)
-        raw = (frame.xyz.copy(), intensity, ring, boxes, priors, supers, names)
+        pairs = self._pairs(k, frame, keep)
+        raw = (frame.xyz.copy(), intensity, ring, boxes, priors, supers, pairs, names)
         if self.cache is not None:
             self.cache[i] = raw
         return raw
 
+    def _pairs(self, k: int, frame, keep: np.ndarray) -> tuple:
+        """The frame's proposal pairs: (P, 7) proposals, (P, 3) priors, (P,) super categories, (P,) index of the
+        matched training box (``keep`` marks them among the frame's boxes) or -1 for a false proposal."""
+        found = (self.proposals[k].get(frame.frame_id) if self.proposals else None) or (np.zeros((0, 7)), [])
+        pboxes, pnames = np.asarray(found[0], dtype=np.float64).reshape(-1, 7), list(found[1])
+        names = np.array(frame.gt_names, dtype=object)
+        base = np.isin(names, list(self.names[k][0]))
+        every = match_proposals(pboxes, pnames, frame.gt_boxes[base], list(names[base]),
+                                self.cfg.train.proposal_min_iou)
+        base_index = np.flatnonzero(base)
+        target_index = np.cumsum(keep) - 1
+        match = np.array([-1 if m < 0 else (target_index[base_index[m]] if keep[base_index[m]] else -2)
+                          for m in every], dtype=np.int64)
+        ok = match != -2  # matched to a box too sparse to train on: no target, and not a false box either
+        pboxes, pnames, match = pboxes[ok], [n for n, o in zip(pnames, ok) if o], match[ok]
+        ppriors = np.array([self.cfg.prior(n) for n in pnames]).reshape(-1, 3)
+        psupers = np.array([self.cfg.super_category(n) for n in pnames], dtype=np.int64)
+        return pboxes, ppriors, psupers, match
+
     def __getitem__(self, i: int):
-        xyz, intensity, ring, boxes, priors, supers, names = self._raw(i)
+        xyz, intensity, ring, boxes, priors, supers, pairs, names = self._raw(i)
+        pboxes, ppriors, psupers, match = pairs
         if self.augment:
             tc = self.cfg.train
             rng = np.random.default_rng((tc.seed, self.epoch, i))
@@ -156,18 +213,22 @@ class FrameSet(torch.utils.data.Dataset):
             shift = rng.uniform(-1, 1, 2) * tc.augment_shift
             flip = rng.random() < 0.5
             xyz = xyz.astype(np.float64)
-            boxes = boxes.copy()
+            boxes, pboxes = boxes.copy(), pboxes.copy()
             if flip:
                 xyz[:, 1] *= -1
-                boxes[:, 1] *= -1
-                boxes[:, 6] *= -1
+                for b in (boxes, pboxes):
+                    b[:, 1] *= -1
+                    b[:, 6] *= -1
             xyz[:, :2] = xyz[:, :2] @ np.array([[c, s], [-s, c]]) + shift
-            boxes[:, :2] = boxes[:, :2] @ np.array([[c, s], [-s, c]]) + shift
-            boxes[:, 6] = wrap_angle(boxes[:, 6] + yaw)
+            for b in (boxes, pboxes):
+                b[:, :2] = b[:, :2] @ np.array([[c, s], [-s, c]]) + shift
+                b[:, 6] = wrap_angle(b[:, 6] + yaw)
             if tc.point_dropout > 0 or tc.beam_dropout > 0 or tc.range_thinning > 0:
                 thin_rng = np.random.default_rng((tc.seed, self.epoch, i, 1))
                 keep = thin_points(xyz - np.r_[shift, 0.0], ring, tc, thin_rng)
                 xyz, intensity = xyz[keep], None if intensity is None else intensity[keep]
         bev = bev_input(xyz, intensity, self.cfg.bev)
+        pairs = (torch.from_numpy(pboxes).float(), torch.from_numpy(ppriors).float(), torch.from_numpy(psupers),
+                 torch.from_numpy(match))
         return (torch.from_numpy(bev), torch.from_numpy(boxes).float(), torch.from_numpy(priors).float(),
-                torch.from_numpy(supers), names, i)
+                torch.from_numpy(supers), names, i, pairs)

@@ -77,9 +77,11 @@ def noisy_batch(boxes: torch.Tensor, priors: torch.Tensor, cfg: DenoiserConfig, 
 
 
 def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, out: str | Path, progress: bool = True,
-                   restart: bool = False) -> dict:
+                   restart: bool = False, proposals: list[dict] | None = None) -> dict:
     """Train (or resume) on one dataset or several mixed (:class:`~hqov3d.denoiser.frames.FrameSet`) and return the
-    training summary (also in ``out/checkpoint.json``)."""
+    training summary (also in ``out/checkpoint.json``). ``proposals``: per dataset, frame id -> ((P, 7) boxes, P
+    names) of base-class proposals, the pairs ``train.proposal_pairs`` trains on (see
+    :func:`hqov3d.pipeline.train.run_train_denoiser`, which makes them)."""
     specs = [spec] if isinstance(spec, DatasetSpec) else list(spec)
     from tqdm import tqdm
 
@@ -121,7 +123,10 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
     if world > 1:
         ids = [local_rank] if device.type == "cuda" else None
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
-    frames = FrameSet(specs, cfg, augment=tc.augment)
+    if tc.proposal_pairs > 0 and proposals is None:
+        raise ValueError("train.proposal_pairs needs the base-class proposals: run it through "
+                         "hqov3d.pipeline.train.run_train_denoiser (the train-denoiser command)")
+    frames = FrameSet(specs, cfg, augment=tc.augment, proposals=proposals if tc.proposal_pairs > 0 else None)
     if len(frames) == 0:
         raise DataError("no frames to train on", ", ".join(s.path for s in specs))
     alpha_bar = cosine_alpha_bar(cfg.diffusion.steps)
@@ -204,10 +209,12 @@ def _all_sum(values: torch.Tensor, world: int) -> torch.Tensor:
 
 
 def _frame_targets(item, cfg: DenoiserConfig, alpha_bar: torch.Tensor, epoch: int):
-    """One frame's noisy copies: noisy boxes, steps, target residuals, GT, priors, super categories."""
+    """One frame's training pairs: inputs, steps, target residuals, GT (for the IoU target), priors, super
+    categories and which pairs have a box to reach (false proposals only teach the IoU head)."""
     tc = cfg.train
-    _, b, p, s, _, index = item
+    _, b_all, p, s, _, index, (pb, pp, ps, match) = item
     gen = frame_generator(tc.seed, epoch, index)
+    b = b_all
     if len(b) > tc.max_boxes_per_frame:
         pick = torch.randperm(len(b), generator=gen)[: tc.max_boxes_per_frame]
         b, p, s = b[pick], p[pick], s[pick]
@@ -215,7 +222,23 @@ def _frame_targets(item, cfg: DenoiserConfig, alpha_bar: torch.Tensor, epoch: in
     if tc.prior_jitter > 0:
         p = p * torch.exp(torch.randn(p.shape, generator=gen) * tc.prior_jitter)
     noisy, t, target = noisy_batch(b, p, cfg, alpha_bar, gen, tc.t_max)
-    return noisy, t, target, b, p, s
+    valid = torch.ones(len(b), dtype=torch.bool)
+    if tc.proposal_pairs > 0 and len(pb):
+        k, t_start = tc.proposal_pairs, cfg.diffusion.t_start
+        pb, pp, ps, match = pb.repeat(k, 1), pp.repeat(k, 1), ps.repeat(k), match.repeat(k)
+        if tc.prior_jitter > 0:
+            pp = pp * torch.exp(torch.randn(pp.shape, generator=gen) * tc.prior_jitter)
+        jitter_t = torch.randint(1, t_start + 1, (len(pb),), generator=gen)
+        eps = torch.randn((len(pb), 7), generator=gen) * torch.tensor(cfg.diffusion.noise_scale)
+        eps[: len(pb) // k] = 0.0  # the first copy is the proposal itself
+        start = apply_tangent(pb, eps * noise_level(alpha_bar, jitter_t)[:, None], pp)
+        has = match >= 0
+        goal = torch.where(has[:, None], b_all[match.clamp(min=0)] if len(b_all) else start, start)
+        target_p = tangent_to_residual(tangent_between(start, goal, pp))
+        noisy, t = torch.cat([noisy, start]), torch.cat([t, torch.full((len(pb),), t_start, dtype=torch.long)])
+        target, b, p, s = torch.cat([target, target_p]), torch.cat([b, goal]), torch.cat([p, pp]), torch.cat([s, ps])
+        valid = torch.cat([valid, has])
+    return noisy, t, target, b, p, s, valid
 
 
 def _step(net, items: list, cfg: DenoiserConfig, alpha_bar: torch.Tensor, epoch: int, device: torch.device,
@@ -228,7 +251,7 @@ def _step(net, items: list, cfg: DenoiserConfig, alpha_bar: torch.Tensor, epoch:
     tc = cfg.train
     parts = [_frame_targets(it, cfg, alpha_bar, epoch) for it in items]
     frame_idx = torch.cat([torch.full((len(x[0]),), f, dtype=torch.long) for f, x in enumerate(parts)])
-    noisy, t, target, gt, priors, supers = (torch.cat([x[k] for x in parts]) for k in range(6))
+    noisy, t, target, gt, priors, supers, valid = (torch.cat([x[k] for x in parts]) for k in range(7))
     n_local = len(noisy)
     if n_local == 0:
         # no boxes on this rank: it still runs a forward/backward, of weight zero, so that DDP's gradient
@@ -236,18 +259,22 @@ def _step(net, items: list, cfg: DenoiserConfig, alpha_bar: torch.Tensor, epoch:
         noisy = gt = torch.tensor([[5.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0]])
         priors, target = gt[:, 3:6].clone(), torch.zeros((1, 8))
         t, supers, frame_idx = (torch.zeros(1, dtype=torch.long) + k for k in (1, 0, 0))
+        valid = torch.ones(1, dtype=torch.bool)
     bev = torch.stack([it[0] for it in items]).to(device)
     # the whole forward, backbone included, goes through ``net`` so DDP synchronises every gradient
     pred, iou_logit = net(bev, frame_idx.to(device), noisy.to(device), priors.to(device), t.to(device),
                           supers.to(device))
     refined = apply_tangent(noisy.to(device), residual_to_tangent(pred.detach()), priors.to(device))
-    iou = torch.from_numpy(iou_3d_paired(refined.cpu().double().numpy(), gt.double().numpy())).float().to(device)
+    iou = torch.from_numpy(iou_3d_paired(refined.cpu().double().numpy(), gt.double().numpy())).float()
+    iou = torch.where(valid, iou, torch.zeros_like(iou)).to(device)  # a false proposal has nothing to reach
+    valid = valid.to(device)
     weight = 1.0 if n_local else 0.0
-    counts = _all_sum(torch.tensor([float(n_local), float((iou > 0).sum()) * weight], dtype=torch.float64,
-                                   device=device), world)
-    if counts[0] == 0:
+    counts = _all_sum(torch.tensor([float(valid.sum()) * weight, float((iou > 0).sum()) * weight,
+                                    float(n_local) * weight], dtype=torch.float64, device=device), world)
+    if counts[2] == 0:
         return None, None
-    l1 = residual_l1(pred, target.to(device), reduction="sum") * weight / (8 * counts[0]) * world
+    l1 = residual_l1(pred[valid], target.to(device)[valid], reduction="sum") * weight / (8 * counts[0].clamp(min=1.0)) \
+        * world
     vfl = varifocal(iou_logit, iou, reduction="sum") * weight / counts[1].clamp(min=1.0) * world
     loss = l1 + tc.iou_loss_weight * vfl
     logged = _all_sum(torch.stack([l1.detach(), vfl.detach()]).double(), world) / world

@@ -1,0 +1,58 @@
+"""``hqov3d train-denoiser``: the base-class proposals it learns IMCV's errors from, then the denoiser's training.
+
+With ``train.proposal_pairs > 0`` every training dataset first goes through ``propose`` for its own base classes
+(IMCV, GT2D boxes of the base-class annotations, the default propose settings): the proposals it writes into
+``OUT/proposals/<k>/`` (k: the dataset's place on the command line; resumable like any propose run) are paired with
+the base boxes they were made for (:class:`hqov3d.denoiser.frames.FrameSet`). Only base-class annotations are read;
+frames without a camera image give no proposals and train on Gaussian noise alone.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from hqov3d.data import DatasetSpec
+from hqov3d.denoiser.config import DenoiserConfig
+from hqov3d.denoiser.frames import dataset_splits
+from hqov3d.denoiser.train import train_denoiser
+from hqov3d.pipeline.propose import ProposeConfig
+from hqov3d.pipeline.runner import run_propose
+
+log = logging.getLogger(__name__)
+
+
+def base_proposals(spec: DatasetSpec, base_names: frozenset[str], out: Path, progress: bool = True
+                   ) -> dict[str, tuple[np.ndarray, list[str]]]:
+    """IMCV proposals (GT2D) of a dataset's base classes (native names ``base_names``): frame id -> ((P, 7) boxes,
+    P native names). Writes a propose run into ``out``."""
+    if not base_names:
+        return {}
+    summary = run_propose(spec, ProposeConfig(classes=tuple(sorted(base_names))), out, progress=progress)
+    if summary["failed"]:
+        log.info("%s: %d frames give no proposals to train on (e.g. %s)", spec.path, len(summary["failed"]),
+                 next(iter(summary["failed"].items())))
+    found: dict[str, tuple[np.ndarray, list[str]]] = {}
+    for path in sorted((out / "frames").glob("*.json")):
+        rec = json.loads(path.read_text())
+        props = rec.get("proposals") or []
+        found[rec["frame_id"]] = (np.array([p["box"] for p in props], dtype=np.float64).reshape(-1, 7),
+                                  [p["name"] for p in props])
+    return found
+
+
+def run_train_denoiser(specs: list[DatasetSpec], cfg: DenoiserConfig, out: str | Path, progress: bool = True,
+                       restart: bool = False) -> dict:
+    """Train the denoiser on ``specs`` (:func:`hqov3d.denoiser.train.train_denoiser`), with base-class proposal
+    pairs where ``train.proposal_pairs`` asks for them."""
+    out = Path(out)
+    proposals = None
+    if cfg.train.proposal_pairs > 0:
+        splits = dataset_splits([s.open() for s in specs], cfg)
+        proposals = [base_proposals(spec, base, out / "proposals" / str(k), progress)
+                     for k, (spec, (base, _, _)) in enumerate(zip(specs, splits))]
+        log.info("proposal pairs: %d base-class proposals over %d datasets",
+                 sum(len(b) for p in proposals for b, _ in p.values()), len(specs))
+    return train_denoiser(specs, cfg, out, progress=progress, restart=restart, proposals=proposals)
