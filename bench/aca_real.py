@@ -166,6 +166,13 @@ def render(res: dict) -> list[str]:
             lines.append(f"| {row} | {n['gt']} | " + " | ".join(_f(n[k]) for k in KEYS[1:]) +
                          f" | {_f(s['iou_rho'])} | {_f(s['mAP_novel'])} |")
         lines.append("")
+    if res.get("training"):
+        lines += ["Training time (2 CPU cores, the epochs above):", "", "| run | frames | base boxes | seconds | "
+                  "s per 1,000 base boxes per epoch |", "| --- " * 5 + "|"]
+        for run, tr in res["training"].items():
+            per = tr["seconds"] / max(tr["boxes"], 1) * 1000 / res["epochs"]
+            lines.append(f"| {run} | {tr['frames']} | {tr['boxes']} | {tr['seconds']:.0f} | {per:.2f} |")
+        lines.append("")
     return lines
 
 

@@ -38,7 +38,9 @@ class BevConfig:
 @dataclass
 class ModelConfig:
     """Network sizes. ``mode``: ``diffusion`` (HQ-OV3D) or ``direct`` (one-pass "Transformer-based refinement");
-    ``super_category``: condition on the super category (False: timestep only, the paper's HQ-OV3D* ablation)."""
+    ``super_category``: condition on the super category (False: timestep only, the paper's HQ-OV3D* ablation);
+    ``box_points``: returns in each box's window the query also sees through a PointNet, in the box's frame
+    (:mod:`hqov3d.denoiser.points`; 0: the BEV raster alone, as the paper)."""
 
     channels: int = 32
     d_model: int = 64
@@ -48,6 +50,7 @@ class ModelConfig:
     window_margin: float = 1.0
     mode: str = "diffusion"
     super_category: bool = True
+    box_points: int = 0
 
 
 @dataclass

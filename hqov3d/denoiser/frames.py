@@ -127,7 +127,8 @@ def dataset_splits(datasets: list, cfg: DenoiserConfig) -> list[tuple[frozenset[
 
 
 class FrameSet(torch.utils.data.Dataset):
-    """Training frames as (BEV input, base boxes, priors, super categories, names, index, proposal pairs).
+    """Training frames as (BEV input, base boxes, priors, super categories, names, index, proposal pairs, (N, 3)
+    points as rasterised).
 
     With ``augment`` every access rotates the whole frame about the sensor by a random yaw, mirrors it across the
     x axis half of the time, shifts it by up to ``augment_shift`` metres and thins it (module docstring), then
@@ -231,4 +232,4 @@ class FrameSet(torch.utils.data.Dataset):
         pairs = (torch.from_numpy(pboxes).float(), torch.from_numpy(ppriors).float(), torch.from_numpy(psupers),
                  torch.from_numpy(match))
         return (torch.from_numpy(bev), torch.from_numpy(boxes).float(), torch.from_numpy(priors).float(),
-                torch.from_numpy(supers), names, i, pairs)
+                torch.from_numpy(supers), names, i, pairs, torch.from_numpy(np.asarray(xyz, dtype=np.float32)))

@@ -8,6 +8,8 @@
 * Cross-attention of the query to a local window of the BEV map: a ``window x window`` grid of features sampled in
   the box's own frame over ``window_scale`` x its size plus a margin (raw BEV cells and CNN features, with each
   sample's position in the box) - the affordable form of attending to the global map (paper eq. 12).
+* Box points (``model.box_points > 0``): the returns in the window in the box's frame (:mod:`.points`) through a
+  shared MLP and a max-pool, joined to the query: exact positions where the raster has 0.4 m cells.
 * Conditioning: sinusoidal timestep embedding and a learned super-category embedding -> MLP -> FiLM (gamma, beta)
   on the attended query (paper eqs. 13-14).
 * Heads: the residual (8 numbers, :mod:`.boxcodec`) and an IoU logit (the IoU-aware confidence branch).
@@ -23,6 +25,7 @@ from torch import nn
 
 from hqov3d.denoiser.boxcodec import encode
 from hqov3d.denoiser.config import NUM_SUPER, DenoiserConfig
+from hqov3d.denoiser.points import POINT_FEATURES
 
 
 def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
@@ -56,7 +59,8 @@ class AcaDenoiser(nn.Module):
         self.token = nn.Linear(m.channels + cin + 2, d)
         self.window_squeeze = nn.Linear(m.channels + cin + 2, 8)
         self.window_encoder = _mlp(8 * m.window * m.window, d, d)
-        self.query = nn.Linear(m.channels + d + d // 2, d)
+        self.point_encoder = _mlp(POINT_FEATURES, d // 2, d, d) if m.box_points > 0 else None
+        self.query = nn.Linear(m.channels + d + d // 2 + (d + 1 if m.box_points > 0 else 0), d)
         self.attention = nn.MultiheadAttention(d, m.heads, batch_first=True)
         self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
         self.ffn = _mlp(d, 2 * d, d)
@@ -89,11 +93,13 @@ class AcaDenoiser(nn.Module):
         return out
 
     def forward(self, bev: torch.Tensor, frame: torch.Tensor, boxes: torch.Tensor, priors: torch.Tensor,
-                t: torch.Tensor, supers: torch.Tensor, feats: torch.Tensor | None = None
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+                t: torch.Tensor, supers: torch.Tensor, feats: torch.Tensor | None = None,
+                points: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Residual (B, 8) and IoU logit (B,) for boxes (B, 7) at steps t (B,) of frames (B,).
 
-        ``feats`` are ``features(bev)`` when the caller already has them (several DDIM steps on one frame)."""
+        ``feats`` are ``features(bev)`` when the caller already has them (several DDIM steps on one frame);
+        ``points``: (B, K, POINT_FEATURES) box-frame features and (B, K) validity
+        (:func:`hqov3d.denoiser.points.box_point_features`), needed when ``model.box_points > 0``."""
         m = self.cfg.model
         if feats is None:
             feats = self.features(bev)
@@ -107,7 +113,15 @@ class AcaDenoiser(nn.Module):
         tokens = torch.cat([self._sample(feats, frame, xy), self._sample(bev, frame, xy),
                             self.window_uv[None].expand(len(boxes), -1, -1)], -1)
         window = self.window_encoder(self.window_squeeze(tokens).flatten(1))
-        q = self.query(torch.cat([centre, window, self.box_encoder(encode(boxes, priors, self.cfg.bev.extent))], 1))
+        parts = [centre, window, self.box_encoder(encode(boxes, priors, self.cfg.bev.extent))]
+        if self.point_encoder is not None:
+            if points is None:
+                raise ValueError("this model reads the points in each box's window: pass points=")
+            pf, valid = points
+            enc = self.point_encoder(pf).masked_fill(~valid[..., None], float("-inf")).amax(1)
+            parts += [torch.where(torch.isfinite(enc), enc, torch.zeros_like(enc)),
+                      torch.log1p(valid.sum(1, keepdim=True).float()) / 5]
+        q = self.query(torch.cat(parts, 1))
         kv = self.token(tokens)
         attended, _ = self.attention(q[:, None], kv, kv, need_weights=False)
         f = self.norm1(q + attended[:, 0])

@@ -10,6 +10,7 @@ from hqov3d.denoiser.bev import frame_bev
 from hqov3d.denoiser.boxcodec import apply_tangent, residual_to_tangent, tangent_between
 from hqov3d.denoiser.checkpoint import load_model
 from hqov3d.denoiser.diffusion import cosine_alpha_bar, ddim_timesteps, noise_level
+from hqov3d.denoiser.points import FramePoints, box_point_features
 
 
 class Refiner:
@@ -63,11 +64,18 @@ class Refiner:
         priors = torch.as_tensor(np.array([self.cfg.prior(n) for n in names]), dtype=torch.float32, device=dev)
         supers = torch.as_tensor([self.cfg.super_category(n) for n in names], dtype=torch.long, device=dev)
         frame_idx = torch.zeros(len(x), dtype=torch.long, device=dev)
+        m = self.cfg.model
+        frame_points = [FramePoints(frame.xyz)] if m.box_points > 0 else None
+
+        def run(b, steps):
+            pts = None if frame_points is None else box_point_features(
+                frame_points, frame_idx, b, m.window_scale, m.window_margin, m.box_points)
+            return self.model(bev, frame_idx, b, priors, steps, supers, feats=feats, points=pts)
         schedule = ddim_timesteps(self.t_start, self.steps)
         iou_logit = torch.zeros(len(x), device=dev)
         for t, t_next in zip(schedule[:-1], schedule[1:]):
             steps = torch.full((len(x),), t, dtype=torch.long, device=dev)
-            residual, iou_logit = self.model(bev, frame_idx, x, priors, steps, supers, feats=feats)
+            residual, iou_logit = run(x, steps)
             x0 = apply_tangent(x, residual_to_tangent(residual), priors)
             if t_next == 0:
                 x = x0
@@ -81,8 +89,7 @@ class Refiner:
         if self.gate:
             one = torch.ones(len(x), dtype=torch.long, device=dev)
             start = torch.as_tensor(np.asarray(boxes), dtype=torch.float32, device=dev)
-            rate = [torch.sigmoid(self.model(bev, frame_idx, b, priors, one, supers, feats=feats)[1]).cpu().numpy()
-                    for b in (start, x)]
+            rate = [torch.sigmoid(run(b, one)[1]).cpu().numpy() for b in (start, x)]
             refined = rate[1] > rate[0]
             out = np.where(refined[:, None], out, np.asarray(boxes, dtype=np.float64))
             iou = np.where(refined, iou, rate[0].astype(np.float64))

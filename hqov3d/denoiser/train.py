@@ -38,6 +38,7 @@ from hqov3d.denoiser.frames import FrameSet
 from hqov3d.denoiser.diffusion import cosine_alpha_bar, noise_level
 from hqov3d.denoiser.losses import residual_l1, varifocal
 from hqov3d.denoiser.model import AcaDenoiser
+from hqov3d.denoiser.points import FramePoints, box_point_features
 from hqov3d.geometry.iou import iou_3d_paired
 
 log = logging.getLogger(__name__)
@@ -212,7 +213,7 @@ def _frame_targets(item, cfg: DenoiserConfig, alpha_bar: torch.Tensor, epoch: in
     """One frame's training pairs: inputs, steps, target residuals, GT (for the IoU target), priors, super
     categories and which pairs have a box to reach (false proposals only teach the IoU head)."""
     tc = cfg.train
-    _, b_all, p, s, _, index, (pb, pp, ps, match) = item
+    _, b_all, p, s, _, index, (pb, pp, ps, match), _ = item
     gen = frame_generator(tc.seed, epoch, index)
     b = b_all
     if len(b) > tc.max_boxes_per_frame:
@@ -261,9 +262,15 @@ def _step(net, items: list, cfg: DenoiserConfig, alpha_bar: torch.Tensor, epoch:
         t, supers, frame_idx = (torch.zeros(1, dtype=torch.long) + k for k in (1, 0, 0))
         valid = torch.ones(1, dtype=torch.bool)
     bev = torch.stack([it[0] for it in items]).to(device)
+    m = cfg.model
+    points = None
+    if m.box_points > 0:
+        rngs = [np.random.default_rng((tc.seed, epoch, it[5], 2)) for it in items]
+        points = box_point_features([FramePoints(it[7].numpy()) for it in items], frame_idx, noisy.to(device),
+                                    m.window_scale, m.window_margin, m.box_points, rngs)
     # the whole forward, backbone included, goes through ``net`` so DDP synchronises every gradient
     pred, iou_logit = net(bev, frame_idx.to(device), noisy.to(device), priors.to(device), t.to(device),
-                          supers.to(device))
+                          supers.to(device), points=points)
     refined = apply_tangent(noisy.to(device), residual_to_tangent(pred.detach()), priors.to(device))
     iou = torch.from_numpy(iou_3d_paired(refined.cpu().double().numpy(), gt.double().numpy())).float()
     iou = torch.where(valid, iou, torch.zeros_like(iou)).to(device)  # a false proposal has nothing to reach

@@ -30,6 +30,9 @@ def base_proposals(spec: DatasetSpec, base_names: frozenset[str], out: Path, pro
     P native names). Writes a propose run into ``out``."""
     if not base_names:
         return {}
+    if not spec.open().camera_names():
+        log.info("%s has no camera images: its frames train on Gaussian noise around the boxes alone", spec.path)
+        return {}
     summary = run_propose(spec, ProposeConfig(classes=tuple(sorted(base_names))), out, progress=progress)
     if summary["failed"]:
         log.info("%s: %d frames give no proposals to train on (e.g. %s)", spec.path, len(summary["failed"]),
