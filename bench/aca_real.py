@@ -9,7 +9,12 @@ Held out by log / sequence, never by box:
 Base classes: KITTI Car, Pedestrian, Cyclist; Argoverse VEHICLE, PEDESTRIAN, BICYCLIST (their other classes are
 novel and never reach a batch). Variants: real only; synthetic pre-training then real fine-tuning; synthetic only.
 Rows before / after refinement (and with ``--gate``) per novel class: matched mean 3D / BEV IoU, recall at 3D IoU 0.5
-and 0.25, centre / size / yaw errors, Spearman of the predicted IoU with the true 3D IoU, devkit mAP.
+and 0.25, centre / size / yaw errors, Spearman of the predicted IoU with the true 3D IoU, devkit mAP, and "base GT
+kept": the mean 3D IoU of the held-out set's base-class ground-truth boxes with themselves once refined (1.0: a
+perfect box stays put).
+Variants (``--variants``, comma-separated): ``real``, ``synth+real`` (synthetic pre-training), ``synth``,
+``real+pairs`` (also IMCV's own base-class proposals, ``train.proposal_pairs``), ``real+pairs+points`` (and the
+box-frame point encoder, ``model.box_points``), ``real-nosuper`` / ``real-direct`` (the paper's ablations).
 """
 from __future__ import annotations
 
@@ -51,6 +56,9 @@ VARIANTS = {  # real-data variants: their extra denoiser settings
     "real": lambda work: [],
     "synth+real": lambda work: [f'train.init_from="{work / "ck-synth"}"'],
     "real+pairs": lambda work: ["train.proposal_pairs=8"],
+    "real+pairs+points": lambda work: ["train.proposal_pairs=8", "model.box_points=64"],
+    "real-nosuper": lambda work: ["model.super_category=false"],  # the paper's ablations, on real data
+    "real-direct": lambda work: ['model.mode="direct"'],
 }
 KEYS = ("gt", "mean_3d_iou", "mean_bev_iou", "recall_3d@0.5", "recall_3d@0.25", "centre_error_m", "size_error",
         "orientation_error_rad")
@@ -72,6 +80,24 @@ def predicted_iou_rho(ds, folder: Path, classes) -> float | None:
             pred.append(p["provenance"]["iou_pred"])
             true.append(float(iou_3d_paired(np.repeat([p["box"]], len(g), 0), g).max()) if len(g) else 0.0)
     return float(spearmanr(pred, true).correlation) if len(pred) > 3 and np.ptp(pred) > 0 else None
+
+
+def ground_truth_kept(ds, checkpoint: Path, classes, novel) -> float | None:
+    """Mean 3D IoU of the held-out set's base-class ground-truth boxes with themselves refined: a denoiser that
+    understood the returns would leave a perfect box nearly where it is."""
+    from hqov3d.denoiser.refine import Refiner
+
+    refiner = Refiner(checkpoint)
+    cmap = resolve_classes(classes, ds.vocabulary)
+    kept = []
+    for fid in ds.frame_ids():
+        frame = ds.load_frame(fid)
+        gt, names, _ = frame_ground_truth(ds, fid, cmap, 1, camera_view=False)
+        base = np.array([n not in novel for n in names], dtype=bool)
+        if base.any():
+            out, *_ = refiner.refine(frame, gt[base], list(np.array(names)[base]), np.ones(int(base.sum())))
+            kept += list(iou_3d_paired(out, gt[base]))
+    return float(np.mean(kept)) if kept else None
 
 
 def scores(ds, folder: Path, classes, novel, work: Path) -> dict:
@@ -137,11 +163,13 @@ def main() -> None:
                             "boxes": sum(json.loads((folder / "checkpoint.json").read_text())["trained_on"]
                                          ["box_counts"].values())}
                         ckpts[key] = folder
-                for gate, fuse in ((False, "2d"), (True, "2d"), (True, "proposal")):
+                for gate, fuse in ((False, "proposal"), (True, "proposal"), (False, "2d")):
                     out = work / f"ref-{rel.replace('/', '_')}-{variant}-{gate}-{fuse}"
                     run_refine(props, spec, ckpts[key], out, progress=False, gate=gate, fuse_with=fuse)
-                    label = variant + (", gate" if gate else "") + (", fused w/ proposal score" if fuse != "2d" else "")
+                    label = variant + (", gate" if gate else "") + (", fused w/ 2D score" if fuse == "2d" else "")
                     rows[f"IMCV + ACA ({label})"] = scores(ds, out, classes, novel, work)
+                    if not gate and fuse == "proposal":
+                        rows[f"IMCV + ACA ({label})"]["gt_kept"] = ground_truth_kept(ds, ckpts[key], classes, novel)
             res["protocols"][name] = {"train_on": list(train_on), "novel": list(novel), "rows": rows}
             print(f"done {name}", flush=True)
     print("\n".join(render(res)))
@@ -160,11 +188,11 @@ def render(res: dict) -> list[str]:
     for name, p in res["protocols"].items():
         lines += [f"### {name} (novel {', '.join(p['novel'])}; denoiser trained on {', '.join(p['train_on'])})", "",
                   "| row | GT | mean 3D IoU | mean BEV IoU | R 3D@0.5 | R 3D@0.25 | centre m | size | yaw "
-                  "| IoU-pred rho | mAP |", "| --- " * 11 + "|"]
+                  "| IoU-pred rho | mAP | base GT kept |", "| --- " * 12 + "|"]
         for row, s in p["rows"].items():
             n = s["novel"]
             lines.append(f"| {row} | {n['gt']} | " + " | ".join(_f(n[k]) for k in KEYS[1:]) +
-                         f" | {_f(s['iou_rho'])} | {_f(s['mAP_novel'])} |")
+                         f" | {_f(s['iou_rho'])} | {_f(s['mAP_novel'])} | {_f(s.get('gt_kept'))} |")
         lines.append("")
     if res.get("training"):
         lines += ["Training time (2 CPU cores, the epochs above):", "", "| run | frames | base boxes | seconds | "

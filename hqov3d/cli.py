@@ -210,8 +210,9 @@ def refine(
                                                              "(default 0.6).")] = None,
     gate: Annotated[bool, typer.Option("--gate/--no-gate", help="Keep a proposal unrefined unless the denoiser rates "
                                                                 "its refined box higher.")] = False,
-    fuse_with: Annotated[str, typer.Option(help="Fuse the predicted IoU with the 2D score ('2d', the paper's) or "
-                                                "with the proposal's confidence ('proposal').")] = "2d",
+    fuse_with: Annotated[str, typer.Option(help="Fuse the predicted IoU with the proposal's confidence ('proposal', "
+                                                "which carries the generator's evidence) or with the 2D score "
+                                                "('2d', the paper's; 1 for every GT2D box).")] = "proposal",
     device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
     backend: BackendOpt = "local", address: RayAddressOpt = None,
     workers: Annotated[int, typer.Option(min=1, help="CPUs of the local Ray instance (--backend ray).")] = 1,

@@ -24,14 +24,14 @@ class Refiner:
         gate: keep a proposal unrefined unless the network rates its refined box higher (both rated by the IoU head
             at step 1, where the correction it predicts is nearly none): refinement then never trades a box for
             one the model itself expects to be worse.
-        fuse_with: what the predicted IoU is fused with: ``2d`` (the detector's score, the paper's) or
-            ``proposal`` (the proposal's own confidence, which carries the generator's evidence; with GT2D the 2D
-            score is 1 for every box).
+        fuse_with: what the predicted IoU is fused with: ``proposal`` (the proposal's own confidence, which
+            carries the generator's evidence; the default: it ranked better on every real held-out set) or ``2d``
+            (the detector's score, the paper's; with GT2D it is 1 for every box).
     """
 
     def __init__(self, checkpoint: str | Path, device: str = "cpu", t_start: int | None = None,
                  ddim_steps: int | None = None, iou_weight: float | None = None, gate: bool = False,
-                 fuse_with: str = "2d"):
+                 fuse_with: str = "proposal"):
         self.model, self.cfg, self.meta = load_model(Path(checkpoint), device)
         self.device = torch.device(device)
         d = self.cfg.diffusion

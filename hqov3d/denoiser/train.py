@@ -234,7 +234,12 @@ def _frame_targets(item, cfg: DenoiserConfig, alpha_bar: torch.Tensor, epoch: in
         eps[: len(pb) // k] = 0.0  # the first copy is the proposal itself
         start = apply_tangent(pb, eps * noise_level(alpha_bar, jitter_t)[:, None], pp)
         has = match >= 0
-        goal = torch.where(has[:, None], b_all[match.clamp(min=0)] if len(b_all) else start, start)
+        goal = torch.where(has[:, None], b_all[match.clamp(min=0)] if len(b_all) else start, start).clone()
+        # a heading the returns cannot tell from its reverse: reach the box's axis, not its front (taught to
+        # flip, the network flips boxes it is unsure of, and ground truth refined lost 0.3-0.8 rad on average)
+        turn = torch.atan2(torch.sin(goal[:, 6] - start[:, 6]), torch.cos(goal[:, 6] - start[:, 6]))
+        reverse = turn.abs() > torch.pi / 2
+        goal[reverse, 6] = torch.atan2(torch.sin(goal[reverse, 6] + torch.pi), torch.cos(goal[reverse, 6] + torch.pi))
         target_p = tangent_to_residual(tangent_between(start, goal, pp))
         noisy, t = torch.cat([noisy, start]), torch.cat([t, torch.full((len(pb),), t_start, dtype=torch.long)])
         target, b, p, s = torch.cat([target, target_p]), torch.cat([b, goal]), torch.cat([p, pp]), torch.cat([s, ps])

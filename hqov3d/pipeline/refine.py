@@ -42,7 +42,7 @@ _STATE: dict = {}
 
 
 def _state(spec: DatasetSpec, checkpoint: str, device: str, t_start, ddim_steps, iou_weight, gate=False,
-           fuse_with="2d") -> dict:
+           fuse_with="proposal") -> dict:
     """This process's refiner and dataset, built once per setting."""
     from hqov3d.denoiser.refine import Refiner
 
@@ -74,7 +74,7 @@ def refine_frame_task(spec: DatasetSpec, settings: tuple, out: str, job: tuple[s
 def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path, out: str | Path,
                device: str = "cpu", t_start: int | None = None, ddim_steps: int | None = None,
                iou_weight: float | None = None, progress: bool = True, backend: str = "local",
-               ray_address: str | None = None, workers: int = 1, gate: bool = False, fuse_with: str = "2d") -> dict:
+               ray_address: str | None = None, workers: int = 1, gate: bool = False, fuse_with: str = "proposal") -> dict:
     """Refine every frame's proposals; returns the summary (also ``out/summary.json``).
 
     ``backend="ray"`` refines frames as Ray tasks (a local instance of ``workers`` CPUs when ``ray_address`` is
