@@ -12,7 +12,9 @@
   shared MLP and a max-pool, joined to the query: exact positions where the raster has 0.4 m cells.
 * Conditioning: sinusoidal timestep embedding and a learned super-category embedding -> MLP -> FiLM (gamma, beta)
   on the attended query (paper eqs. 13-14).
-* Heads: the residual (8 numbers, :mod:`.boxcodec`) and an IoU logit (the IoU-aware confidence branch).
+* Heads: the residual (8 numbers, :mod:`.boxcodec`), an IoU logit (the IoU-aware confidence branch: the IoU the
+  corrected box will reach) and a quality logit (the IoU of the box as given): refinement's gate compares the
+  proposal's quality with the refined box's, which the first head cannot tell apart near the identity.
 Tensors: BEV (F, C_in, H, W); boxes (B, 7) with ``frame`` (B,) indexing F; priors (B, 3); t (B,); supers (B,).
 """
 from __future__ import annotations
@@ -69,6 +71,7 @@ class AcaDenoiser(nn.Module):
         self.film = _mlp(2 * d, d, 2 * d)
         self.head = _mlp(d, d, 8)
         self.iou_head = _mlp(d, d // 2, 1)
+        self.quality_head = _mlp(d, d // 2, 1)
         # Start as the identity refinement: zero residual, yaw change (sin 0, cos 1).
         nn.init.zeros_(self.head[-1].weight)
         with torch.no_grad():
@@ -94,8 +97,10 @@ class AcaDenoiser(nn.Module):
 
     def forward(self, bev: torch.Tensor, frame: torch.Tensor, boxes: torch.Tensor, priors: torch.Tensor,
                 t: torch.Tensor, supers: torch.Tensor, feats: torch.Tensor | None = None,
-                points: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Residual (B, 8) and IoU logit (B,) for boxes (B, 7) at steps t (B,) of frames (B,).
+                points: tuple[torch.Tensor, torch.Tensor] | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Residual (B, 8), IoU logit (B,) of the corrected box and quality logit (B,) of the given box, for boxes
+        (B, 7) at steps t (B,) of frames (B,).
 
         ``feats`` are ``features(bev)`` when the caller already has them (several DDIM steps on one frame);
         ``points``: (B, K, POINT_FEATURES) box-frame features and (B, K) validity
@@ -132,4 +137,4 @@ class AcaDenoiser(nn.Module):
         s_emb = self.super_embedding(supers) if m.super_category else torch.zeros_like(t_emb)
         gamma, beta = self.film(torch.cat([t_emb, s_emb], 1)).chunk(2, dim=1)
         f = f * (1 + gamma) + beta
-        return self.head(f), self.iou_head(f)[:, 0]
+        return self.head(f), self.iou_head(f)[:, 0], self.quality_head(f)[:, 0]

@@ -21,9 +21,9 @@ class Refiner:
         device: torch device.
         t_start, ddim_steps: override the checkpoint's inference schedule.
         iou_weight: fused score = w * predicted IoU + (1 - w) * 2D score (paper: 0.6).
-        gate: keep a proposal unrefined unless the network rates its refined box higher (both rated by the IoU head
-            at step 1, where the correction it predicts is nearly none): refinement then never trades a box for
-            one the model itself expects to be worse.
+        gate: keep a proposal unrefined unless the network rates its refined box higher (both rated by the quality
+            head, the IoU of a box as given, at ``t_start``): refinement then never trades a box for one the model
+            itself expects to be worse; the kept box's quality is its predicted IoU.
         fuse_with: what the predicted IoU is fused with: ``proposal`` (the proposal's own confidence, which
             carries the generator's evidence; the default: it ranked better on every real held-out set) or ``2d``
             (the detector's score, the paper's; with GT2D it is 1 for every box).
@@ -75,7 +75,7 @@ class Refiner:
         iou_logit = torch.zeros(len(x), device=dev)
         for t, t_next in zip(schedule[:-1], schedule[1:]):
             steps = torch.full((len(x),), t, dtype=torch.long, device=dev)
-            residual, iou_logit = run(x, steps)
+            residual, iou_logit, _ = run(x, steps)
             x0 = apply_tangent(x, residual_to_tangent(residual), priors)
             if t_next == 0:
                 x = x0
@@ -86,12 +86,12 @@ class Refiner:
         iou = torch.sigmoid(iou_logit).cpu().numpy().astype(np.float64)
         out = x.cpu().double().numpy()
         refined = np.ones(len(out), bool)
-        if self.gate:
-            one = torch.ones(len(x), dtype=torch.long, device=dev)
+        if self.gate:  # the quality head rates each box as given, both at the step proposals start from
+            at = torch.full((len(x),), self.t_start, dtype=torch.long, device=dev)
             start = torch.as_tensor(np.asarray(boxes), dtype=torch.float32, device=dev)
-            rate = [torch.sigmoid(run(b, one)[1]).cpu().numpy() for b in (start, x)]
+            rate = [torch.sigmoid(run(b, at)[2]).cpu().numpy().astype(np.float64) for b in (start, x)]
             refined = rate[1] > rate[0]
             out = np.where(refined[:, None], out, np.asarray(boxes, dtype=np.float64))
-            iou = np.where(refined, iou, rate[0].astype(np.float64))
+            iou = np.where(refined, rate[1], rate[0])
         fused = self.iou_weight * iou + (1 - self.iou_weight) * np.asarray(scores_2d, dtype=np.float64)
         return out, iou, fused, refined

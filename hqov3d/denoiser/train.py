@@ -156,11 +156,13 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
             torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
             optimizer.step()
             losses.append(parts)
-            bar.set_postfix(loss=f"{parts['loss']:.4f}", l1=f"{parts['l1']:.4f}", vfl=f"{parts['vfl']:.4f}")
+            bar.set_postfix(loss=f"{parts['loss']:.4f}", l1=f"{parts['l1']:.4f}", vfl=f"{parts['vfl']:.4f}",
+                            quality=f"{parts['quality']:.4f}")
         seconds = time.perf_counter() - start
         entry = {"epoch": epoch + 1, "steps": len(losses), "seconds": seconds,
                  "steps_per_second": len(losses) / seconds if seconds > 0 else None,
-                 **{k: float(np.mean([p[k] for p in losses])) if losses else None for k in ("loss", "l1", "vfl")}}
+                 **{k: float(np.mean([p[k] for p in losses])) if losses else None
+                    for k in ("loss", "l1", "vfl", "quality")}}
         history.append(entry)
         if rank == 0:
             counts: dict[str, int] = {}
@@ -274,21 +276,25 @@ def _step(net, items: list, cfg: DenoiserConfig, alpha_bar: torch.Tensor, epoch:
         points = box_point_features([FramePoints(it[7].numpy()) for it in items], frame_idx, noisy.to(device),
                                     m.window_scale, m.window_margin, m.box_points, rngs)
     # the whole forward, backbone included, goes through ``net`` so DDP synchronises every gradient
-    pred, iou_logit = net(bev, frame_idx.to(device), noisy.to(device), priors.to(device), t.to(device),
+    pred, iou_logit, quality_logit = net(bev, frame_idx.to(device), noisy.to(device), priors.to(device), t.to(device),
                           supers.to(device), points=points)
     refined = apply_tangent(noisy.to(device), residual_to_tangent(pred.detach()), priors.to(device))
     iou = torch.from_numpy(iou_3d_paired(refined.cpu().double().numpy(), gt.double().numpy())).float()
+    quality = torch.from_numpy(iou_3d_paired(noisy.double().numpy(), gt.double().numpy())).float()
     iou = torch.where(valid, iou, torch.zeros_like(iou)).to(device)  # a false proposal has nothing to reach
+    quality = torch.where(valid, quality, torch.zeros_like(quality)).to(device)
     valid = valid.to(device)
     weight = 1.0 if n_local else 0.0
     counts = _all_sum(torch.tensor([float(valid.sum()) * weight, float((iou > 0).sum()) * weight,
-                                    float(n_local) * weight], dtype=torch.float64, device=device), world)
+                                    float(n_local) * weight, float((quality > 0).sum()) * weight],
+                                   dtype=torch.float64, device=device), world)
     if counts[2] == 0:
         return None, None
     l1 = residual_l1(pred[valid], target.to(device)[valid], reduction="sum") * weight / (8 * counts[0].clamp(min=1.0)) \
         * world
     vfl = varifocal(iou_logit, iou, reduction="sum") * weight / counts[1].clamp(min=1.0) * world
-    loss = l1 + tc.iou_loss_weight * vfl
-    logged = _all_sum(torch.stack([l1.detach(), vfl.detach()]).double(), world) / world
-    return loss, {"loss": float(logged[0] + tc.iou_loss_weight * logged[1]), "l1": float(logged[0]),
-                  "vfl": float(logged[1])}
+    vfl_quality = varifocal(quality_logit, quality, reduction="sum") * weight / counts[3].clamp(min=1.0) * world
+    loss = l1 + tc.iou_loss_weight * (vfl + vfl_quality)
+    logged = _all_sum(torch.stack([l1.detach(), vfl.detach(), vfl_quality.detach()]).double(), world) / world
+    return loss, {"loss": float(logged[0] + tc.iou_loss_weight * (logged[1] + logged[2])), "l1": float(logged[0]),
+                  "vfl": float(logged[1]), "quality": float(logged[2])}

@@ -82,10 +82,14 @@ def test_step_with_frames_without_boxes():
 
     cfg = DenoiserConfig(bev=BevConfig(extent=20.0, cell=0.5), model=ModelConfig(channels=8, d_model=16))
     model = AcaDenoiser(cfg)
-    bev = torch.from_numpy(bev_input(np.random.default_rng(0).uniform(-15, 15, (500, 3)), None, cfg.bev))
-    empty = (bev, torch.zeros((0, 7)), torch.zeros((0, 3)), torch.zeros(0, dtype=torch.long), [], 0)
+    xyz = np.random.default_rng(0).uniform(-15, 15, (500, 3))
+    bev = torch.from_numpy(bev_input(xyz, None, cfg.bev))
+    no_pairs = (torch.zeros((0, 7)), torch.zeros((0, 3)), torch.zeros(0, dtype=torch.long),
+                torch.zeros(0, dtype=torch.long))
+    points = torch.from_numpy(xyz).float()
+    empty = (bev, torch.zeros((0, 7)), torch.zeros((0, 3)), torch.zeros(0, dtype=torch.long), [], 0, no_pairs, points)
     car = torch.tensor([[5.0, 1.0, -1.0, 4.6, 1.9, 1.7, 0.3]])
-    full = (bev, car, car[:, 3:6].clone(), torch.zeros(1, dtype=torch.long), ["car"], 1)
+    full = (bev, car, car[:, 3:6].clone(), torch.zeros(1, dtype=torch.long), ["car"], 1, no_pairs, points)
     alpha_bar = cosine_alpha_bar(cfg.diffusion.steps)
     assert _step(model, [empty, empty], cfg, alpha_bar, 0, torch.device("cpu")) == (None, None)
     loss, parts = _step(model, [empty, full], cfg, alpha_bar, 0, torch.device("cpu"))

@@ -56,7 +56,7 @@ def test_model_with_box_points_needs_them():
     with pytest.raises(ValueError, match="points"):
         model(*args)
     empty = (torch.zeros((1, 8, POINT_FEATURES)), torch.zeros((1, 8), dtype=torch.bool))
-    residual, iou = model(*args, points=empty)  # a box with no returns at all still gets an answer
-    assert torch.isfinite(residual).all() and torch.isfinite(iou).all()
+    residual, iou, quality = model(*args, points=empty)  # a box with no returns at all still gets an answer
+    assert torch.isfinite(residual).all() and torch.isfinite(iou).all() and torch.isfinite(quality).all()
     residual.sum().backward()
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)

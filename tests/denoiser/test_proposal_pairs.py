@@ -101,3 +101,18 @@ def test_train_denoiser_makes_base_proposals_and_trains_on_them(synth_world, tmp
     ds = open_dataset(synth_world)
     assert len(list((out / "proposals" / "0" / "frames").glob("*.json"))) == len(spec.open().frame_ids())
     assert ds.frame_ids()
+
+
+def test_a_reversed_proposal_is_taught_its_axis_not_a_flip():
+    cfg = pairs_cfg(copies=1)
+    gt = torch.tensor([[10.0, 2.0, -0.8, 4.0, 1.8, 1.5, 0.2]])
+    reversed_ = gt.clone()
+    reversed_[0, 6] = 0.2 + np.pi - 0.1  # pointing backwards, 0.1 rad off the axis
+    prior = gt[:, 3:6].clone()
+    item = (None, gt, prior, torch.zeros(1, dtype=torch.long), ["Car"], 0,
+            (reversed_, prior, torch.zeros(1, dtype=torch.long), torch.zeros(1, dtype=torch.long)), None)
+    noisy, t, target, goal, *_ , valid = _frame_targets(item, cfg, cosine_alpha_bar(cfg.diffusion.steps), 0)
+    pair = len(noisy) - 1
+    assert valid[pair] and t[pair] == cfg.diffusion.t_start
+    turn = torch.atan2(target[pair, 6], target[pair, 7])
+    assert abs(float(turn) - 0.1) < 1e-4, "turn 0.1 rad onto the axis, not 180 degrees onto the front"
