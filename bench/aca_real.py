@@ -14,7 +14,7 @@ kept": the mean 3D IoU of the held-out set's base-class ground-truth boxes with 
 perfect box stays put).
 Variants (``--variants``, comma-separated): ``real``, ``synth+real`` (synthetic pre-training), ``synth``,
 ``real+pairs`` (also IMCV's own base-class proposals, ``train.proposal_pairs``), ``real+pairs+points`` (and the
-box-frame point encoder, ``model.box_points``), ``real-nosuper`` / ``real-direct`` (the paper's ablations).
+box-frame point encoder, ``model.box_points``), ``real+pairs-nosuper`` / ``real+pairs-direct`` (the paper's ablations).
 """
 from __future__ import annotations
 
@@ -57,8 +57,9 @@ VARIANTS = {  # real-data variants: their extra denoiser settings
     "synth+real": lambda work: [f'train.init_from="{work / "ck-synth"}"'],
     "real+pairs": lambda work: ["train.proposal_pairs=8"],
     "real+pairs+points": lambda work: ["train.proposal_pairs=8", "model.box_points=64"],
-    "real-nosuper": lambda work: ["model.super_category=false"],  # the paper's ablations, on real data
-    "real-direct": lambda work: ['model.mode="direct"'],
+    # the paper's ablations, on real data, of the real+pairs model
+    "real+pairs-nosuper": lambda work: ["train.proposal_pairs=8", "model.super_category=false"],
+    "real+pairs-direct": lambda work: ["train.proposal_pairs=8", 'model.mode="direct"'],
 }
 KEYS = ("gt", "mean_3d_iou", "mean_bev_iou", "recall_3d@0.5", "recall_3d@0.25", "centre_error_m", "size_error",
         "orientation_error_rad")
