@@ -87,6 +87,13 @@ def projected_iou(box: np.ndarray, camera: Camera, box2d: np.ndarray) -> float:
     return float(iou_2d_paired(proj[0], box2d)) if visible[0] else 0.0
 
 
+def size_limit(prior: np.ndarray, tolerance: float) -> np.ndarray:
+    """(3,) thresh_dim of Algorithm 1: ``tolerance`` x the (3,) prior, horizontal sizes longest first (a barrier's
+    prior is wider than long), as :func:`fits_prior` compares them."""
+    prior = np.asarray(prior, dtype=np.float64)
+    return np.array([max(prior[0], prior[1]), min(prior[0], prior[1]), prior[2]]) * tolerance
+
+
 def fits_prior(box: np.ndarray, limit: np.ndarray) -> bool:
     """Whether a (7,) box stays within ``limit`` (3,) = thresh_dim (horizontal sizes compared longest first)."""
     horiz = sorted(box[3:5], reverse=True)
@@ -145,7 +152,7 @@ def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Cam
     box = fit_box(merged)
     s_iou = projected_iou(box, camera, box2d)
     geo, count = float(clusters.s_geo[first]), 1
-    limit = np.array([max(prior[0], prior[1]), min(prior[0], prior[1]), prior[2]]) * cfg.size_tolerance
+    limit = size_limit(prior, cfg.size_tolerance)
     if cfg.merge:
         diagonal = float(np.hypot(limit[0], limit[1])) * 1.0001
         lo, hi = merged.min(0), merged.max(0)

@@ -14,7 +14,7 @@ from hqov3d.data.frame import Frame
 from hqov3d.geometry.boxes import count_points_in_boxes
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.localizer import (
-    GroundConfig, GroundModel, LocalizerConfig, cluster_candidates, fit_box, fits_prior, merge_clusters,
+    GroundConfig, GroundModel, LocalizerConfig, cluster_candidates, fit_box, fits_prior, merge_clusters, size_limit,
 )
 from hqov3d.seeker import Detection2D, SeekerConfig
 from hqov3d.selector import SelectorConfig, select
@@ -239,7 +239,7 @@ def _view_groups(items: list[_Found], points: np.ndarray, cfg: ProposeConfig) ->
                 (pa, ca, na), (pb, cb, nb) = state[a], state[b]
                 if na != nb or ca & cb or not len(pa) or not len(pb):
                     continue
-                limit = cfg.prior(na) * cfg.localizer.size_tolerance
+                limit = size_limit(cfg.prior(na), cfg.localizer.size_tolerance)
                 if np.linalg.norm(pa[:, :2].mean(0) - pb[:, :2].mean(0)) > limit[0] + gap:
                     continue
                 if cKDTree(pa[:, :3]).query(pb[:, :3], k=1)[0].min() > gap:

@@ -215,3 +215,21 @@ def test_two_cameras_seeing_parts_of_one_truck_give_one_box():
 
     no_gap = ProposeConfig(classes=("truck",), localizer=LocalizerConfig(merge_gap=float("inf")))
     assert _view_groups([a, b, c], points, no_gap) == [[0], [1], [2]]
+
+
+def test_a_barrier_seen_by_two_cameras_is_grouped_by_its_returns():
+    """The barrier prior (0.5 x 2.53 m) is wider than long: the size limit compares longest sides first, as the
+    cluster merge does (it once compared the 2.5 m side with the 0.6 m limit, and barriers never grouped)."""
+    from hqov3d.pipeline.propose import Proposal, _Found, _view_groups
+
+    rng = np.random.default_rng(1)
+    left = np.c_[rng.uniform(-0.2, 0.2, 200), rng.uniform(0.05, 1.2, 200), rng.uniform(-1.5, -0.7, 200)] + [8, 0, 0]
+    right = left - [0, 1.25, 0]  # the other half, 0.1 m away
+    points = np.concatenate([left, right])
+
+    def found(idx, camera, rank):
+        box = np.r_[points[idx].mean(0), 0.4, 1.15, 0.8, 0.0]
+        return _Found(Proposal(box, "barrier", 1.0, {"camera": camera}), rank, idx, [])
+
+    views = [found(np.arange(200), "CAM_FRONT", 0.9), found(np.arange(200, 400), "CAM_FRONT_RIGHT", 0.8)]
+    assert _view_groups(views, points, ProposeConfig(classes=("barrier",))) == [[0, 1]]
