@@ -144,7 +144,7 @@ def load_predictions(source: str | Path, frame_id: str, dataset=None) -> tuple[n
     import json
 
     from hqov3d.data.errors import DataError
-    from hqov3d.pipeline.runner import record_path
+    from hqov3d.data.io import record_path
 
     source = Path(source)
     if source.is_file():

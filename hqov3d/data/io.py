@@ -1,4 +1,5 @@
-"""Low-level readers shared by the loaders: point files, restricted pickles, image headers, atomic writes."""
+"""Low-level readers shared by the loaders: point files, restricted pickles, image headers, atomic writes, and where
+a run keeps each frame's record (``OUT/frames/<frame id>.json``), for every stage that reads or writes one."""
 from __future__ import annotations
 
 
@@ -168,3 +169,11 @@ def resolve_data_path(recorded: str, roots: list[Path], subdirs: tuple[str, ...]
     return candidates[0]
 
 
+def safe_name(frame_id: str) -> str:
+    """A frame id as a file name: letters, digits and ``-_.`` kept, anything else ``_``."""
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in frame_id)
+
+
+def record_path(out: Path, frame_id: str) -> Path:
+    """Where a run in ``out`` keeps the record of frame ``frame_id``."""
+    return Path(out) / "frames" / f"{safe_name(frame_id)}.json"

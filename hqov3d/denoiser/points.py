@@ -44,7 +44,8 @@ class FramePoints:
             idx = np.asarray(idx)
             d = self.xyz[idx, :2] - boxes[i, :2]
             c, s = np.cos(boxes[i, 6]), np.sin(boxes[i, 6])
-            inside = (np.abs(c * d[:, 0] + s * d[:, 1]) <= half_l[i]) & (np.abs(-s * d[:, 0] + c * d[:, 1]) <= half_w[i])
+            along, across = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+            inside = (np.abs(along) <= half_l[i]) & (np.abs(across) <= half_w[i])
             idx = idx[inside]
             if len(idx) > k:
                 idx = np.sort(rng.choice(idx, k, replace=False))

@@ -10,7 +10,7 @@ from hqov3d.classes import resolve_classes
 from hqov3d.data.dataset import Dataset
 from hqov3d.evaluation.groundtruth import frame_ground_truth
 from hqov3d.evaluation.quality import QualityAccumulator
-from hqov3d.pipeline.runner import record_path
+from hqov3d.data.io import record_path
 
 
 def evaluate_output(dataset: Dataset, out: str | Path, classes: tuple[str, ...], min_points: int = 1,

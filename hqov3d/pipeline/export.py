@@ -34,7 +34,7 @@ from hqov3d.data.exports import (
 from hqov3d.data.io import write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
 from hqov3d.pipeline.export_kitti import write_kitti_frame
-from hqov3d.pipeline.runner import record_path
+from hqov3d.data.io import record_path
 
 log = logging.getLogger(__name__)
 KITTI_SOURCES = ("kitti", "kitti-tracking", "argoverse")

@@ -18,10 +18,8 @@ import numpy as np
 
 from hqov3d.data import DatasetSpec
 from hqov3d.data.errors import DataError
-from hqov3d.data.io import write_atomic
-from hqov3d.pipeline.runner import (
-    mark_failed, record_path, remove_stale_temporaries, write_native_labels, write_outputs,
-)
+from hqov3d.data.io import record_path, write_atomic
+from hqov3d.pipeline.runner import mark_failed, remove_stale_temporaries, write_native_labels, write_outputs
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +72,8 @@ def refine_frame_task(spec: DatasetSpec, settings: tuple, out: str, job: tuple[s
 def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path, out: str | Path,
                device: str = "cpu", t_start: int | None = None, ddim_steps: int | None = None,
                iou_weight: float | None = None, progress: bool = True, backend: str = "local",
-               ray_address: str | None = None, workers: int = 1, gate: bool = False, fuse_with: str = "proposal") -> dict:
+               ray_address: str | None = None, workers: int = 1, gate: bool = False,
+               fuse_with: str = "proposal") -> dict:
     """Refine every frame's proposals; returns the summary (also ``out/summary.json``).
 
     ``backend="ray"`` refines frames as Ray tasks (a local instance of ``workers`` CPUs when ``ray_address`` is

@@ -31,7 +31,7 @@ import numpy as np
 from hqov3d.classes import resolve_classes
 from hqov3d.data import DatasetSpec
 from hqov3d.data.errors import DataError
-from hqov3d.data.io import write_atomic
+from hqov3d.data.io import record_path, write_atomic
 from hqov3d.data.writers import (
     argoverse_label_records, kitti_label_lines, nuscenes_result_boxes, write_nuscenes_results,
 )
@@ -45,14 +45,6 @@ _STATE: dict = {}
 def fingerprint(spec: DatasetSpec, cfg: ProposeConfig) -> str:
     blob = json.dumps({"spec": dataclasses.asdict(spec), "cfg": dataclasses.asdict(cfg)}, sort_keys=True, default=str)
     return hashlib.md5(blob.encode()).hexdigest()
-
-
-def safe_name(frame_id: str) -> str:
-    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in frame_id)
-
-
-def record_path(out: Path, frame_id: str) -> Path:
-    return out / "frames" / f"{safe_name(frame_id)}.json"
 
 
 def _init(spec: DatasetSpec, cfg: ProposeConfig, out: str, fp: str | None = None) -> None:
