@@ -88,7 +88,7 @@ def ground_truth_kept(ds, checkpoint: Path, classes, novel) -> float | None:
     understood the returns would leave a perfect box nearly where it is."""
     from hqov3d.denoiser.refine import Refiner
 
-    refiner = Refiner(checkpoint)
+    refiner = Refiner(checkpoint, gate=False)  # what the network does to a box, not what the gate keeps
     cmap = resolve_classes(classes, ds.vocabulary)
     kept = []
     for fid in ds.frame_ids():
@@ -121,7 +121,11 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("bench/results/aca_real.json"))
     args = ap.parse_args()
     data = args.shared / "data"
-    res: dict = {"date": time.strftime("%Y-%m-%d"), "epochs": args.epochs, "overrides": args.set, "protocols": {}}
+    import subprocess
+
+    git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    res: dict = {"date": time.strftime("%Y-%m-%d"), "git": git or None, "epochs": args.epochs, "overrides": args.set,
+                 "protocols": {}}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         common = [f"train.epochs={args.epochs}", "train.lr=0.003", *args.set]
@@ -133,6 +137,7 @@ def main() -> None:
                                           "novel_classes": list(NOVEL)})
         ckpts: dict[tuple, Path] = {}
         variants = args.variants.split(",")
+        res["variants"] = variants
         if "synth" in variants or "synth+real" in variants:
             world = work / "world"
             generate_world(world, SynthConfig(scenes=12, samples_per_scene=3, seed=11, workers=2), progress=False)
@@ -184,7 +189,8 @@ def _f(v) -> str:
 
 def render(res: dict) -> list[str]:
     lines = ["## ACA on real data, held out by log / sequence", "",
-             f"`python bench/aca_real.py --epochs {res['epochs']}`"
+             f"`python bench/aca_real.py --epochs {res['epochs']} --variants {','.join(res['variants'])}`"
+             if res.get("variants") else f"`python bench/aca_real.py --epochs {res['epochs']}`"
              + (f" with {' '.join('--set ' + s for s in res['overrides'])}" if res["overrides"] else "") + ".", ""]
     for name, p in res["protocols"].items():
         lines += [f"### {name} (novel {', '.join(p['novel'])}; denoiser trained on {', '.join(p['train_on'])})", "",

@@ -327,7 +327,7 @@ def render(res: dict) -> str:
         from aca_real import render as render_aca
 
         run = json.loads(aca.read_text())
-        L += render_aca(run) + [f"(From `bench/results/aca_real.json`, {run['date']}.)", ""]
+        L += render_aca(run) + [f"(From `bench/results/aca_real.json`, {run['date']}, commit {run.get('git')}.)", ""]
     return "\n".join(L)
 
 

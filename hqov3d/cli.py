@@ -209,7 +209,8 @@ def refine(
     iou_weight: Annotated[Optional[float], typer.Option(help="Fused score weight of the predicted IoU "
                                                              "(default 0.6).")] = None,
     gate: Annotated[bool, typer.Option("--gate/--no-gate", help="Keep a proposal unrefined unless the denoiser rates "
-                                                                "its refined box higher.")] = False,
+                                                                "its refined box higher (--no-gate: refine every "
+                                                                "box, the paper's).")] = True,
     fuse_with: Annotated[str, typer.Option(help="Fuse the predicted IoU with the proposal's confidence ('proposal', "
                                                 "which carries the generator's evidence) or with the 2D score "
                                                 "('2d', the paper's; 1 for every GT2D box).")] = "proposal",

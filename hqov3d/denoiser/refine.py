@@ -30,7 +30,7 @@ class Refiner:
     """
 
     def __init__(self, checkpoint: str | Path, device: str = "cpu", t_start: int | None = None,
-                 ddim_steps: int | None = None, iou_weight: float | None = None, gate: bool = False,
+                 ddim_steps: int | None = None, iou_weight: float | None = None, gate: bool = True,
                  fuse_with: str = "proposal"):
         self.model, self.cfg, self.meta = load_model(Path(checkpoint), device)
         self.device = torch.device(device)

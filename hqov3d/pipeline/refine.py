@@ -39,7 +39,7 @@ def _read_proposals(folder: Path) -> tuple[dict, dict[str, dict]]:
 _STATE: dict = {}
 
 
-def _state(spec: DatasetSpec, checkpoint: str, device: str, t_start, ddim_steps, iou_weight, gate=False,
+def _state(spec: DatasetSpec, checkpoint: str, device: str, t_start, ddim_steps, iou_weight, gate=True,
            fuse_with="proposal") -> dict:
     """This process's refiner and dataset, built once per setting."""
     from hqov3d.denoiser.refine import Refiner
@@ -72,7 +72,7 @@ def refine_frame_task(spec: DatasetSpec, settings: tuple, out: str, job: tuple[s
 def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path, out: str | Path,
                device: str = "cpu", t_start: int | None = None, ddim_steps: int | None = None,
                iou_weight: float | None = None, progress: bool = True, backend: str = "local",
-               ray_address: str | None = None, workers: int = 1, gate: bool = False,
+               ray_address: str | None = None, workers: int = 1, gate: bool = True,
                fuse_with: str = "proposal") -> dict:
     """Refine every frame's proposals; returns the summary (also ``out/summary.json``).
 

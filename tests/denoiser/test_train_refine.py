@@ -108,12 +108,22 @@ def test_refine_writes_the_propose_formats(synth_world, trained, tmp_path):
         for p in rec["proposals"]:
             prov = p["provenance"]
             assert {"box_before", "iou_pred", "score_before"} <= set(prov)
-            assert p["score"] == pytest.approx(0.6 * prov["iou_pred"] + 0.4 * prov["score_2d"], abs=1e-5)
+            # fused with the proposal's own confidence by default
+            assert p["score"] == pytest.approx(0.6 * prov["iou_pred"] + 0.4 * prov["score_before"], abs=1e-5)
             assert 0.0 <= prov["iou_pred"] <= 1.0
+            if not prov["refined"]:  # the gate kept the proposal as it was
+                assert p["box"] == pytest.approx(prov["box_before"], abs=1e-4)
     results = json.loads((refined / "results_nusc.json").read_text())["results"]
     assert set(results) == {json.loads(p.read_text())["frame_id"] for p in (props / "frames").glob("*.json")}
     again = run_refine(props, spec, out, refined, progress=False)
     assert again["processed"] == 0  # resumable
+    paper = run_refine(props, spec, out, tmp_path / "paper", progress=False, gate=False, fuse_with="2d")
+    assert paper["failed"] == {}
+    for rec_path in (tmp_path / "paper" / "frames").glob("*.json"):
+        for p in json.loads(rec_path.read_text())["proposals"]:
+            prov = p["provenance"]
+            assert prov["refined"] and p["score"] == pytest.approx(0.6 * prov["iou_pred"] + 0.4 * prov["score_2d"],
+                                                                   abs=1e-5)
 
 
 def test_refine_bad_input(synth_world, trained, tmp_path):
@@ -140,7 +150,7 @@ def test_ablation_modes_train_and_refine(synth_world, tmp_path):
         train_denoiser(spec, cfg, tmp_path / name, progress=False)
         from hqov3d.denoiser.refine import Refiner
 
-        refiner = Refiner(tmp_path / name)
+        refiner = Refiner(tmp_path / name, gate=False)
         frame = open_dataset(synth_world).load_frame(open_dataset(synth_world).frame_ids()[0])
         boxes = frame.gt_boxes[:3]
         refined, iou, fused, changed = refiner.refine(frame, boxes, list(frame.gt_names[:3]), np.ones(3))
