@@ -137,6 +137,7 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
     if world > 1 and tc.batch_frames < world:
         raise ValueError(f"train.batch_frames ({tc.batch_frames}) is the global batch and must be at least the "
                          f"number of processes ({world})")
+    seen: dict[int, list[str]] = {}  # frame index -> its training boxes' classes, as this process saw them
     for epoch in range(start_epoch, tc.epochs):
         frames.epoch = epoch
         steps = rank_steps(order_rng.permutation(len(frames)), tc.batch_frames, rank, world)
@@ -148,6 +149,7 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
         losses, start = [], time.perf_counter()
         net.train()
         for items in bar:
+            seen.update((it[5], it[4]) for it in items)
             loss, parts = _step(net, items, cfg, alpha_bar, epoch, device, world)
             if loss is None:
                 continue
@@ -164,12 +166,8 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
                  **{k: float(np.mean([p[k] for p in losses])) if losses else None
                     for k in ("loss", "l1", "vfl", "quality")}}
         history.append(entry)
+        counts = box_counts(seen, len(frames), sorted({n for base, _ in frames.names for n in base}), world, device)
         if rank == 0:
-            counts: dict[str, int] = {}
-            if frames.cache is not None:
-                for item in frames.cache.values():
-                    for n in item[-1]:
-                        counts[n] = counts.get(n, 0) + 1
             save_checkpoint(out, model, optimizer, cfg, {
                 "epoch": epoch + 1, "history": history,
                 "trained_on": {"dataset": dataclasses.asdict(specs[0]),
@@ -182,6 +180,22 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
 
         dist.barrier()
     return {"out": str(out), "epochs": tc.epochs, "history": history, "frames": len(frames), "world_size": world}
+
+
+def box_counts(seen: dict[int, list[str]], frames: int, classes: list[str], world: int,
+               device: torch.device) -> dict[str, int]:
+    """Training boxes per class over the frames any process has seen (each frame counted once)."""
+    table = torch.zeros((frames, max(len(classes), 1)), dtype=torch.float64, device=device)
+    col = {c: k for k, c in enumerate(classes)}
+    for i, names in seen.items():
+        for n in names:
+            table[i, col[n]] += 1
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.all_reduce(table, op=dist.ReduceOp.MAX)
+    total = table.sum(0)
+    return {c: int(total[k]) for c, k in col.items() if total[k] > 0}
 
 
 def rank_steps(order: np.ndarray, batch: int, rank: int, world: int) -> list[list[int]]:

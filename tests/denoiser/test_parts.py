@@ -131,3 +131,13 @@ def test_thinning_augmentations():
     assert gone and not gone & set(np.unique(ring[keep]).tolist())  # whole beams go, no beam goes in part
     keep = thin_points(xyz, None, TrainConfig(point_dropout=0.25), np.random.default_rng(4))
     assert 0.72 < keep.mean() < 0.78
+
+
+def test_box_counts_count_each_frame_once():
+    from hqov3d.denoiser.train import box_counts
+
+    seen = {0: ["Car", "Car", "Pedestrian"], 3: ["Car"], 1: []}
+    counts = box_counts(seen, 5, ["Car", "Cyclist", "Pedestrian"], 1, torch.device("cpu"))
+    assert counts == {"Car": 3, "Pedestrian": 1}
+    seen[0] = ["Car", "Car", "Pedestrian"]  # seen again in a later epoch: the same frame, counted once
+    assert box_counts(seen, 5, ["Car", "Cyclist", "Pedestrian"], 1, torch.device("cpu")) == counts
