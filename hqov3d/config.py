@@ -95,7 +95,3 @@ def load_config(cls: type[T], section: str, path: str | Path | None = None, over
     except (ValueError, TypeError) as exc:
         raise ConfigError(str(exc)) from exc
 
-
-def to_dict(cfg: Any) -> dict:
-    """A config as a plain dict (for logging next to results)."""
-    return dataclasses.asdict(cfg)

@@ -12,7 +12,17 @@ A box array has shape ``(N, 7)``: ``[x, y, z, l, w, h, yaw]`` in the LiDAR frame
 This is OpenPCDet's and mmdetection3d (>= 1.0) LiDAR convention with the centre moved to mid-height. Every
 loader converts into it and every writer converts out of it; nothing in between sees another convention.
 Corner order (``box_corners``): bottom face 0-3, top face 4-7, each face counter-clockwise from the
-front-left corner: ``(+l/2, +w/2), (-l/2, +w/2), (-l/2, -w/2), (+l/2, -w/2)``.
+front-left corner: ``(+l/2, +w/2), (-l/2, +w/2), (-l/2, -w/2), (+l/2, -w/2)``. Seen from behind the box, its
+front (+x, the heading) farther away, up and to the right::
+
+              4 -------- 7      front face (+x): 0 3 7 4       z
+             /|         /|                                      |  x (heading)
+            5 -------- 6 |                                      | /
+            | 0 -------|-3                                      |/
+            |/         |/                                y <----o
+            1 -------- 2        back face (-x): 1 2 6 5
+
+``l`` along the local x axis, ``w`` along y (to the left), ``h`` along z; ``(x, y, z)`` is the centre.
 """
 from __future__ import annotations
 

@@ -48,7 +48,6 @@ class ProposeConfig:
     priors: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     nms_iou: float = 0.1
     confidence: ConfidenceConfig = field(default_factory=ConfidenceConfig)
-    seed: int = 0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:

@@ -177,6 +177,3 @@ class FileSeeker:
             log.warning("%s: frame %s: dropped %d detections outside the image or smaller than %.0f px",
                      self.path, frame.frame_id, dropped, self.min_box_pixels)
         return out
-
-    def frames(self) -> set[str]:
-        return set(self.by_frame)
