@@ -44,7 +44,8 @@ from hqov3d.geometry.iou import iou_3d_paired
 log = logging.getLogger(__name__)
 
 
-def _distributed(device: str) -> tuple[int, int, int]:
+def distributed(device: str) -> tuple[int, int, int]:
+    """(rank, world size, local rank) of this process, joining the process group under torchrun."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1:
         return 0, 1, 0
@@ -88,7 +89,7 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
 
     out = Path(out)
     tc = cfg.train
-    rank, world, local_rank = _distributed(tc.device)
+    rank, world, local_rank = distributed(tc.device)
     device = torch.device(f"cuda:{local_rank}" if tc.device == "cuda" and world > 1 else tc.device)
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ValueError("train.device is cuda but no CUDA device is available")
