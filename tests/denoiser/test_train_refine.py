@@ -168,11 +168,12 @@ def test_ablation_modes_train_and_refine(synth_world, tmp_path):
 
 @pytest.mark.slow
 def test_torchrun_ddp_on_cpu_matches_one_process(synth_world, tmp_path):
-    """Two gloo processes under torchrun train without code changes, write one checkpoint, and follow the loss
-    curve and weights of one process with the same seed and global batch."""
+    """Two gloo processes under torchrun train without code changes (proposal pairs included: rank 0 proposes),
+    write one checkpoint, and follow the loss curve, weights and box counts of one process with the same seed and
+    global batch."""
     cfg = tmp_path / "small.toml"
     cfg.write_text("[denoiser.bev]\nextent = 40.0\ncell = 0.5\n[denoiser.model]\nchannels = 16\nd_model = 32\n"
-                   "[denoiser.train]\nepochs = 2\nbatch_frames = 2\nnoisy_copies = 2\n")
+                   "[denoiser.train]\nepochs = 2\nbatch_frames = 2\nnoisy_copies = 2\nproposal_pairs = 2\n")
     train = ["-m", "hqov3d.cli", "train-denoiser", str(synth_world), "--split", "synth_train", "--config", str(cfg)]
     ddp = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
                           *train, "--out", str(tmp_path / "ddp")], capture_output=True, text=True, timeout=600)
@@ -184,8 +185,10 @@ def test_torchrun_ddp_on_cpu_matches_one_process(synth_world, tmp_path):
     assert [m["epoch"] for m in metas] == [2, 2]
     assert metas[0]["history"][0]["steps"] == metas[1]["history"][0]["steps"] == 2  # 4 frames, 2 per global step
     for a, b in zip(metas[0]["history"], metas[1]["history"]):
-        for key in ("loss", "l1", "vfl"):
+        for key in ("loss", "l1", "vfl", "quality"):
             assert a[key] == pytest.approx(b[key], rel=1e-4, abs=1e-6), (key, a, b)
+    counts = [m["trained_on"]["box_counts"] for m in metas]
+    assert counts[0] == counts[1] and sum(counts[0].values()) > 0
     w_ddp, w_one = (load_file(str(tmp_path / d / "model.safetensors")) for d in ("ddp", "one"))
     for name in w_one:
         torch.testing.assert_close(w_ddp[name], w_one[name], rtol=1e-3, atol=1e-4, msg=name)
