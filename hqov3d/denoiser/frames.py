@@ -193,10 +193,10 @@ class FrameSet(torch.utils.data.Dataset):
         base = np.isin(names, list(self.names[k][0]))
         every = match_proposals(pboxes, pnames, frame.gt_boxes[base], list(names[base]),
                                 self.cfg.train.proposal_min_iou)
-        base_index = np.flatnonzero(base)
-        target_index = np.cumsum(keep) - 1
-        match = np.array([-1 if m < 0 else (target_index[base_index[m]] if keep[base_index[m]] else -2)
-                          for m in every], dtype=np.int64)
+        match = np.full(len(every), -1, dtype=np.int64)
+        hit = every >= 0
+        matched = np.flatnonzero(base)[every[hit]]  # the matched boxes among all the frame's boxes
+        match[hit] = np.where(keep[matched], np.cumsum(keep)[matched] - 1, -2)
         ok = match != -2  # matched to a box too sparse to train on: no target, and not a false box either
         pboxes, pnames, match = pboxes[ok], [n for n, o in zip(pnames, ok) if o], match[ok]
         ppriors = np.array([self.cfg.prior(n) for n in pnames]).reshape(-1, 3)

@@ -255,8 +255,7 @@ def _frame_targets(item, cfg: DenoiserConfig, alpha_bar: torch.Tensor, epoch: in
         # a heading the returns cannot tell from its reverse: reach the box's axis, not its front (taught to
         # flip, the network flips boxes it is unsure of, and ground truth refined lost 0.3-0.8 rad on average)
         turn = torch.atan2(torch.sin(goal[:, 6] - start[:, 6]), torch.cos(goal[:, 6] - start[:, 6]))
-        reverse = turn.abs() > torch.pi / 2
-        goal[reverse, 6] = torch.atan2(torch.sin(goal[reverse, 6] + torch.pi), torch.cos(goal[reverse, 6] + torch.pi))
+        goal[turn.abs() > torch.pi / 2, 6] += torch.pi  # tangent_between wraps the yaw change
         target_p = tangent_to_residual(tangent_between(start, goal, pp))
         noisy, t = torch.cat([noisy, start]), torch.cat([t, torch.full((len(pb),), t_start, dtype=torch.long)])
         target, b, p, s = torch.cat([target, target_p]), torch.cat([b, goal]), torch.cat([p, pp]), torch.cat([s, ps])
@@ -291,8 +290,8 @@ def _step(net, items: list, cfg: DenoiserConfig, alpha_bar: torch.Tensor, epoch:
         points = box_point_features([FramePoints(it[7].numpy()) for it in items], frame_idx, noisy.to(device),
                                     m.window_scale, m.window_margin, m.box_points, rngs)
     # the whole forward, backbone included, goes through ``net`` so DDP synchronises every gradient
-    pred, iou_logit, quality_logit = net(bev, frame_idx.to(device), noisy.to(device), priors.to(device), t.to(device),
-                          supers.to(device), points=points)
+    pred, iou_logit, quality_logit = net(bev, frame_idx.to(device), noisy.to(device), priors.to(device),
+                                         t.to(device), supers.to(device), points=points)
     refined = apply_tangent(noisy.to(device), residual_to_tangent(pred.detach()), priors.to(device))
     iou = torch.from_numpy(iou_3d_paired(refined.cpu().double().numpy(), gt.double().numpy())).float()
     quality = torch.from_numpy(iou_3d_paired(noisy.double().numpy(), gt.double().numpy())).float()

@@ -116,3 +116,20 @@ def test_a_reversed_proposal_is_taught_its_axis_not_a_flip():
     assert valid[pair] and t[pair] == cfg.diffusion.t_start
     turn = torch.atan2(target[pair, 6], target[pair, 7])
     assert abs(float(turn) - 0.1) < 1e-4, "turn 0.1 rad onto the axis, not 180 degrees onto the front"
+
+
+def test_pair_index_counts_only_the_boxes_trained_on():
+    """The matched index points into the training boxes (those with enough points); a proposal of a sparse box is
+    left out, and one in a frame without base boxes is a false proposal."""
+    from types import SimpleNamespace
+
+    pairs = FrameSet.__new__(FrameSet)
+    pairs.cfg, pairs.names = pairs_cfg(), [(frozenset({"car"}), frozenset())]
+    box = np.array([[10.0, 0, 0, 4, 2, 1.5, 0]])
+    pairs.proposals = [{"f": (box, ["car"])}]
+    two = SimpleNamespace(frame_id="f", gt_names=["car", "car"], gt_boxes=np.r_[box + [30, 0, 0, 0, 0, 0, 0], box])
+    assert pairs._pairs(0, two, np.array([True, True]))[3].tolist() == [1]
+    assert pairs._pairs(0, two, np.array([False, True]))[3].tolist() == [0]
+    assert pairs._pairs(0, two, np.array([True, False]))[3].tolist() == []
+    none = SimpleNamespace(frame_id="f", gt_names=["truck"], gt_boxes=box)
+    assert pairs._pairs(0, none, np.array([False]))[3].tolist() == [-1]
