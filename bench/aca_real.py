@@ -35,9 +35,8 @@ from hqov3d.denoiser.train import train_denoiser
 from hqov3d.evaluation.groundtruth import frame_ground_truth
 from hqov3d.evaluation.report import evaluate
 from hqov3d.geometry.iou import iou_3d_paired
-from hqov3d.pipeline.propose import ProposeConfig
-from hqov3d.pipeline.refine import run_refine
-from hqov3d.pipeline.runner import run_propose
+from hqov3d.pipeline.propose import ProposeConfig, run_propose
+from hqov3d.pipeline.refine import RefineConfig, run_refine
 from hqov3d.pipeline.train import run_train_denoiser
 from hqov3d.synth.world import SynthConfig, generate_world
 
@@ -86,7 +85,7 @@ def predicted_iou_rho(ds, folder: Path, classes) -> float | None:
 def ground_truth_kept(ds, checkpoint: Path, classes, novel) -> float | None:
     """Mean 3D IoU of the held-out set's base-class ground-truth boxes with themselves refined: a denoiser that
     understood the returns would leave a perfect box nearly where it is."""
-    from hqov3d.denoiser.refine import Refiner
+    from hqov3d.denoiser.refiner import Refiner
 
     refiner = Refiner(checkpoint, gate=False)  # what the network does to a box, not what the gate keeps
     cmap = resolve_classes(classes, ds.vocabulary)
@@ -171,7 +170,7 @@ def main() -> None:
                         ckpts[key] = folder
                 for gate, fuse in ((False, "proposal"), (True, "proposal"), (False, "2d")):
                     out = work / f"ref-{rel.replace('/', '_')}-{variant}-{gate}-{fuse}"
-                    run_refine(props, spec, ckpts[key], out, progress=False, gate=gate, fuse_with=fuse)
+                    run_refine(props, spec, ckpts[key], out, RefineConfig(gate=gate, fuse_with=fuse), progress=False)
                     label = variant + (", gate" if gate else "") + (", fused w/ 2D score" if fuse == "2d" else "")
                     rows[f"IMCV + ACA ({label})"] = scores(ds, out, classes, novel, work)
                     if not gate and fuse == "proposal":

@@ -25,6 +25,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from confidence import analyse, proposal_rows, render_confidence  # bench/ is on the path as a script's folder
+from real_data import render_real, run_real
 
 from hqov3d.classes import NOVEL_CLASSES, NUSCENES_CLASSES
 from hqov3d.config import build, parse_overrides
@@ -32,12 +34,9 @@ from hqov3d.data import DatasetSpec
 from hqov3d.denoiser.config import DenoiserConfig
 from hqov3d.denoiser.train import train_denoiser
 from hqov3d.evaluation.report import evaluate
-from hqov3d.pipeline.propose import ProposeConfig
-from hqov3d.pipeline.refine import run_refine
-from hqov3d.pipeline.runner import run_propose
+from hqov3d.pipeline.propose import ProposeConfig, run_propose
+from hqov3d.pipeline.refine import RefineConfig, run_refine
 from hqov3d.synth.world import SynthConfig, generate_world
-from confidence import analyse, proposal_rows, render_confidence  # bench/ is on the path as a script's folder
-from real_data import render_real, run_real
 
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist", "Truck")
 DENOISERS = {"HQ-OV3D": [], "no-super": ["model.super_category=false"], "direct": ['model.mode="direct"']}
@@ -54,7 +53,7 @@ def scores(ds, folder, classes, out, split) -> dict:
 
 def refine_batch_speed(spec: DatasetSpec, ckpt: Path, n: int = 2000) -> float:
     """Boxes/s refining ``n`` jittered boxes in one frame: the model alone, BEV pass amortised."""
-    from hqov3d.denoiser.refine import Refiner
+    from hqov3d.denoiser.refiner import Refiner
 
     refiner = Refiner(ckpt)
     ds = spec.open()
@@ -158,16 +157,16 @@ def main() -> None:
         sweep = {}
         for w in (0.0, 0.2, 0.4, 0.6, 0.8, 1.0):
             out = work / f"sweep-{w}"
-            run_refine(imcv_folders["synthetic (held-out scenes)"], spec, ckpts["HQ-OV3D"], out, iou_weight=w,
-                       progress=False)
+            run_refine(imcv_folders["synthetic (held-out scenes)"], spec, ckpts["HQ-OV3D"], out,
+                       RefineConfig(iou_weight=w), progress=False)
             sweep[f"{w:.1f}"] = scores(ds, out, classes, out / "eval", split)
         res["tables"]["confidence_sweep"] = sweep
 
         t_sweep = {}
         for t0, steps in ((50, 1), (100, 1), (150, 2), (300, 3), (500, 4)):
             out = work / f"tstart-{t0}"
-            run_refine(imcv_folders["synthetic (held-out scenes)"], spec, ckpts["HQ-OV3D"], out, t_start=t0,
-                       ddim_steps=steps, progress=False)
+            run_refine(imcv_folders["synthetic (held-out scenes)"], spec, ckpts["HQ-OV3D"], out,
+                       RefineConfig(t_start=t0, steps=steps), progress=False)
             t_sweep[f"{t0}/{steps}"] = scores(ds, out, classes, out / "eval", split)
         res["tables"]["t_start_sweep"] = t_sweep
         speed["refine_batch_boxes_per_second"] = refine_batch_speed(spec, ckpts["HQ-OV3D"])

@@ -17,13 +17,13 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from real_data import METHODS, REAL_SETS, run_real  # bench/ is on the path when this file runs as a script
 
 from hqov3d.classes import resolve_classes
 from hqov3d.data import DatasetSpec
 from hqov3d.evaluation.groundtruth import frame_ground_truth
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.selector.confidence import ConfidenceConfig, box_evidence_probability
-from real_data import METHODS, REAL_SETS, run_real  # bench/ is on the path when this file runs as a script
 
 
 def proposal_rows(shared: Path, work: Path) -> list[dict]:

@@ -19,9 +19,8 @@ from pathlib import Path
 
 from hqov3d.classes import NOVEL_CLASSES, NUSCENES_CLASSES
 from hqov3d.data import DatasetSpec
-from hqov3d.evaluation.records import evaluate_output
-from hqov3d.pipeline.propose import ProposeConfig
-from hqov3d.pipeline.runner import run_propose
+from hqov3d.evaluation.quality import evaluate_output
+from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.synth.world import SynthConfig, generate_world
 
 KEYS = ("gt", "pred", "mean_bev_iou", "mean_3d_iou", "recall_bev@0.25", "recall_bev@0.5", "recall_3d@0.25",

@@ -17,9 +17,8 @@ from pathlib import Path
 
 from hqov3d.classes import NOVEL_CLASSES, NUSCENES_CLASSES
 from hqov3d.data import DatasetSpec
-from hqov3d.evaluation.records import evaluate_output
-from hqov3d.pipeline.propose import ProposeConfig
-from hqov3d.pipeline.runner import run_propose
+from hqov3d.evaluation.quality import evaluate_output
+from hqov3d.pipeline.propose import ProposeConfig, run_propose
 
 #: name, path below shared/data, classes, novel classes (the rest are base)
 REAL_SETS = (

@@ -14,9 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hqov3d.data.frame import Camera
 from hqov3d.geometry.boxes import points_in_boxes
-from hqov3d.geometry.iou import iou_2d_paired
+from hqov3d.geometry.camera import Camera
 from hqov3d.geometry.projection import transform_points
 
 
@@ -69,8 +68,7 @@ def find_and_propagate(points: np.ndarray, depths: np.ndarray, box2d: np.ndarray
     centres = on_ray[c_idx].copy()
     centres[:, :2] += h * shift[:, None]
     cands = np.column_stack([centres, np.tile(prior, (len(yaw), 1)), yaw])
-    proj, visible = camera.project_boxes(cands)
-    s_iou = np.where(visible, iou_2d_paired(proj, box2d[None]), 0.0)
+    s_iou = camera.projected_iou(cands, box2d)
     keep = s_iou >= cfg.min_iou
     if not keep.any():
         return None

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hqov3d.errors import UnknownClassError
+
 #: The ten nuScenes detection classes, in the devkit's order.
 NUSCENES_CLASSES: tuple[str, ...] = (
     "car", "truck", "bus", "trailer", "construction_vehicle",
@@ -106,10 +108,6 @@ def to_nuscenes_name(name: str) -> str | None:
     return alias
 
 
-class UnknownClassError(ValueError):
-    """A class name the dataset does not have or that has no size prior (a user's mistake: one line, exit 2)."""
-
-
 def name_words(name: str) -> str:
     """A name reduced to lower-case words: ``Person_sitting``, ``person sitting`` and ``PERSON-SITTING`` agree."""
     return " ".join(name.strip().lower().replace("_", " ").replace("-", " ").split())
@@ -205,6 +203,26 @@ def resolve_classes(requested, vocabulary, dataset: str = "this dataset",
             owner[name] = cls
         members[cls] = tuple(found)
     return ClassMap(tuple(members), members, vocab)
+
+
+def checked_priors(priors: dict) -> dict[str, tuple[float, float, float]]:
+    """Size-prior overrides (class -> [l, w, h] metres) as float triples.
+
+    Raises:
+        ValueError: a prior that is not three sizes in (0, 50) m.
+    """
+    out, bad = {}, {}
+    for k, v in priors.items():
+        try:
+            out[k] = tuple(float(x) for x in v)
+        except (TypeError, ValueError):
+            bad[k] = v
+            continue
+        if len(out[k]) != 3 or not all(0 < x < 50 for x in out[k]):
+            bad[k] = v
+    if bad:
+        raise ValueError(f"priors must be [l, w, h] in metres, each in (0, 50): {bad}")
+    return out
 
 
 def size_prior(cls: str, overrides: dict | None = None, members: tuple[str, ...] = ()) -> np.ndarray:

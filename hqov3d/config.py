@@ -7,16 +7,17 @@ Unknown keys are errors that list the known ones.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
+import hashlib
+import json
 import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
+import tomllib
+
+from hqov3d.errors import ConfigError
+
 T = TypeVar("T")
-
-
-class ConfigError(ValueError):
-    """A bad config file, ``--set`` key or value (a user's mistake: one line, exit 2)."""
 
 
 def _field_types(cls) -> dict[str, Any]:
@@ -78,9 +79,8 @@ def merge(base: dict, extra: dict) -> dict:
     return out
 
 
-def load_config(cls: type[T], section: str, path: str | Path | None = None, overrides: list[str] | None = None,
-                **explicit: Any) -> T:
-    """Config ``cls`` from defaults <- file section <- ``--set`` overrides <- explicit (non-None) CLI options."""
+def load_values(section: str, path: str | Path | None = None, overrides: list[str] | None = None) -> dict[str, Any]:
+    """The ``section`` table of a TOML config file (none: empty) with ``--set`` overrides merged in."""
     values: dict[str, Any] = {}
     if path is not None:
         try:
@@ -88,10 +88,33 @@ def load_config(cls: type[T], section: str, path: str | Path | None = None, over
         except (OSError, tomllib.TOMLDecodeError) as exc:
             raise ConfigError(f"config file {path}: {exc}") from exc
         values = data.get(section, {})
+        if not isinstance(values, dict):
+            raise ConfigError(f"config file {path}: [{section}] must be a table")
     try:
-        values = merge(values, parse_overrides(overrides or []))
+        return merge(values, parse_overrides(overrides or []))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+
+
+def load_config(cls: type[T], section: str, path: str | Path | None = None, overrides: list[str] | None = None,
+                **explicit: Any) -> T:
+    """Config ``cls`` from defaults <- file section <- ``--set`` overrides <- explicit (non-None) options."""
+    values = load_values(section, path, overrides)
+    try:
         values = merge(values, {k: v for k, v in explicit.items() if v is not None})
         return build(cls, values)
     except (ValueError, TypeError) as exc:
         raise ConfigError(str(exc)) from exc
 
+
+def fingerprint(value: Any) -> str:
+    """A stable hex digest of a config (a dataclass, or a dict / list of them and plain values): equal for equal
+    values, whatever the key order; what a run stores to know whether a later run may resume it."""
+    def plain(v: Any) -> Any:
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            return dataclasses.asdict(v)
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return v
+
+    return hashlib.md5(json.dumps(plain(value), sort_keys=True, default=str).encode()).hexdigest()

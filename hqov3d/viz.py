@@ -7,9 +7,13 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from hqov3d.data.frame import Camera, Frame
+from hqov3d.data.frame import Frame
+from hqov3d.data.records import read_record, records_from_nuscenes_results
+from hqov3d.errors import DataError
+from hqov3d.files import safe_name
 from hqov3d.geometry.boxes import BOX_EDGES, bev_corners, box_corners
-from hqov3d.geometry.projection import NEAR_PLANE, transform_points
+from hqov3d.geometry.camera import Camera
+from hqov3d.geometry.projection import NEAR_PLANE, clip_segments_to_near_plane, transform_points
 
 CLASS_COLORS = {
     "car": (255, 158, 0), "truck": (255, 99, 71), "bus": (255, 69, 0), "trailer": (233, 150, 70),
@@ -86,20 +90,16 @@ def _box_edges_2d(camera: Camera, boxes: np.ndarray) -> list[list[tuple[np.ndarr
     if len(boxes) == 0:
         return []
     corners = transform_points(box_corners(boxes).reshape(-1, 3), camera.lidar2cam).reshape(-1, 8, 3)
+    start, end, keep = clip_segments_to_near_plane(corners[:, BOX_EDGES[:, 0]].reshape(-1, 3),
+                                                   corners[:, BOX_EDGES[:, 1]].reshape(-1, 3), NEAR_PLANE)
+    pa, pb = start @ camera.intrinsics.T, end @ camera.intrinsics.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv_a, uv_b = pa[:, :2] / pa[:, 2:3], pb[:, :2] / pb[:, 2:3]
+    n_edges = len(BOX_EDGES)
     out = []
-    for c in corners:
-        edges = []
-        for i, j in BOX_EDGES:
-            a, b = c[i], c[j]
-            if a[2] < NEAR_PLANE and b[2] < NEAR_PLANE:
-                continue
-            if a[2] < NEAR_PLANE:
-                a = a + (NEAR_PLANE - a[2]) / (b[2] - a[2]) * (b - a)
-            elif b[2] < NEAR_PLANE:
-                b = b + (NEAR_PLANE - b[2]) / (a[2] - b[2]) * (a - b)
-            pa, pb = camera.intrinsics @ a, camera.intrinsics @ b
-            edges.append((pa[:2] / pa[2], pb[:2] / pb[2]))
-        out.append(edges)
+    for k in range(len(boxes)):
+        rows = range(k * n_edges, (k + 1) * n_edges)
+        out.append([(uv_a[r], uv_b[r]) for r in rows if keep[r]])
     return out
 
 
@@ -141,40 +141,25 @@ def render_camera(frame: Frame, camera_name: str, path: str | Path, pred_boxes: 
 def load_predictions(source: str | Path, frame_id: str, dataset=None) -> tuple[np.ndarray, tuple[str, ...]]:
     """(K, 7) LiDAR-frame boxes and K names of one frame from a ``propose``/``refine`` output folder, or from a
     nuScenes results JSON (converted through ``dataset``'s pose of the frame)."""
-    import json
-
-    from hqov3d.data.errors import DataError
-    from hqov3d.data.io import record_path
-
     source = Path(source)
     if source.is_file():
-        from nuscenes.utils.data_classes import Box
-        from pyquaternion import Quaternion
-
-        from hqov3d.geometry.boxes import boxes_from_nuscenes
-        from hqov3d.geometry.transforms import invert_rigid
-
-        entries = json.loads(source.read_text()).get("results", {}).get(frame_id, [])
-        pose = dataset.lidar2global(frame_id) if dataset is not None else None
-        if pose is None:
+        if dataset is None:
             raise DataError("a results JSON needs a dataset with poses to be drawn", source)
-        boxes = boxes_from_nuscenes([Box(e["translation"], e["size"], Quaternion(e["rotation"])) for e in entries],
-                                    invert_rigid(pose))
-        return boxes.reshape(-1, 7), tuple(e["detection_name"] for e in entries)
-    if not source.is_dir():
+        rec = records_from_nuscenes_results(source, dataset, [frame_id])[frame_id]
+    elif source.is_dir():
+        rec = read_record(source, frame_id)
+        if rec is None:
+            return np.zeros((0, 7)), ()
+    else:
         raise DataError("predictions must be a propose/refine output folder or a results JSON", source)
-    path = record_path(source, frame_id)
-    if not path.is_file():
-        return np.zeros((0, 7)), ()
-    props = json.loads(path.read_text()).get("proposals", [])
-    return np.array([p["box"] for p in props]).reshape(-1, 7), tuple(p["name"] for p in props)
+    return rec.boxes, rec.names
 
 
 def render_frame(frame: Frame, out_dir: str | Path, pred_boxes: np.ndarray | None = None,
                  pred_names: tuple[str, ...] | None = None) -> list[Path]:
     """BEV plus one picture per camera, into ``out_dir``; returns the written paths."""
     out_dir = Path(out_dir)
-    safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in frame.frame_id)
+    safe = safe_name(frame.frame_id)
     paths = [render_bev(frame, out_dir / f"{safe}_bev.png", pred_boxes, pred_names)]
     for name in frame.cameras:
         paths.append(render_camera(frame, name, out_dir / f"{safe}_{name}.png", pred_boxes, pred_names))

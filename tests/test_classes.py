@@ -4,8 +4,13 @@ from __future__ import annotations
 import pytest
 
 from hqov3d.classes import (
-    ARGOVERSE_CLASSES, KITTI_CLASSES, NUSCENES_CLASSES, UnknownClassError, resolve_classes, resolve_present,
+    ARGOVERSE_CLASSES,
+    KITTI_CLASSES,
+    NUSCENES_CLASSES,
+    resolve_classes,
+    resolve_present,
 )
+from hqov3d.errors import UnknownClassError
 from hqov3d.evaluation.groundtruth import devkit_slots
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from hqov3d.cli import app
@@ -10,6 +11,7 @@ from hqov3d.cli import app
 runner = CliRunner()
 
 
+@pytest.mark.slow
 def test_synth_info_show(tmp_path):
     out = tmp_path / "world"
     res = runner.invoke(app, ["synth", "--out", str(out), "--scenes", "1", "--seed", "5", "--samples-per-scene", "1",

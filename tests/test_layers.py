@@ -1,4 +1,5 @@
-"""The package's layering as a contract: cli -> pipeline -> components -> data -> (classes, config) -> geometry.
+"""The package's layering as a contract: cli -> pipeline -> components -> data -> (classes, config) -> geometry ->
+(errors, files).
 
 A module may import its own package, and packages of its own layer or lower ones, never a higher layer; packages of
 one layer never import each other in a circle. Imports inside functions count.
@@ -16,6 +17,7 @@ LAYERS = {
     "data": 3,
     "classes": 4, "config": 4,
     "geometry": 5,
+    "errors": 6, "files": 6,
 }
 
 
@@ -47,7 +49,7 @@ def test_every_package_has_a_layer():
 
 
 def test_no_import_reaches_up_a_layer():
-    assert ("hqov3d/cli.py", "cli", "pipeline") in _edges()  # the graph is read at all
+    assert any(a == "cli" and b == "pipeline" for _, a, b in _edges())  # the graph is read at all
     upward = [f"{f}: {a} imports {b}" for f, a, b in _edges() if LAYERS[b] < LAYERS[a]]
     assert not upward, "imports from a higher layer:\n" + "\n".join(upward)
 

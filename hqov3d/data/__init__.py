@@ -5,8 +5,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
-from hqov3d.data.errors import DataError
-from hqov3d.data.frame import Camera, Frame
+from hqov3d.data.frame import Frame
+from hqov3d.errors import DataError
+from hqov3d.geometry.camera import Camera
 
 FORMATS = ("auto", "nuscenes", "mmdet3d", "kitti", "kitti-tracking", "argoverse")
 

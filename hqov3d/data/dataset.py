@@ -10,8 +10,8 @@ from typing import Iterator
 
 import numpy as np
 
-from hqov3d.data.errors import DataError
 from hqov3d.data.frame import Frame
+from hqov3d.errors import DataError
 
 log = logging.getLogger(__name__)
 

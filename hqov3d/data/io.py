@@ -1,17 +1,13 @@
-"""Low-level readers shared by the loaders: point files, restricted pickles, image headers, atomic writes, and where
-a run keeps each frame's record (``OUT/frames/<frame id>.json``), for every stage that reads or writes one."""
+"""Low-level readers shared by the loaders: point files, restricted pickles, image headers, recorded paths."""
 from __future__ import annotations
 
-
 import logging
-import os
 import pickle
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from hqov3d.data.errors import DataError
+from hqov3d.errors import DataError
 
 log = logging.getLogger(__name__)
 
@@ -122,23 +118,6 @@ def image_size_of(path: str | Path) -> tuple[int, int] | None:
         return None
 
 
-def write_atomic(path: str | Path, data: bytes | str) -> None:
-    """Write a file so that readers see either the old content or the whole new one, never a part."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    payload = data.encode() if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def resolve_data_path(recorded: str, roots: list[Path], subdirs: tuple[str, ...] = ()) -> Path:
     """Find a file an info file refers to.
 
@@ -167,13 +146,3 @@ def resolve_data_path(recorded: str, roots: list[Path], subdirs: tuple[str, ...]
         if cand.is_file():
             return cand
     return candidates[0]
-
-
-def safe_name(frame_id: str) -> str:
-    """A frame id as a file name: letters, digits and ``-_.`` kept, anything else ``_``."""
-    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in frame_id)
-
-
-def record_path(out: Path, frame_id: str) -> Path:
-    """Where a run in ``out`` keeps the record of frame ``frame_id``."""
-    return Path(out) / "frames" / f"{safe_name(frame_id)}.json"

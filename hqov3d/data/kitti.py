@@ -17,10 +17,11 @@ import numpy as np
 
 from hqov3d.classes import KITTI_CLASSES
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
-from hqov3d.data.errors import DataError
-from hqov3d.data.frame import Camera, Frame
+from hqov3d.data.frame import Frame
 from hqov3d.data.io import image_size_of, read_point_file
-from hqov3d.geometry.boxes import boxes_from_kitti
+from hqov3d.errors import DataError
+from hqov3d.geometry.box_conversions import boxes_from_kitti
+from hqov3d.geometry.camera import Camera
 from hqov3d.geometry.transforms import check_rigid
 
 log = logging.getLogger(__name__)
@@ -175,7 +176,6 @@ class KittiDataset(Dataset):
         camera: str = "image_2",
         fov_only: bool = True,
         nonfinite: str = "error",
-        image_set: str | Path | None = None,
     ):
         root = Path(root)
         split_dir = root / split if (root / split).is_dir() else root
@@ -192,11 +192,7 @@ class KittiDataset(Dataset):
         # No image folder at all = a LiDAR-only split (frames load without cameras); an image folder that lacks
         # some frame's image is an incomplete copy, and that frame fails to load.
         self.has_images = (split_dir / camera).is_dir()
-        self._from_image_set = image_set is not None
-        if image_set is not None:
-            self._ids = [s.strip() for s in Path(image_set).read_text().split() if s.strip()]
-        else:
-            self._ids = sorted(p.stem for p in velo.glob("*.bin"))
+        self._ids = sorted(p.stem for p in velo.glob("*.bin"))
 
     def frame_ids(self) -> list[str]:
         return list(self._ids)
@@ -220,8 +216,6 @@ class KittiDataset(Dataset):
         return KittiCalib(self.root / "calib" / f"{frame_id}.txt", frame_id, self.camera)
 
     def missing_frames(self) -> dict[str, str]:
-        if self._from_image_set:  # the image set chose the frames; other label files are left out on purpose
-            return {}
         known = set(self._ids)
         return {p.stem: f"no {self.velodyne_dir.name}/{p.stem}.bin"
                 for p in sorted((self.root / "label_2").glob("*.txt")) if p.stem not in known}

@@ -16,8 +16,7 @@ import numpy as np
 
 from hqov3d.classes import KITTI_CLASSES
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
-from hqov3d.data.errors import DataError
-from hqov3d.data.frame import Camera, Frame
+from hqov3d.data.frame import Frame
 from hqov3d.data.io import image_size_of, read_point_file
 from hqov3d.data.kitti import (
     KITTI_CHANNELS,
@@ -28,6 +27,8 @@ from hqov3d.data.kitti import (
     label_columns,
     parse_label_fields,
 )
+from hqov3d.errors import DataError
+from hqov3d.geometry.camera import Camera
 
 log = logging.getLogger(__name__)
 

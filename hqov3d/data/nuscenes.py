@@ -19,10 +19,11 @@ import numpy as np
 
 from hqov3d.classes import NUSCENES_CLASSES
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
-from hqov3d.data.errors import DataError
-from hqov3d.data.frame import Camera, Frame
+from hqov3d.data.frame import Frame
 from hqov3d.data.io import read_point_file
-from hqov3d.geometry.boxes import boxes_from_nuscenes
+from hqov3d.errors import DataError
+from hqov3d.geometry.box_conversions import boxes_from_nuscenes
+from hqov3d.geometry.camera import Camera
 from hqov3d.geometry.transforms import invert_rigid, pose_matrix
 
 log = logging.getLogger(__name__)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hqov3d.data.errors import DataError
+from hqov3d.errors import DataError
 
 #: PLY scalar type names (both spellings) -> little-endian numpy type codes.
 PLY_TYPES: dict[str, str] = {

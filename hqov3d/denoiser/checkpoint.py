@@ -21,24 +21,19 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file, save_file
 
-from hqov3d.config import build
-from hqov3d.data.errors import DataError
-from hqov3d.data.io import write_atomic
+from hqov3d.config import build, fingerprint
 from hqov3d.denoiser.config import DenoiserConfig
+from hqov3d.errors import DataError
+from hqov3d.files import write_atomic
 
 #: Config sections that define the network or its inputs: a checkpoint only loads under the same values.
 ARCHITECTURE = ("bev", "model")
 
 
-def fingerprint(cfg: DenoiserConfig) -> str:
-    blob = json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str)
-    return hashlib.md5(blob.encode()).hexdigest()
-
-
 TENSOR_FILES = ("model.safetensors", "optimizer.safetensors")
 
 
-def _sha256(path: Path) -> str:
+def sha256_of(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
@@ -50,7 +45,7 @@ def _save_next(tensors: dict[str, torch.Tensor], path: Path) -> str:
     save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(nxt))
     with open(nxt, "rb") as f:
         os.fsync(f.fileno())
-    return _sha256(nxt)
+    return sha256_of(nxt)
 
 
 def recover(folder: Path, writer: bool = False) -> None:
@@ -74,7 +69,7 @@ def recover(folder: Path, writer: bool = False) -> None:
     for nxt in pending:
         target = nxt.with_name(nxt.name[: -len(".next")])
         try:
-            if hashes.get(target.name) == _sha256(nxt):
+            if hashes.get(target.name) == sha256_of(nxt):
                 nxt.replace(target)  # committed: roll forward
             elif writer:
                 nxt.unlink()  # never committed: the old files stay valid

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from hqov3d.classes import BASE_CLASSES, NOVEL_CLASSES, SUPER_CATEGORIES
+from hqov3d.classes import BASE_CLASSES, NOVEL_CLASSES, SUPER_CATEGORIES, checked_priors, size_prior
 
 #: Number of super categories in the paper (0 car/truck/construction vehicle, 1 bus/trailer, 2 barrier,
 #: 3 motorcycle/bicycle, 4 pedestrian/traffic cone).
@@ -135,7 +135,7 @@ class DenoiserConfig:
             raise ValueError(f"classes cannot be both base and novel: {sorted(leak)}")
         if self.model.mode not in ("diffusion", "direct"):
             raise ValueError(f"model.mode must be 'diffusion' or 'direct', got {self.model.mode!r}")
-        self.priors = {k: tuple(float(x) for x in v) for k, v in self.priors.items()}  # overrides of PRIORS
+        self.priors = checked_priors(self.priors)  # overrides of PRIORS
         self.super_categories = {**SUPER_CATEGORIES, **{k: int(v) for k, v in self.super_categories.items()}}
         bad = {k: v for k, v in self.super_categories.items() if not 0 <= v < NUM_SUPER}
         if bad:
@@ -143,8 +143,6 @@ class DenoiserConfig:
 
     def prior(self, cls: str):
         """(3,) size prior: an override in ``priors``, else the built-in one (:func:`hqov3d.classes.size_prior`)."""
-        from hqov3d.classes import size_prior
-
         return size_prior(cls, self.priors)
 
     def super_category(self, cls: str) -> int:

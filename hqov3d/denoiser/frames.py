@@ -24,10 +24,11 @@ import logging
 import numpy as np
 import torch
 
-from hqov3d.classes import BASE_CLASSES, UnknownClassError, resolve_present
+from hqov3d.classes import BASE_CLASSES, resolve_present
 from hqov3d.data import DatasetSpec
 from hqov3d.denoiser.bev import bev_input
 from hqov3d.denoiser.config import DenoiserConfig
+from hqov3d.errors import UnknownClassError
 from hqov3d.geometry.boxes import count_points_in_boxes, wrap_angle
 from hqov3d.geometry.iou import bev_iou
 
@@ -178,13 +179,13 @@ class FrameSet(torch.utils.data.Dataset):
         ring = frame.channel("ring") if "ring" in frame.point_channels else None
         priors = np.array([self.cfg.prior(n) for n in names]).reshape(-1, 3)
         supers = np.array([self.cfg.super_category(n) for n in names], dtype=np.int64)
-        pairs = self._pairs(k, frame, keep)
+        pairs = self.proposal_pairs(k, frame, keep)
         raw = (frame.xyz.copy(), intensity, ring, boxes, priors, supers, pairs, names)
         if self.cache is not None:
             self.cache[i] = raw
         return raw
 
-    def _pairs(self, k: int, frame, keep: np.ndarray) -> tuple:
+    def proposal_pairs(self, k: int, frame, keep: np.ndarray) -> tuple:
         """The frame's proposal pairs: (P, 7) proposals, (P, 3) priors, (P,) super categories, (P,) index of the
         matched training box (``keep`` marks them among the frame's boxes) or -1 for a false proposal."""
         found = (self.proposals[k].get(frame.frame_id) if self.proposals else None) or (np.zeros((0, 7)), [])

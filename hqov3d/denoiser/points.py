@@ -15,6 +15,8 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from hqov3d.geometry.boxes import box_frame_xy
+
 POINT_FEATURES = 6
 
 
@@ -42,9 +44,7 @@ class FramePoints:
             if not idx:
                 continue
             idx = np.asarray(idx)
-            d = self.xyz[idx, :2] - boxes[i, :2]
-            c, s = np.cos(boxes[i, 6]), np.sin(boxes[i, 6])
-            along, across = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+            along, across = box_frame_xy(self.xyz[idx, :2] - boxes[i, :2], boxes[i, 6])
             inside = (np.abs(along) <= half_l[i]) & (np.abs(across) <= half_w[i])
             idx = idx[inside]
             if len(idx) > k:
@@ -70,9 +70,7 @@ def box_point_features(frames: list[FramePoints], frame: torch.Tensor, boxes: to
         idx = frames[f].window_indices(b[sel], scale, margin, k, rng)
         xyz[sel] = frames[f].xyz[np.maximum(idx, 0)] if len(frames[f].xyz) else 0.0
         valid[sel] = idx >= 0
-    d = xyz[..., :2] - b[:, None, :2]
-    c, s = np.cos(b[:, 6])[:, None], np.sin(b[:, 6])[:, None]
-    u, v = c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]
+    u, v = box_frame_xy(xyz[..., :2] - b[:, None, :2], b[:, 6:7])
     up = xyz[..., 2] - (b[:, 2] - b[:, 5] / 2)[:, None]
     half_l, half_w = (scale * b[:, 3:4] + margin) / 2, (scale * b[:, 4:5] + margin) / 2
     feats = np.stack([u / half_l, v / half_w, up / np.maximum(b[:, 5:6], 0.1), u / 4, v / 4, up / 4], -1)

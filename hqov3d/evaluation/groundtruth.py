@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from hqov3d.classes import NUSCENES_CLASSES, ClassMap, UnknownClassError
+from hqov3d.classes import NUSCENES_CLASSES, ClassMap
 from hqov3d.data.dataset import Dataset
+from hqov3d.errors import UnknownClassError
 from hqov3d.geometry.boxes import count_points_in_boxes
 
 

@@ -10,9 +10,13 @@ can tell front from back).
 from __future__ import annotations
 
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 
+from hqov3d.classes import resolve_classes
+from hqov3d.data.dataset import Dataset
+from hqov3d.data.records import read_record
 from hqov3d.geometry.iou import bev_iou, iou_3d_paired
 
 THRESHOLDS = (0.25, 0.5)
@@ -127,3 +131,32 @@ class QualityAccumulator:
     def matched_bev_ious(self, classes: list[str]) -> np.ndarray:
         rows = [r for c in classes for r in self.pairs.get(c, [])]
         return np.concatenate(rows)[:, 0] if rows else np.zeros(0)
+
+
+def evaluate_output(dataset: Dataset, out: str | Path, classes: tuple[str, ...], min_points: int = 1,
+                    frame_ids: list[str] | None = None, camera_view: bool = True,
+                    subsets: dict[str, tuple[str, ...]] | None = None) -> dict:
+    """Match an output folder's proposals to the ground truth of ``classes`` (user names, resolved against the
+    dataset's own as :func:`hqov3d.classes.resolve_classes` does).
+
+    Ground truth with fewer than ``min_points`` LiDAR points is left out (no LiDAR method can place it and the
+    nuScenes evaluation ignores it). Frames without a record count as frames without proposals.
+
+    Returns:
+        :meth:`QualityAccumulator.summary` plus ``frames`` and, for each of ``subsets`` (name -> some of
+        ``classes``), ``subsets[name]``: :meth:`QualityAccumulator.summary_of` those classes.
+    """
+    from hqov3d.evaluation.groundtruth import frame_ground_truth
+
+    cmap = resolve_classes(classes, dataset.vocabulary, f"{dataset.kind} data")
+    acc = QualityAccumulator()
+    ids = frame_ids if frame_ids is not None else dataset.frame_ids()
+    for fid in ids:
+        gt, names, num = frame_ground_truth(dataset, fid, cmap, min_points, camera_view)
+        rec = read_record(out, fid)
+        if rec is None:
+            acc.add(np.zeros((0, 7)), [], gt, names, num, fid)
+        else:
+            acc.add(rec.boxes, list(rec.names), gt, names, num, fid)
+    return {**acc.summary(), "frames": len(ids),
+            "subsets": {name: acc.summary_of(list(c)) for name, c in (subsets or {}).items() if c}}

@@ -8,57 +8,56 @@ with the most missed boxes).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from hqov3d.classes import BASE_CLASSES, NOVEL_CLASSES, UnknownClassError, name_words, resolve_classes
+from hqov3d.classes import BASE_CLASSES, NOVEL_CLASSES, name_words, resolve_classes
 from hqov3d.data.dataset import Dataset
-from hqov3d.data.errors import DataError
-from hqov3d.data.io import write_atomic
-from hqov3d.evaluation.detection import detection_metrics, load_records, summarise
+from hqov3d.data.records import read_records, records_from_nuscenes_results
+from hqov3d.errors import DataError, UnknownClassError
 from hqov3d.evaluation.groundtruth import frame_ground_truth
+from hqov3d.evaluation.nuscenes_metrics import detection_metrics, summarise
 from hqov3d.evaluation.quality import QualityAccumulator
+from hqov3d.files import safe_name, write_atomic
 
 log = logging.getLogger(__name__)
 
 
-def records_from_results(path: Path, dataset: Dataset) -> dict[str, dict]:
-    """Records (LiDAR-frame boxes) from a nuScenes results JSON, through the dataset's poses."""
-    from nuscenes.utils.data_classes import Box
-    from pyquaternion import Quaternion
+@dataclass
+class EvaluateConfig:
+    """What ``evaluate`` scores (its ``[evaluate]`` table).
 
-    from hqov3d.geometry.boxes import boxes_from_nuscenes
-    from hqov3d.geometry.transforms import invert_rigid
+    Attributes:
+        classes: classes to score (None: the run's).
+        base, novel: the subsets reported apart (None: the paper's among ``classes``).
+        min_points: ground truth with fewer LiDAR points is left out.
+        all_gt: count ground truth no camera of its frame sees too (default: only what a camera sees).
+        pictures: write the plots and the worst frames' pictures.
+    """
 
-    data = json.loads(Path(path).read_text())
-    if "results" not in data:
-        raise DataError("not a nuScenes results file (no 'results')", path)
-    known = set(dataset.frame_ids())
-    missing = known - set(data["results"])
-    if missing:
-        raise DataError(f"results miss {len(missing)} of the dataset's {len(known)} samples (e.g. "
-                        f"{sorted(missing)[:3]}); the nuScenes evaluation needs every sample", path)
-    records = {}
-    for token, entries in data["results"].items():
-        if token not in known:
-            raise DataError(f"results hold sample {token}, which is not in {dataset.root}", path)
-        pose = dataset.lidar2global(token)
-        if pose is None:
-            raise DataError("a results JSON needs a dataset with poses; pass the propose output folder", path)
-        boxes = [Box(e["translation"], e["size"], Quaternion(e["rotation"])) for e in entries]
-        lidar = boxes_from_nuscenes(boxes, invert_rigid(pose))
-        records[token] = {"frame_id": token, "status": "ok", "lidar2global": pose.tolist(), "proposals": [
-            {"box": b.tolist(), "name": e["detection_name"], "score": e["detection_score"]}
-            for b, e in zip(lidar, entries)]}
-    return records
+    classes: tuple[str, ...] | None = None
+    base: tuple[str, ...] | None = None
+    novel: tuple[str, ...] | None = None
+    min_points: int = 1
+    all_gt: bool = False
+    pictures: bool = True
+
+
+@dataclass
+class CompareConfig:
+    """``compare``: which subset's table (``all``, ``base`` or ``novel``)."""
+
+    subset: str = "novel"
 
 
 def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: list[str] | None = None,
              novel: list[str] | None = None, split: str | None = None, min_points: int = 1,
-             pictures: bool = True, camera_view: bool = True) -> dict:
+             pictures: bool = True, camera_view: bool = True, config: dict | None = None) -> dict:
     """Evaluate a run (see the module docstring); returns what ``metrics.json`` holds.
 
     ``camera_view``: only ground truth some camera of its frame sees counts (:mod:`hqov3d.evaluation.groundtruth`).
@@ -67,10 +66,10 @@ def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: 
     """
     pred, out = Path(pred), Path(out)
     if pred.is_dir():
-        records = load_records(pred)
+        records = read_records(pred)
         results_json = pred / "results_nusc.json"
     else:
-        records, results_json = records_from_results(pred, dataset), pred
+        records, results_json = records_from_nuscenes_results(pred, dataset), pred
     if not records:
         raise DataError("no frame records to evaluate", pred)
     known = set(dataset.frame_ids())
@@ -85,15 +84,15 @@ def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: 
         for c in classes:
             by_nus.setdefault(cmap.nuscenes_name(c), c)
         for rec in records.values():
-            rec["proposals"] = [{**p, "name": by_nus[p["name"]]} for p in rec["proposals"] if p["name"] in by_nus]
+            rec.proposals = [dataclasses.replace(p, name=by_nus[p.name]) for p in rec.proposals if p.name in by_nus]
     base = _subset(cmap, base, BASE_CLASSES, "--base")
     novel = _subset(cmap, novel, NOVEL_CLASSES, "--novel")
     acc = QualityAccumulator()
     truth = {}
     for fid in sorted(records):
         gt, names, num = truth[fid] = frame_ground_truth(dataset, fid, cmap, min_points, camera_view)
-        props = records[fid].get("proposals", [])
-        acc.add(np.array([p["box"] for p in props]).reshape(-1, 7), [p["name"] for p in props], gt, names, num, fid)
+        rec = records[fid]
+        acc.add(rec.boxes, list(rec.names), gt, names, num, fid)
     quality = acc.summary()
     subsets = {"all": classes, "base": base, "novel": novel}
     quality["subsets"] = {k: acc.summary_of(v) for k, v in subsets.items() if v}
@@ -102,7 +101,8 @@ def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: 
                                         use_devkit=camera_view)
     det["subsets"] = {k: summarise(det["classes"], v, det["mean_ap_weight"], det["geometric_only"])
                       for k, v in subsets.items() if v}
-    report = {"pred": str(pred), "dataset": str(dataset.root), "frames": len(records), "classes": list(classes),
+    report = {"pred": str(pred), "dataset": str(dataset.root), "config": config or {}, "frames": len(records),
+              "classes": list(classes),
               "subsets": subsets, "detection": det, "quality": quality, "worst_frames": _worst(acc.frames)}
     out.mkdir(parents=True, exist_ok=True)
     write_atomic(out / "metrics.json", json.dumps(report, indent=1))
@@ -220,7 +220,5 @@ def _worst_pictures(out: Path, dataset: Dataset, records: dict, worst: list[dict
         except DataError as exc:
             log.warning("no picture of frame %s: %s", f["frame_id"], exc)
             continue
-        props = records[f["frame_id"]].get("proposals", [])
-        safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in f["frame_id"])
-        render_bev(frame, out / "worst" / f"{safe}_bev.png", np.array([p["box"] for p in props]).reshape(-1, 7),
-                   tuple(p["name"] for p in props))
+        rec = records[f["frame_id"]]
+        render_bev(frame, out / "worst" / f"{safe_name(f['frame_id'])}_bev.png", rec.boxes, rec.names)

@@ -1,4 +1,5 @@
 """Geometry core: the box convention, projection, IoU and rigid transforms (pure numpy, no I/O)."""
+from hqov3d.geometry.box_conversions import boxes_from_kitti, boxes_from_nuscenes, boxes_to_kitti, boxes_to_nuscenes
 from hqov3d.geometry.boxes import (
     BOX_DIM,
     BOX_EDGES,
@@ -6,10 +7,6 @@ from hqov3d.geometry.boxes import (
     as_boxes,
     bev_corners,
     box_corners,
-    boxes_from_kitti,
-    boxes_from_nuscenes,
-    boxes_to_kitti,
-    boxes_to_nuscenes,
     count_points_in_boxes,
     points_in_boxes,
     transform_boxes,

@@ -86,6 +86,21 @@ def project_points(
     return ProjectedPoints(uv, depth, in_image)
 
 
+def clip_segments_to_near_plane(start: np.ndarray, end: np.ndarray, near: float = NEAR_PLANE
+                                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Segments (camera frame) cut at the plane ``z = near``: (N, 3) starts and ends -> the parts in front, as
+    (N, 3) starts, (N, 3) ends and (N,) whether any part is in front."""
+    start, end = np.asarray(start, dtype=np.float64), np.asarray(end, dtype=np.float64)
+    z0, z1 = start[:, 2:3], end[:, 2:3]
+    cut_start, cut_end = z0 < near, z1 < near
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # t is only used where one end is cut
+        t = (near - z0) / (z1 - z0)  # where the line meets the plane, from start (0) to end (1)
+        crossing = start + t * (end - start)
+    new_start = np.where(cut_start & ~cut_end, crossing, start)
+    new_end = np.where(cut_end & ~cut_start, crossing, end)
+    return new_start, new_end, ~(cut_start & cut_end)[:, 0]
+
+
 def clip_boxes_to_near_plane(corners_cam: np.ndarray, near: float = NEAR_PLANE) -> tuple[np.ndarray, np.ndarray]:
     """Vertices of boxes cut by the plane ``z = near``: the corners in front plus the edge crossings.
 

@@ -21,13 +21,13 @@ badly onto the 2D box (below the selector's ``min_iou``), the merge restarts fro
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import sklearn
 from sklearn.cluster import DBSCAN
 
-from hqov3d.data.frame import Camera
-from hqov3d.geometry.iou import iou_2d_paired
+from hqov3d.geometry.camera import Camera
 from hqov3d.localizer.fit import fit_box
 
 
@@ -83,8 +83,7 @@ def geometry_scores(uv: np.ndarray, ranges: np.ndarray, box2d: np.ndarray) -> np
 
 def projected_iou(box: np.ndarray, camera: Camera, box2d: np.ndarray) -> float:
     """S_IoU: IoU of a 3D box's projection (visible part) with a 2D box."""
-    proj, visible = camera.project_boxes(box[None])
-    return float(iou_2d_paired(proj[0], box2d)) if visible[0] else 0.0
+    return float(camera.projected_iou(box[None], box2d)[0])
 
 
 def size_limit(prior: np.ndarray, tolerance: float) -> np.ndarray:
@@ -186,9 +185,34 @@ def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Cam
                      int(len(clusters.s_geo)), count)
 
 
+#: How a localized cluster becomes a box: (box (7,), rank, S_IoU, details for the provenance). The pipeline passes
+#: the Proposal Selector; without one the fitted box stands (the "without selector" ablation).
+Placement = Callable[[Localized], tuple[np.ndarray, float, float, dict]]
+
+
+def fitted_placement(loc: Localized) -> tuple[np.ndarray, float, float, dict]:
+    """The localizer's own fitted box, ranked by its projected IoU."""
+    return loc.box, loc.s_iou, loc.s_iou, {"s_iou": loc.s_iou}
+
+
+@dataclass
+class Localization:
+    """The best merge of :func:`localize`: the merged cluster, the box ``place`` made of it and from which seed."""
+
+    localized: Localized
+    box: np.ndarray
+    rank: float
+    s_iou: float
+    details: dict
+    seed: int
+
+
 def localize(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, camera: Camera, prior: np.ndarray,
-             cfg: LocalizerConfig, seed: int = 0) -> Localized | None:
-    """Localize one detection (steps 2-4 of the module docstring).
+             cfg: LocalizerConfig, place: Placement = fitted_placement, min_iou: float = 0.0,
+             indices: np.ndarray | None = None) -> Localization | None:
+    """Localize one detection (steps 2-4 of the module docstring), restarting the merge from the next-best cluster
+    while the placed box projects onto the 2D box with IoU below ``min_iou`` (up to ``cfg.seed_attempts`` seeds);
+    the best-ranked attempt wins.
 
     Args:
         points: (N, 3) non-ground LiDAR points projecting into the detection's mask.
@@ -197,12 +221,22 @@ def localize(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, camera: Came
         camera: the detection's camera.
         prior: (3,) class size prior (l, w, h).
         cfg: settings.
-        seed: start the merge from the ``seed``-th best cluster (0 = the paper's).
+        place: turns a merged cluster into a box (see :data:`Placement`).
+        min_iou: an attempt placing its box at least this well ends the restarts.
+        indices: (N,) the points' indices in the caller's array (default ``arange(N)``).
 
     Returns:
-        the merged cluster and its box, or None when there are no points (or fewer clusters than ``seed + 1``).
+        the best attempt, or None when there are no points.
     """
-    clusters = cluster_candidates(points, uv, box2d, cfg)
-    if clusters is None or seed >= len(clusters.order):
+    clusters = cluster_candidates(points, uv, box2d, cfg, indices=indices)
+    if clusters is None:
         return None
-    return merge_clusters(clusters, seed, box2d, camera, prior, cfg)
+    best = None
+    for seed in range(min(cfg.seed_attempts, len(clusters.order))):
+        loc = merge_clusters(clusters, seed, box2d, camera, prior, cfg)
+        box, rank, s_iou, details = place(loc)
+        if best is None or rank > best.rank:
+            best = Localization(loc, box, rank, s_iou, details, seed)
+        if s_iou >= min_iou:
+            break
+    return best

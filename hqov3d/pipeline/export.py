@@ -6,7 +6,7 @@ True). Boxes the run made for a base class are left out: the annotation wins. Fr
 failed are left out of the export (a detector would learn their unlabelled novel objects as background) and
 counted in the summary. Novel-class ground truth of the dataset is never written.
 
-Formats (see :mod:`hqov3d.data.exports`): ``mmdet3d`` (a v2 info ``.pkl``; where the dataset is itself a v2 info
+Formats (see :mod:`hqov3d.data.training_infos`): ``mmdet3d`` (a v2 info ``.pkl``; where the dataset is itself a v2 info
 file its entries are kept and only ``instances`` / ``cam_instances`` change; otherwise sensor paths are written as
 mmdetection3d's converter writes them, file names that its nuScenes configs' ``data_prefix`` completes),
 ``openpcdet`` (nuScenes info ``.pkl``) for nuScenes-like data, and ``kitti`` (:mod:`hqov3d.pipeline.export_kitti`;
@@ -20,24 +20,51 @@ import copy
 import dataclasses
 import json
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from hqov3d.classes import resolve_present, to_nuscenes_name
+from hqov3d.classes import BASE_CLASSES, resolve_present, to_nuscenes_name
 from hqov3d.data import DatasetSpec
-from hqov3d.data.errors import DataError
-from hqov3d.data.exports import (
-    EXPORT_FORMATS, MMDET3D_NUSCENES_CLASSES, FrameLabels, mmdet3d_entry, mmdet3d_instances, openpcdet_info,
-    write_mmdet3d_infos, write_openpcdet_infos,
+from hqov3d.data.records import FrameRecord, read_record, read_run_summary
+from hqov3d.data.training_infos import (
+    EXPORT_FORMATS,
+    MMDET3D_NUSCENES_CLASSES,
+    FrameLabels,
+    mmdet3d_entry,
+    mmdet3d_instances,
+    openpcdet_info,
+    write_mmdet3d_infos,
+    write_openpcdet_infos,
 )
-from hqov3d.data.io import write_atomic
+from hqov3d.errors import DataError
+from hqov3d.files import write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
 from hqov3d.pipeline.export_kitti import write_kitti_frame
-from hqov3d.data.io import record_path
 
 log = logging.getLogger(__name__)
 KITTI_SOURCES = ("kitti", "kitti-tracking", "argoverse")
+
+
+@dataclass
+class ExportConfig:
+    """What ``export`` writes (its ``[export]`` table).
+
+    Attributes:
+        to: ``mmdet3d`` (v2 infos), ``openpcdet`` (nuScenes infos) or ``kitti`` (a KITTI object folder).
+        base_classes: annotated classes whose ground truth is kept (the paper's six by default).
+        score_threshold: pseudo-labels scoring lower are left out.
+    """
+
+    to: str = "mmdet3d"
+    base_classes: tuple[str, ...] = BASE_CLASSES
+    score_threshold: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.to not in EXPORT_FORMATS:
+            raise ValueError(f"to must be one of {EXPORT_FORMATS}, got {self.to!r}")
+        self.base_classes = tuple(self.base_classes)
 
 
 class BaseClasses:
@@ -74,18 +101,18 @@ def _mmdet3d_path(path: Path, roots: list[Path]) -> str:
     return parts[-1] if len(parts) == 3 and parts[0] == "samples" else rel
 
 
-def frame_labels(frame, record: dict, is_base, score_threshold: float) -> tuple[FrameLabels, dict]:
+def frame_labels(frame, record: FrameRecord, is_base, score_threshold: float) -> tuple[FrameLabels, dict]:
     """Base GT + pseudo-labels of one loaded frame and its run record; also counts of what was left out."""
     gt_keep = np.array([is_base(n) for n in frame.gt_names], dtype=bool)
-    props = record.get("proposals", [])
-    kept = [p for p in props if p["score"] >= score_threshold and not is_base(p["name"])]
-    dropped = {"below_threshold": sum(p["score"] < score_threshold for p in props),
-               "base_class_predictions": sum(p["score"] >= score_threshold and is_base(p["name"]) for p in props),
+    props = record.proposals
+    kept = [p for p in props if p.score >= score_threshold and not is_base(p.name)]
+    dropped = {"below_threshold": sum(p.score < score_threshold for p in props),
+               "base_class_predictions": sum(p.score >= score_threshold and is_base(p.name) for p in props),
                "novel_ground_truth_withheld": int((~gt_keep).sum())}
-    boxes = np.concatenate([frame.gt_boxes[gt_keep], np.array([p["box"] for p in kept]).reshape(-1, 7)])
-    names = tuple(np.array(frame.gt_names, dtype=object)[gt_keep]) + tuple(p["name"] for p in kept)
+    boxes = np.concatenate([frame.gt_boxes[gt_keep], np.array([p.box for p in kept]).reshape(-1, 7)])
+    names = tuple(np.array(frame.gt_names, dtype=object)[gt_keep]) + tuple(p.name for p in kept)
     pseudo = np.r_[np.zeros(gt_keep.sum(), bool), np.ones(len(kept), bool)]
-    scores = np.r_[np.ones(gt_keep.sum()), [float(p["score"]) for p in kept]]
+    scores = np.r_[np.ones(gt_keep.sum()), [float(p.score) for p in kept]]
     num = count_points_in_boxes(frame.xyz, boxes) if len(boxes) else np.zeros(0, np.int64)
     if frame.gt_num_points is not None:
         num[: gt_keep.sum()] = frame.gt_num_points[gt_keep]  # the dataset's own counts for its annotations
@@ -113,9 +140,7 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
     if fmt not in EXPORT_FORMATS:
         raise ValueError(f"format must be one of {EXPORT_FORMATS}, got {fmt!r}")
     predictions, out = Path(predictions), Path(out)
-    if not (predictions / "summary.json").is_file():
-        raise DataError("not a propose/refine output folder (no summary.json)", predictions)
-    run = json.loads((predictions / "summary.json").read_text())
+    run = read_run_summary(predictions)
     dataset = dataclasses.replace(spec, sweeps=1).open()  # counts and paths refer to the keyframe sweep
     if (fmt == "kitti") != (dataset.kind in KITTI_SOURCES):
         raise DataError(f"--format {fmt} does not fit {dataset.kind} data: KITTI (object, tracking) and Argoverse "
@@ -127,11 +152,8 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
     dropped_total: dict[str, int] = {}
     for index, fid in enumerate(tqdm(dataset.frame_ids(), desc=f"export ({fmt})", unit="frame",
                                      disable=not progress)):
-        try:
-            record = json.loads(record_path(predictions, fid).read_text())
-        except (OSError, ValueError):
-            record = {"status": "missing"}
-        if record.get("status") != "ok":
+        record = read_record(predictions, fid)
+        if record is None or not record.ok:
             missing.append(fid)
             continue
         try:
@@ -174,7 +196,8 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
         write_atomic(out / "ImageSets" / "train.txt", "".join(f + "\n" for f in exported))
     summary = {"format": fmt, "out": str(out), "frames": len(dataset.frame_ids()) - len(missing),
                "frames_left_out": len(missing), "left_out_examples": missing[:5], "labels": counts,
-               "not_written": dropped_total, "score_threshold": score_threshold, "base_classes": base.names}
+               "not_written": dropped_total, "score_threshold": score_threshold, "base_classes": base.names,
+               "dataset": dataclasses.asdict(spec), "predictions": str(predictions.resolve())}
     if missing:
         log.warning("%d frames have no complete record in %s and are left out of the export (e.g. %s)",
                     len(missing), predictions, missing[:3])

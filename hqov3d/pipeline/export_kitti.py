@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hqov3d.data.exports import FrameLabels
-from hqov3d.data.io import write_atomic
-from hqov3d.data.writers import kitti_label_lines
+from hqov3d.data.label_files import frame_kitti_lines
+from hqov3d.data.training_infos import FrameLabels
+from hqov3d.files import write_atomic
 
 
 def _link(target: Path, link: Path) -> None:
@@ -58,22 +58,16 @@ def write_kitti_frame(out: Path, dataset, frame, labels: FrameLabels, is_base) -
                     dont_care.append(line)
                 elif fields and is_base(fields[0]):
                     lines.append(line)
-        if pseudo.any():
-            cam = next(iter(frame.cameras.values()))
-            boxes = labels.boxes[pseudo]
-            lines += kitti_label_lines(boxes, [n for n, p in zip(labels.names, pseudo) if p],
-                                       labels.scores[pseudo], frame.meta["rect_from_lidar"],
-                                       cam.project_boxes(boxes)[0])
+        lines += frame_kitti_lines(frame, labels.boxes[pseudo], [n for n, p in zip(labels.names, pseudo) if p],
+                                   labels.scores[pseudo])
         write_atomic(out / "label_2" / f"{fid}.txt", "".join(line + "\n" for line in lines + dont_care))
         return
     cam = next(iter(frame.cameras.values()))
     rect = frame.meta.get("rect_from_lidar", cam.lidar2cam)  # Argoverse: the camera frame is camera 0's
-    boxes2d = cam.project_boxes(labels.boxes)[0] if len(labels.boxes) else np.zeros((0, 4))
     names = list(labels.names)
-    lines = kitti_label_lines(labels.boxes[~pseudo], [n for n, p in zip(names, pseudo) if not p], None, rect,
-                              boxes2d[~pseudo])
-    lines += kitti_label_lines(labels.boxes[pseudo], [n for n, p in zip(names, pseudo) if p], labels.scores[pseudo],
-                               rect, boxes2d[pseudo])
+    lines = frame_kitti_lines(frame, labels.boxes[~pseudo], [n for n, p in zip(names, pseudo) if not p], None)
+    lines += frame_kitti_lines(frame, labels.boxes[pseudo], [n for n, p in zip(names, pseudo) if p],
+                               labels.scores[pseudo])
     write_atomic(out / "label_2" / f"{fid}.txt", "".join(line + "\n" for line in lines))
     write_atomic(out / "calib" / f"{fid}.txt", _calib_text(cam.intrinsics, rect, cam.lidar2cam))
     point_file = Path(dataset.point_file(fid))

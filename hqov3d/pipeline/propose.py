@@ -1,23 +1,32 @@
-"""``hqov3d propose``, per frame: seeker -> ground removal -> localizer + selector (IMCV) or the Find n'
-Propagate-style baseline -> duplicates across cameras removed (BEV NMS) -> proposals with provenance."""
+"""``hqov3d propose``: per frame, seeker -> ground removal -> localizer + selector (IMCV) or the Find n'
+Propagate-style baseline -> one box per object across cameras -> proposals with provenance and a calibrated
+confidence. This module only wires the components together; :mod:`hqov3d.pipeline.runner` runs it over a dataset
+and :mod:`hqov3d.pipeline.outputs` says what it writes."""
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from hqov3d.baseline import BaselineConfig, find_and_propagate
-from hqov3d.classes import NOVEL_CLASSES, size_prior
+from hqov3d.classes import NOVEL_CLASSES, checked_priors, resolve_classes, size_prior
+from hqov3d.config import fingerprint
+from hqov3d.data import DatasetSpec
 from hqov3d.data.frame import Frame
+from hqov3d.data.records import FrameRecord, Proposal
+from hqov3d.errors import DataError
+from hqov3d.files import write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
-from hqov3d.geometry.iou import bev_iou
-from hqov3d.localizer import (
-    GroundConfig, GroundModel, LocalizerConfig, cluster_candidates, fit_box, fits_prior, merge_clusters, size_limit,
-)
-from hqov3d.seeker import Detection2D, SeekerConfig
-from hqov3d.selector import SelectorConfig, select
+from hqov3d.localizer import GroundConfig, GroundModel, LocalizerConfig, fitted_placement, localize, size_limit
+from hqov3d.pipeline.outputs import write_outputs
+from hqov3d.pipeline.runner import BACKENDS, FrameJob, run_frames
+from hqov3d.seeker import Detection2D, SeekerConfig, detections_for_frame, make_mask_source, make_seeker
+from hqov3d.selector import SelectorConfig, ViewProposal, best_of_groups, fuse_views, select
 from hqov3d.selector.confidence import ConfidenceConfig, proposal_confidence
 
 log = logging.getLogger(__name__)
@@ -53,10 +62,7 @@ class ProposeConfig:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
         self.classes = tuple(self.classes)
-        self.priors = {k: tuple(float(x) for x in v) for k, v in self.priors.items()}
-        bad = {k: v for k, v in self.priors.items() if len(v) != 3 or not all(0 < x < 50 for x in v)}
-        if bad:
-            raise ValueError(f"priors must be [l, w, h] in metres, each in (0, 50): {bad}")
+        self.priors = checked_priors(self.priors)
         for cls in self.classes:
             self.prior(cls)
 
@@ -69,16 +75,6 @@ class ProposeConfig:
         return size_prior(cls, self.priors, members)
 
 
-@dataclass
-class Proposal:
-    """A 3D pseudo-label proposal: (7,) box in the LiDAR frame, class, confidence and provenance."""
-
-    box: np.ndarray
-    name: str
-    score: float
-    provenance: dict
-
-
 def _timer():
     start = time.perf_counter()
     return lambda: (time.perf_counter() - start) * 1e3
@@ -88,8 +84,8 @@ def propose_frame(frame: Frame, detections: list[Detection2D], cfg: ProposeConfi
     """Run one method on one frame's detections.
 
     Returns:
-        dict with ``proposals`` (list of :class:`Proposal`), ``skipped`` (detections without a box, with the
-        reason), ``timings_ms`` per stage and ``detections`` (count).
+        dict with ``proposals`` (list of :class:`~hqov3d.data.records.Proposal`), ``skipped`` (detections without a
+        box, with the reason), ``timings_ms`` per stage and ``detections`` (count).
     """
     timings = {"ground": 0.0, "localizer": 0.0, "selector": 0.0, "baseline": 0.0, "nms": 0.0}
     t = _timer()
@@ -97,7 +93,7 @@ def propose_frame(frame: Frame, detections: list[Detection2D], cfg: ProposeConfi
     points = frame.xyz[~ground.is_ground(frame.xyz)].astype(np.float64)
     timings["ground"] = t()
     projected: dict = {}
-    found: list[_Found] = []
+    found: list[ViewProposal] = []
     skipped = []
     for det in detections:
         cam = frame.cameras[det.camera]
@@ -118,7 +114,13 @@ def propose_frame(frame: Frame, detections: list[Detection2D], cfg: ProposeConfi
         else:
             found.append(item)
     t = _timer()
-    kept = _fuse_views(found, points, ground, cfg) if cfg.method == "imcv" else _nms(found, cfg.nms_iou)
+    if cfg.method == "imcv":
+        classes = {f.proposal.name for f in found}
+        priors = {c: cfg.prior(c) for c in classes}
+        limits = {c: size_limit(priors[c], cfg.localizer.size_tolerance) for c in classes}
+        kept = fuse_views(found, points, ground, cfg.nms_iou, cfg.localizer.merge_gap, limits, priors, cfg.selector)
+    else:
+        kept = best_of_groups(found, cfg.nms_iou)
     if kept:  # the evidence every confidence is built from
         inside = count_points_in_boxes(points, np.array([p.box for p in kept]))
         for prop, n in zip(kept, inside):
@@ -128,53 +130,42 @@ def propose_frame(frame: Frame, detections: list[Detection2D], cfg: ProposeConfi
     return {"proposals": kept, "skipped": skipped, "timings_ms": timings, "detections": len(detections)}
 
 
-@dataclass
-class _Found:
-    """A per-view result before duplicates across cameras are resolved."""
-
-    proposal: Proposal
-    rank: float
-    points: np.ndarray | None = None  # indices into the frame's non-ground points (IMCV)
-    views: list | None = None
-
-
 def _imcv(det, cam, proj, points, prior, ground, cfg: ProposeConfig, timings, base):
     t = _timer()
-    inside = _points_in(proj, det, use_mask=True)
-    clusters = cluster_candidates(points[inside], proj.uv[inside], det.box, cfg.localizer, indices=inside)
-    timings["localizer"] += t()
-    if clusters is None:
+    inside = np.flatnonzero(proj.in_image)
+    inside = inside[det.contains(proj.uv[inside])]
+    select_ms = [0.0]
+
+    def place(loc):
+        if not cfg.selector.enabled:
+            return fitted_placement(loc)
+        t_sel = _timer()
+        sel = select(loc.points, loc.box, [(det.box, cam)], prior, ground, cfg.selector)
+        select_ms[0] += t_sel()
+        return sel.box, sel.s_total, sel.s_iou, {"s_pts": sel.s_pts, "s_iou": sel.s_iou, "s_total": sel.s_total,
+                                                  "candidates": sel.candidates}
+
+    best = localize(points[inside], proj.uv[inside], det.box, cam, prior, cfg.localizer, place, cfg.selector.min_iou,
+                    indices=inside)
+    total = t()
+    timings["localizer"] += total - select_ms[0]
+    timings["selector"] += select_ms[0]
+    if best is None:
         return None, "no LiDAR points in the mask"
-    best = None
-    for seed in range(min(cfg.localizer.seed_attempts, len(clusters.order))):
-        t = _timer()
-        loc = merge_clusters(clusters, seed, det.box, cam, prior, cfg.localizer)
-        timings["localizer"] += t()
-        t = _timer()
-        if cfg.selector.enabled:
-            sel = select(loc.points, loc.box, [(det.box, cam)], prior, ground, cfg.selector)
-            box, rank, s_iou = sel.box, sel.s_total, sel.s_iou
-            extra = {"s_pts": sel.s_pts, "s_iou": sel.s_iou, "s_total": sel.s_total, "candidates": sel.candidates}
-        else:
-            box, rank, s_iou, extra = loc.box, loc.s_iou, loc.s_iou, {"s_iou": loc.s_iou}
-        timings["selector"] += t()
-        if best is None or rank > best[1]:
-            best = (loc, rank, box, extra, seed)
-        if s_iou >= cfg.selector.min_iou:
-            break
-    loc, rank, box, extra, seed = best
-    if extra["s_iou"] < cfg.selector.min_iou:
+    if best.s_iou < cfg.selector.min_iou:
         return None, f"no cluster's box projects onto the 2D box with IoU >= {cfg.selector.min_iou}"
+    loc = best.localized
     prov = {**base, "s_geo": loc.s_geo, "s_iou_fit": loc.s_iou, "points_in_mask": loc.candidates,
             "clusters": loc.clusters, "merged_clusters": loc.merged, "cluster_points": int(len(loc.points)),
-            "seed": seed, **extra}
-    prop = Proposal(np.asarray(box, dtype=np.float64), det.class_name, float(det.score), prov)
-    return _Found(prop, rank, loc.indices, [(det.box, cam)]), None
+            "seed": best.seed, **best.details}
+    prop = Proposal(np.asarray(best.box, dtype=np.float64), det.class_name, float(det.score), prov)
+    return ViewProposal(prop, best.rank, loc.indices, [(det.box, cam)]), None
 
 
 def _baseline(det, cam, proj, points, prior, cfg: ProposeConfig, timings, base):
     t = _timer()
-    in_box = _points_in(proj, det, use_mask=False)  # Find n' Propagate searches the whole box
+    in_box = np.flatnonzero(proj.in_image)
+    in_box = in_box[det.in_box(proj.uv[in_box])]  # Find n' Propagate searches the whole box
     res = find_and_propagate(points[in_box], proj.depth[in_box], det.box, cam, prior, cfg.baseline)
     timings["baseline"] += t()
     if res is None:
@@ -182,106 +173,95 @@ def _baseline(det, cam, proj, points, prior, cfg: ProposeConfig, timings, base):
                       else f"no candidate with projected IoU >= {cfg.baseline.min_iou}")
     prov = {**base, "s_pts": res.s_pts, "s_iou": res.s_iou, "score_fnp": res.score,
             "points_in_2d_box": int(len(in_box)), "candidates": res.candidates}
-    return _Found(Proposal(np.asarray(res.box, dtype=np.float64), det.class_name, float(det.score), prov),
-                  res.score), None
+    return ViewProposal(Proposal(np.asarray(res.box, dtype=np.float64), det.class_name, float(det.score), prov),
+                        res.score), None
 
 
-def _groups(items: list[_Found], iou: float) -> list[list[int]]:
-    """Greedy grouping by ranking score: same class and BEV IoU above ``iou`` with the group's leader."""
-    order = sorted(range(len(items)), key=lambda i: -items[i].rank)
-    boxes = np.array([items[i].proposal.box for i in order]).reshape(-1, 7)
-    names = np.array([items[i].proposal.name for i in order], dtype=object)
-    overlap = bev_iou(boxes, boxes) if len(boxes) else np.zeros((0, 0))
-    alive = np.ones(len(order), bool)
-    groups = []
-    for a in range(len(order)):
-        if not alive[a]:
-            continue
-        member = alive & (overlap[a] > iou) & (names == names[a])
-        member[a] = True
-        alive[member] = False
-        groups.append([order[a]] + [order[j] for j in np.flatnonzero(member) if j != a])
-    return groups
+@dataclass
+class ProposeJob(FrameJob):
+    """``propose`` on one frame, in whichever process runs it."""
+
+    spec: DatasetSpec
+    cfg: ProposeConfig
+    fingerprint: str
+    out: str
+
+    @property
+    def method(self) -> str:
+        return self.cfg.method
+
+    @property
+    def num_gpus(self) -> float:
+        on_gpu = self.cfg.seeker.device.startswith("cuda") and (
+            self.cfg.seeker.seeker in ("grounding-dino", "owlv2") or self.cfg.seeker.masks == "sam")
+        return 1.0 if on_gpu else 0.0
+
+    def build(self) -> ProposeWorker:
+        return ProposeWorker(self.spec, self.cfg)
 
 
-def _nms(items: list[_Found], iou: float) -> list[Proposal]:
-    """Keep each group's best; it records how many views it absorbed."""
-    out = []
-    for group in _groups(items, iou):
-        prop = items[group[0]].proposal
-        prop.provenance["views"] = len(group)
-        out.append(prop)
-    return out
+class ProposeWorker:
+    """One process's dataset, seeker and mask source (models load once per process)."""
+
+    def __init__(self, spec: DatasetSpec, cfg: ProposeConfig) -> None:
+        self.dataset, self.cfg = spec.open(), cfg
+        cmap = resolve_classes(cfg.classes, self.dataset.vocabulary, f"{self.dataset.kind} data")
+        # GT2D matches annotations by their native names; detectors and detection files by the classes' own names
+        self.classes = cmap.label_to_class() if cfg.seeker.seeker == "gt2d" else {c: c for c in cmap.classes}
+        self.seeker = make_seeker(cfg.seeker)
+        self.masks = make_mask_source(cfg.seeker, self.dataset.root)
+
+    def process(self, record: FrameRecord) -> Frame:
+        start = time.perf_counter()
+        frame = self.dataset.load_frame(record.frame_id)
+        if not frame.cameras:
+            missing = ", ".join(str(p) for p in frame.meta.get("missing_images", [])) or "no camera in the data"
+            raise DataError(f"the frame has no camera image ({missing}); propose finds objects in images",
+                            frame.source or None, record.frame_id)
+        t_load = time.perf_counter()
+        dets = detections_for_frame(self.seeker, self.masks, frame, self.classes)
+        t_seek = time.perf_counter()
+        result = propose_frame(frame, dets, self.cfg)
+        timings = {"load": (t_load - start) * 1e3, "seeker": (t_seek - t_load) * 1e3, **result["timings_ms"]}
+        timings["total"] = (time.perf_counter() - start) * 1e3
+        record.dataset, record.detections, record.lidar2global = frame.dataset, result["detections"], frame.lidar2global
+        record.proposals, record.skipped, record.timings_ms = result["proposals"], result["skipped"], timings
+        return frame
 
 
-def _view_groups(items: list[_Found], points: np.ndarray, cfg: ProposeConfig) -> list[list[int]]:
-    """Groups of the views of one object, best-ranked first: BEV-overlapping boxes (:func:`_groups`), then groups of
-    the same class from different cameras whose points come within ``localizer.merge_gap`` of each other and
-    together still fit 1.2x the class prior. The second test catches a large object that two cameras each see in
-    part (a truck beside the ego): their two partial boxes barely overlap, but their returns touch."""
-    groups = _groups(items, cfg.nms_iou)
-    gap = cfg.localizer.merge_gap
-    if not np.isfinite(gap) or len(groups) < 2:
-        return groups
-    from scipy.spatial import cKDTree
+def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, workers: int = 1,
+                limit: int | None = None, progress: bool = True, backend: str = "local",
+                ray_address: str | None = None) -> dict:
+    """Propose boxes for every frame (or the first ``limit``) of a dataset, resumably (:func:`run_frames`); returns
+    the summary (also ``out/summary.json``, see :mod:`hqov3d.pipeline.outputs`)."""
+    from hqov3d.pipeline.ray_backend import resolved
 
-    def info(group):
-        pts = points[np.unique(np.concatenate([items[i].points for i in group]))]
-        return pts, {items[i].proposal.provenance["camera"] for i in group}, items[group[0]].proposal.name
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    out = Path(out)
+    dataset = spec.open()
+    cmap = resolve_classes(cfg.classes, dataset.vocabulary, f"{dataset.kind} data at {spec.path}")
+    # the run's config carries every class's effective prior (the dataset's own where it has one)
+    cfg = dataclasses.replace(cfg, priors={**cfg.priors, **{c: tuple(float(v) for v in cfg.prior(c, cmap.members[c]))
+                                                             for c in cmap.classes}})
+    frame_ids = dataset.frame_ids()[:limit] if limit else dataset.frame_ids()
+    fp = fingerprint({"spec": spec, "cfg": cfg})
+    if cfg.seeker.seeker == "file" and cfg.seeker.detections:
+        from hqov3d.seeker.detections_file import load_detections
 
-    state = [info(g) for g in groups]
-    changed = True
-    while changed:
-        changed = False
-        for a in range(len(groups)):
-            for b in range(a + 1, len(groups)):
-                (pa, ca, na), (pb, cb, nb) = state[a], state[b]
-                if na != nb or ca & cb or not len(pa) or not len(pb):
-                    continue
-                limit = size_limit(cfg.prior(na), cfg.localizer.size_tolerance)
-                if np.linalg.norm(pa[:, :2].mean(0) - pb[:, :2].mean(0)) > limit[0] + gap:
-                    continue
-                if cKDTree(pa[:, :3]).query(pb[:, :3], k=1)[0].min() > gap:
-                    continue
-                joint = np.concatenate([pa, pb])
-                if not fits_prior(fit_box(joint), limit):
-                    continue
-                groups[a] = sorted(groups[a] + groups[b], key=lambda i: -items[i].rank)
-                state[a] = (joint, ca | cb, na)
-                del groups[b], state[b]
-                changed = True
-                break
-            if changed:
-                break
-    return groups
-
-
-def _fuse_views(items: list[_Found], points: np.ndarray, ground: GroundModel, cfg: ProposeConfig) -> list[Proposal]:
-    """One box per object: views of the same object are selected again from their joint points and 2D boxes."""
-    out = []
-    for group in _view_groups(items, points, cfg):
-        lead = items[group[0]]
-        prop = lead.proposal
-        prop.provenance["views"] = len(group)
-        if len(group) > 1 and cfg.selector.enabled:
-            pts = points[np.unique(np.concatenate([items[i].points for i in group]))]
-            views = [v for i in group for v in items[i].views]
-            prior = cfg.prior(prop.name)
-            sel = select(pts, fit_box(pts), views, prior, ground, cfg.selector)
-            prop.box = sel.box
-            prop.provenance.update(s_pts=sel.s_pts, s_iou=sel.s_iou, s_total=sel.s_total,
-                                   cameras=[items[i].proposal.provenance["camera"] for i in group])
-        out.append(prop)
-    return out
-
-
-def _points_in(proj, det: Detection2D, use_mask: bool) -> np.ndarray:
-    """Indices of the projected points inside a detection's mask (or its whole box)."""
-    idx = np.flatnonzero(proj.in_image)
-    uv = proj.uv[idx]
-    if use_mask:
-        return idx[det.contains(uv)]
-    x1, y1, x2, y2 = det.box
-    return idx[(uv[:, 0] >= x1) & (uv[:, 0] < x2) & (uv[:, 1] >= y1) & (uv[:, 1] < y2)]
-
-
+        unknown = set(load_detections(Path(cfg.seeker.detections), skip_invalid=True)) - set(dataset.frame_ids())
+        if unknown:
+            log.warning("%s: %d frames of the detections file are not in %s (e.g. %s)", cfg.seeker.detections,
+                        len(unknown), spec.path, sorted(unknown)[:3])
+    job = ProposeJob(resolved(spec) if backend == "ray" else spec, cfg, fp, str(out.resolve() if backend == "ray"
+                                                                                else out))
+    records, processed, wall = run_frames(job, frame_ids, workers, backend, ray_address, progress,
+                                          desc=f"propose ({cfg.method})")
+    summary = write_outputs(out, frame_ids, records, cfg.method)
+    summary.update(classes={c: list(cmap.members[c]) for c in cmap.classes}, missing_frames=dataset.missing_frames(),
+                   dataset=dataclasses.asdict(spec), fingerprint=fp, processed=len(processed), wall_seconds=wall,
+                   workers=workers, backend=backend,
+                   frames_per_second=len(processed) / wall if processed and wall > 0 else None,
+                   config=dataclasses.asdict(cfg))
+    write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str))
+    return summary

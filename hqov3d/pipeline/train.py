@@ -9,18 +9,17 @@ proposes and the other processes read its records.
 """
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
 import numpy as np
 
 from hqov3d.data import DatasetSpec
+from hqov3d.data.records import read_records
 from hqov3d.denoiser.config import DenoiserConfig
 from hqov3d.denoiser.frames import dataset_splits
 from hqov3d.denoiser.train import distributed, train_denoiser
-from hqov3d.pipeline.propose import ProposeConfig
-from hqov3d.pipeline.runner import run_propose
+from hqov3d.pipeline.propose import ProposeConfig, run_propose
 
 log = logging.getLogger(__name__)
 
@@ -43,13 +42,7 @@ def base_proposals(spec: DatasetSpec, base_names: frozenset[str], out: Path, pro
 
 def read_proposals(out: Path) -> dict[str, tuple[np.ndarray, list[str]]]:
     """The proposals of a propose run in ``out``: frame id -> ((P, 7) boxes, P names); {} where there is none."""
-    found: dict[str, tuple[np.ndarray, list[str]]] = {}
-    for path in sorted((Path(out) / "frames").glob("*.json")):
-        rec = json.loads(path.read_text())
-        props = rec.get("proposals") or []
-        found[rec["frame_id"]] = (np.array([p["box"] for p in props], dtype=np.float64).reshape(-1, 7),
-                                  [p["name"] for p in props])
-    return found
+    return {fid: (rec.boxes, list(rec.names)) for fid, rec in read_records(out).items()}
 
 
 def run_train_denoiser(specs: list[DatasetSpec], cfg: DenoiserConfig, out: str | Path, progress: bool = True,

@@ -12,7 +12,7 @@ import numpy as np
 
 from hqov3d.data.frame import Frame
 from hqov3d.geometry.boxes import count_points_in_boxes
-from hqov3d.seeker.detection import Detection2D
+from hqov3d.seeker.types import Detection2D
 
 
 class GroundTruthSeeker:

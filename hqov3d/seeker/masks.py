@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hqov3d.data.errors import DataError
 from hqov3d.data.frame import Frame
-from hqov3d.seeker.detection import Detection2D
+from hqov3d.errors import DataError
+from hqov3d.seeker.types import Detection2D
 
 log = logging.getLogger(__name__)
 

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hqov3d.data.errors import DataError
 from hqov3d.data.frame import Frame
+from hqov3d.errors import DataError
 from hqov3d.geometry.iou import iou_2d
-from hqov3d.seeker.detection import Detection2D
 from hqov3d.seeker.labels import resolve_label
+from hqov3d.seeker.types import Detection2D
 
 log = logging.getLogger(__name__)
 MODEL_TYPES = {"grounding-dino": "grounding-dino", "owlv2": "owlv2"}

@@ -21,9 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hqov3d.data.frame import Camera
 from hqov3d.geometry.boxes import points_in_boxes, wrap_angle
-from hqov3d.geometry.iou import iou_2d_paired
+from hqov3d.geometry.camera import Camera
 from hqov3d.localizer.ground import GroundModel
 
 
@@ -96,8 +95,7 @@ def select(points: np.ndarray, fitted: np.ndarray, views: list[tuple[np.ndarray,
     s_pts = points_in_boxes(points, cands, cfg.points_margin).mean(axis=0)
     s_iou = np.zeros(len(cands))
     for box2d, camera in views:
-        proj, visible = camera.project_boxes(cands)
-        s_iou += np.where(visible, iou_2d_paired(proj, np.asarray(box2d)[None]), 0.0)
+        s_iou += camera.projected_iou(cands, box2d)
     s_iou /= len(views)
     total = cfg.alpha_pts * s_pts + (1 - cfg.alpha_pts) * s_iou
     k = int(np.argmax(total))

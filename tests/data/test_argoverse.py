@@ -11,9 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hqov3d.data import DataError, detect_format, open_dataset
+from hqov3d.data import detect_format, open_dataset
 from hqov3d.data.argoverse import ArgoverseDataset
 from hqov3d.data.ply import read_ply, read_ply_vertices
+from hqov3d.errors import DataError
 from hqov3d.geometry.boxes import count_points_in_boxes, points_in_boxes
 from hqov3d.geometry.projection import project_points
 from hqov3d.geometry.transforms import check_rigid, pose_matrix
@@ -141,7 +142,7 @@ def test_ego_motion_between_sweep_and_image_is_compensated(ds, frames):
     fr = frames[1]
     cam = fr.camera(CAM)
     img = cam.load_image().mean(axis=2)
-    cam_from_ego = ds._calib("sample_log")[CAM][1]
+    cam_from_ego = ds.calibration("sample_log")[CAM][1]
     scores = {}
     for name, lidar2cam in (("compensated", cam.lidar2cam), ("raw", cam_from_ego)):
         proj = project_points(fr.points, cam.intrinsics, lidar2cam, cam.image_size)
@@ -150,6 +151,7 @@ def test_ego_motion_between_sweep_and_image_is_compensated(ds, frames):
     assert scores["compensated"] > scores["raw"] + 0.2, scores
 
 
+@pytest.mark.slow
 def test_boxes_with_points_project_around_their_points(frames):
     checked = 0
     for fr in frames[::4]:

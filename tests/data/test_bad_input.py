@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hqov3d.data import DataError, Frame, open_dataset
+from hqov3d.data import Frame, open_dataset
 from hqov3d.data.io import load_pickle_safely
 from hqov3d.data.kitti import KittiDataset
+from hqov3d.errors import DataError
 
 TOKEN = "ca9a282c9e77460f8360f564131a8af5"
 

@@ -8,9 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hqov3d.data import DataError, detect_format, open_dataset
+from hqov3d.data import detect_format, open_dataset
 from hqov3d.data.kitti import KittiDataset
 from hqov3d.data.kitti_tracking import KittiTrackingDataset
+from hqov3d.errors import DataError
 from hqov3d.geometry.boxes import count_points_in_boxes, points_in_boxes
 from hqov3d.geometry.iou import iou_2d_paired
 from hqov3d.seeker.gt2d import GroundTruthSeeker

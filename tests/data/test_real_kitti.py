@@ -5,7 +5,8 @@ import numpy as np
 
 from hqov3d.data import open_dataset
 from hqov3d.data.kitti import parse_kitti_labels
-from hqov3d.geometry.boxes import boxes_to_kitti, count_points_in_boxes
+from hqov3d.geometry.box_conversions import boxes_to_kitti
+from hqov3d.geometry.boxes import count_points_in_boxes
 from hqov3d.geometry.iou import iou_2d_paired
 
 

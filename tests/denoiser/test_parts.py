@@ -78,7 +78,7 @@ def test_config_checks_and_super_categories():
 def test_step_with_frames_without_boxes():
     """A batch without boxes is skipped; a frame without boxes beside one with boxes adds nothing."""
     from hqov3d.denoiser.model import AcaDenoiser
-    from hqov3d.denoiser.train import _step
+    from hqov3d.denoiser.train_step import train_step
 
     cfg = DenoiserConfig(bev=BevConfig(extent=20.0, cell=0.5), model=ModelConfig(channels=8, d_model=16))
     model = AcaDenoiser(cfg)
@@ -91,9 +91,9 @@ def test_step_with_frames_without_boxes():
     car = torch.tensor([[5.0, 1.0, -1.0, 4.6, 1.9, 1.7, 0.3]])
     full = (bev, car, car[:, 3:6].clone(), torch.zeros(1, dtype=torch.long), ["car"], 1, no_pairs, points)
     alpha_bar = cosine_alpha_bar(cfg.diffusion.steps)
-    assert _step(model, [empty, empty], cfg, alpha_bar, 0, torch.device("cpu")) == (None, None)
-    loss, parts = _step(model, [empty, full], cfg, alpha_bar, 0, torch.device("cpu"))
-    alone, parts_alone = _step(model, [full], cfg, alpha_bar, 0, torch.device("cpu"))
+    assert train_step(model, [empty, empty], cfg, alpha_bar, 0, torch.device("cpu")) == (None, None)
+    loss, parts = train_step(model, [empty, full], cfg, alpha_bar, 0, torch.device("cpu"))
+    alone, parts_alone = train_step(model, [full], cfg, alpha_bar, 0, torch.device("cpu"))
     assert torch.isfinite(loss) and parts["l1"] == pytest.approx(parts_alone["l1"], rel=1e-5)
     loss.backward()
 

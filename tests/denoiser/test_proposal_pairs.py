@@ -8,18 +8,18 @@ import pytest
 import torch
 
 from hqov3d.data import DatasetSpec, open_dataset
-from hqov3d.denoiser.config import BevConfig, DenoiserConfig, ModelConfig, TrainConfig
+from hqov3d.denoiser.config import DenoiserConfig
 from hqov3d.denoiser.diffusion import cosine_alpha_bar
 from hqov3d.denoiser.frames import FrameSet, base_native_names, match_proposals
-from hqov3d.denoiser.train import _frame_targets, train_denoiser
+from hqov3d.denoiser.train import train_denoiser
+from hqov3d.denoiser.train_step import frame_targets
 from hqov3d.geometry.iou import bev_iou_paired
 from hqov3d.pipeline.train import run_train_denoiser
+from tests.conftest import small_denoiser_config
 
 
 def pairs_cfg(copies=3, epochs=1) -> DenoiserConfig:
-    return DenoiserConfig(bev=BevConfig(extent=40.0, cell=0.5), model=ModelConfig(channels=16, d_model=32),
-                          train=TrainConfig(epochs=epochs, lr=1e-3, batch_frames=2, noisy_copies=2,
-                                            proposal_pairs=copies))
+    return small_denoiser_config(epochs=epochs, proposal_pairs=copies)
 
 
 def test_match_proposals_needs_the_same_class_and_overlap():
@@ -51,6 +51,7 @@ def _synthetic_pairs(ds, cfg):
     return found
 
 
+@pytest.mark.slow
 def test_pairs_follow_the_augmentation_and_false_ones_target_nothing(synth_world):
     spec = DatasetSpec(str(synth_world), split="synth_train")
     cfg = pairs_cfg()
@@ -72,7 +73,7 @@ def test_pairs_follow_the_augmentation_and_false_ones_target_nothing(synth_world
         after = bev_iou_paired(pb[ok].double().numpy(), item[1][match[ok]].double().numpy())
         np.testing.assert_allclose(after, before, atol=1e-4)
         assert (match == -1).sum() >= 1  # the far one
-        noisy, t, target, goal, priors, supers, valid = _frame_targets(item, cfg, alpha_bar, epoch=0)
+        noisy, t, target, goal, priors, supers, valid = frame_targets(item, cfg, alpha_bar, epoch=0)
         n_gauss = len(item[1]) * cfg.train.noisy_copies
         assert valid[:n_gauss].all() and not valid[n_gauss:].all() and valid[n_gauss:].any()
         assert (t[n_gauss:] == cfg.diffusion.t_start).all()
@@ -88,6 +89,7 @@ def test_proposal_pairs_need_proposals(synth_world, tmp_path):
                        progress=False)
 
 
+@pytest.mark.slow
 def test_train_denoiser_makes_base_proposals_and_trains_on_them(synth_world, tmp_path):
     spec = DatasetSpec(str(synth_world), split="synth_train")
     out = tmp_path / "ck"
@@ -111,7 +113,7 @@ def test_a_reversed_proposal_is_taught_its_axis_not_a_flip():
     prior = gt[:, 3:6].clone()
     item = (None, gt, prior, torch.zeros(1, dtype=torch.long), ["Car"], 0,
             (reversed_, prior, torch.zeros(1, dtype=torch.long), torch.zeros(1, dtype=torch.long)), None)
-    noisy, t, target, goal, *_ , valid = _frame_targets(item, cfg, cosine_alpha_bar(cfg.diffusion.steps), 0)
+    noisy, t, target, goal, *_ , valid = frame_targets(item, cfg, cosine_alpha_bar(cfg.diffusion.steps), 0)
     pair = len(noisy) - 1
     assert valid[pair] and t[pair] == cfg.diffusion.t_start
     turn = torch.atan2(target[pair, 6], target[pair, 7])
@@ -128,8 +130,8 @@ def test_pair_index_counts_only_the_boxes_trained_on():
     box = np.array([[10.0, 0, 0, 4, 2, 1.5, 0]])
     pairs.proposals = [{"f": (box, ["car"])}]
     two = SimpleNamespace(frame_id="f", gt_names=["car", "car"], gt_boxes=np.r_[box + [30, 0, 0, 0, 0, 0, 0], box])
-    assert pairs._pairs(0, two, np.array([True, True]))[3].tolist() == [1]
-    assert pairs._pairs(0, two, np.array([False, True]))[3].tolist() == [0]
-    assert pairs._pairs(0, two, np.array([True, False]))[3].tolist() == []
+    assert pairs.proposal_pairs(0, two, np.array([True, True]))[3].tolist() == [1]
+    assert pairs.proposal_pairs(0, two, np.array([False, True]))[3].tolist() == [0]
+    assert pairs.proposal_pairs(0, two, np.array([True, False]))[3].tolist() == []
     none = SimpleNamespace(frame_id="f", gt_names=["truck"], gt_boxes=box)
-    assert pairs._pairs(0, none, np.array([False]))[3].tolist() == [-1]
+    assert pairs.proposal_pairs(0, none, np.array([False]))[3].tolist() == [-1]

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -11,26 +12,23 @@ import torch
 from safetensors.torch import load_file
 
 from hqov3d.classes import NOVEL_CLASSES
-from hqov3d.data import DataError, DatasetSpec, open_dataset
+from hqov3d.data import DatasetSpec, open_dataset
 from hqov3d.denoiser.checkpoint import load_model
-from hqov3d.denoiser.config import BevConfig, DenoiserConfig, ModelConfig, TrainConfig
+from hqov3d.denoiser.config import BevConfig, DenoiserConfig, ModelConfig
 from hqov3d.denoiser.frames import base_native_names, training_targets
 from hqov3d.denoiser.train import train_denoiser
-from hqov3d.pipeline.propose import ProposeConfig
-from hqov3d.pipeline.refine import run_refine
-from hqov3d.pipeline.runner import run_propose
+from hqov3d.errors import DataError
+from hqov3d.pipeline.propose import ProposeConfig, run_propose
+from hqov3d.pipeline.refine import RefineConfig, run_refine
 from hqov3d.seeker import SeekerConfig
-
-
-def small(epochs=2, **model) -> DenoiserConfig:
-    return DenoiserConfig(bev=BevConfig(extent=40.0, cell=0.5), model=ModelConfig(channels=16, d_model=32, **model),
-                          train=TrainConfig(epochs=epochs, lr=1e-3, batch_frames=2, noisy_copies=2))
+from tests.conftest import small_denoiser_config, small_denoiser_toml
 
 
 @pytest.fixture(scope="module")
 def trained(synth_world, tmp_path_factory):
     out = tmp_path_factory.mktemp("ckpt")
-    summary = train_denoiser(DatasetSpec(str(synth_world), split="synth_train"), small(), out, progress=False)
+    summary = train_denoiser(DatasetSpec(str(synth_world), split="synth_train"), small_denoiser_config(), out,
+                             progress=False)
     return out, summary
 
 
@@ -50,13 +48,22 @@ def test_novel_ground_truth_never_reaches_training(synth_world):
     assert seen and not seen & set(NOVEL_CLASSES) and seen <= set(cfg.base_classes)
 
 
-def test_checkpoint_files_and_trained_classes(trained):
+def test_checkpoint_files_and_trained_classes(synth_world, trained):
     out, summary = trained
     assert {p.name for p in out.iterdir()} == {"model.safetensors", "optimizer.safetensors", "checkpoint.json"}
     meta = json.loads((out / "checkpoint.json").read_text())
-    assert meta["epoch"] == 2 and len(meta["history"]) == 2
-    assert all(np.isfinite(h["loss"]) and h["steps"] > 0 for h in meta["history"])
-    assert set(meta["trained_on"]["box_counts"]) <= set(DenoiserConfig().base_classes)
+    assert meta["epoch"] == 2 and [h["epoch"] for h in meta["history"]] == [1, 2]
+    assert meta["history"] == summary["history"]
+    # 4 training frames, 2 per step: 2 steps an epoch, each with a finite loss
+    assert all(h["steps"] == 2 and np.isfinite(h["loss"]) for h in meta["history"]), meta["history"]
+    # the boxes trained on, per class: exactly the base-class targets of the training split, every frame once
+    ds = DatasetSpec(str(synth_world), split="synth_train").open()
+    trained_cfg = load_model(out)[1]
+    base, novel = base_native_names(ds, trained_cfg)
+    expected = Counter(n for fid in ds.frame_ids() for n in training_targets(ds.load_frame(fid), trained_cfg, base,
+                                                                             novel)[1])
+    assert expected and meta["trained_on"]["box_counts"] == dict(expected)
+    assert set(expected) <= set(DenoiserConfig().base_classes) and meta["trained_on"]["frames"] == 4
     assert load_file(str(out / "model.safetensors"))  # plain tensors, no pickle
     model, cfg, _ = load_model(out)
     assert cfg.model.d_model == 32 and not model.training
@@ -66,11 +73,11 @@ def test_resume_continues_the_loss_curve_and_is_deterministic(synth_world, train
     out, first = trained
     spec = DatasetSpec(str(synth_world), split="synth_train")
     copy = tmp_path / "resume"
-    train_denoiser(spec, small(epochs=1), copy, progress=False)
-    cfg3 = small(epochs=3)
+    train_denoiser(spec, small_denoiser_config(epochs=1), copy, progress=False)
+    cfg3 = small_denoiser_config(epochs=3)
     with pytest.raises(DataError, match="another configuration"):
         train_denoiser(spec, cfg3, copy, progress=False)  # epochs differ from the checkpoint's 1
-    straight = train_denoiser(spec, small(epochs=2), tmp_path / "straight", progress=False)
+    straight = train_denoiser(spec, small_denoiser_config(epochs=2), tmp_path / "straight", progress=False)
     assert [h["loss"] for h in straight["history"]] == pytest.approx([h["loss"] for h in first["history"]], rel=1e-6)
     w1 = load_file(str(out / "model.safetensors"))
     w2 = load_file(str(tmp_path / "straight" / "model.safetensors"))
@@ -117,7 +124,7 @@ def test_refine_writes_the_propose_formats(synth_world, trained, tmp_path):
     assert set(results) == {json.loads(p.read_text())["frame_id"] for p in (props / "frames").glob("*.json")}
     again = run_refine(props, spec, out, refined, progress=False)
     assert again["processed"] == 0  # resumable
-    paper = run_refine(props, spec, out, tmp_path / "paper", progress=False, gate=False, fuse_with="2d")
+    paper = run_refine(props, spec, out, tmp_path / "paper", RefineConfig(gate=False, fuse_with="2d"), progress=False)
     assert paper["failed"] == {}
     for rec_path in (tmp_path / "paper" / "frames").glob("*.json"):
         for p in json.loads(rec_path.read_text())["proposals"]:
@@ -146,9 +153,9 @@ def test_refine_bad_input(synth_world, trained, tmp_path):
 def test_ablation_modes_train_and_refine(synth_world, tmp_path):
     spec = DatasetSpec(str(synth_world), split="synth_train")
     for name, kw in (("direct", {"mode": "direct"}), ("nosuper", {"super_category": False})):
-        cfg = small(epochs=1, **kw)
+        cfg = small_denoiser_config(epochs=1, **kw)
         train_denoiser(spec, cfg, tmp_path / name, progress=False)
-        from hqov3d.denoiser.refine import Refiner
+        from hqov3d.denoiser.refiner import Refiner
 
         refiner = Refiner(tmp_path / name, gate=False)
         frame = open_dataset(synth_world).load_frame(open_dataset(synth_world).frame_ids()[0])
@@ -172,8 +179,7 @@ def test_torchrun_ddp_on_cpu_matches_one_process(synth_world, tmp_path):
     write one checkpoint, and follow the loss curve, weights and box counts of one process with the same seed and
     global batch."""
     cfg = tmp_path / "small.toml"
-    cfg.write_text("[denoiser.bev]\nextent = 40.0\ncell = 0.5\n[denoiser.model]\nchannels = 16\nd_model = 32\n"
-                   "[denoiser.train]\nepochs = 2\nbatch_frames = 2\nnoisy_copies = 2\nproposal_pairs = 2\n")
+    cfg.write_text(small_denoiser_toml(proposal_pairs=2))
     train = ["-m", "hqov3d.cli", "train-denoiser", str(synth_world), "--split", "synth_train", "--config", str(cfg)]
     ddp = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
                           *train, "--out", str(tmp_path / "ddp")], capture_output=True, text=True, timeout=600)

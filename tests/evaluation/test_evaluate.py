@@ -8,11 +8,11 @@ import pytest
 from typer.testing import CliRunner
 
 from hqov3d.cli import app
-from hqov3d.data import DataError, DatasetSpec, open_dataset
+from hqov3d.data import DatasetSpec, open_dataset
+from hqov3d.errors import DataError
 from hqov3d.evaluation.quality import QualityAccumulator
 from hqov3d.evaluation.report import evaluate
-from hqov3d.pipeline.propose import ProposeConfig
-from hqov3d.pipeline.runner import run_propose
+from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.selector.confidence import ConfidenceConfig
 
 
@@ -38,6 +38,7 @@ def _write(folder, recs, classes):
     (folder / "summary.json").write_text(json.dumps({"config": {"classes": list(classes)}}))
 
 
+@pytest.mark.slow
 def test_ground_truth_scores_perfectly_with_the_devkit(synth_world, tmp_path):
     ds = open_dataset(synth_world, split="synth_val")
     classes = ["car", "pedestrian"]
@@ -78,6 +79,7 @@ def test_detection_eval_path_matches_the_generic_path(synth_world, tmp_path):
         generic["quality"]["subsets"]["all"]["recall_bev@0.5"])
 
 
+@pytest.mark.slow
 def test_kitti_and_infos_and_cli(kitti_root, nuscenes_demo_info, tmp_path):
     out = tmp_path / "kitti"
     classes = ("Car", "Pedestrian", "Cyclist", "Truck")
@@ -119,6 +121,7 @@ def test_quality_breakdown_by_range_and_points():
     assert b["by_range_m"][3]["recall_bev@0.5"] == 0.0 and b["by_points"][1]["gt"] == 1
 
 
+@pytest.mark.slow
 def test_compare_and_show_from_results_json(synth_world, tmp_path):
     spec = DatasetSpec(str(synth_world), split="synth_val")
     for method in ("baseline", "imcv"):

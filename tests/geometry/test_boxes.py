@@ -6,9 +6,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hqov3d.geometry.box_conversions import boxes_from_kitti, boxes_from_nuscenes, boxes_to_kitti, boxes_to_nuscenes
 from hqov3d.geometry.boxes import (
-    as_boxes, bev_corners, box_corners, boxes_from_kitti, boxes_from_nuscenes, boxes_to_kitti, boxes_to_nuscenes,
-    count_points_in_boxes, points_in_boxes, transform_boxes, wrap_angle,
+    as_boxes,
+    bev_corners,
+    box_corners,
+    count_points_in_boxes,
+    points_in_boxes,
+    transform_boxes,
+    wrap_angle,
 )
 from hqov3d.geometry.projection import transform_points
 from tests.geometry.strategies import boxes, rigid_any, rigid_z

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from hqov3d.geometry.boxes import box_corners
@@ -26,7 +26,10 @@ def test_project_points_pinhole():
     assert np.isnan(proj.uv[2]).all()  # behind the camera: no pixel
 
 
-def _brute_force_box(box: np.ndarray, samples: int = 120) -> np.ndarray | None:
+GRID = 120  # samples along each edge of a face in the dense reference
+
+
+def _brute_force_box(box: np.ndarray, samples: int = GRID) -> np.ndarray | None:
     """Extent of the projections of a dense grid on the box's six faces (in front of the near plane, in the
     image). The faces carry the clipped solid's whole boundary, so this converges to the exact extent."""
     g = np.linspace(-0.5, 0.5, samples)
@@ -54,23 +57,40 @@ def _brute_force_box(box: np.ndarray, samples: int = 120) -> np.ndarray | None:
     return np.array([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
 
 
+@st.composite
+def boxes_that_may_be_in_view(draw) -> np.ndarray:
+    """Boxes with x in [-6, 40], y in [-15, 15] and z in [-3, 3] that are not out of view for certain: some of the box
+    may lie in front of the near plane and within the image's field of view (|y| <= 0.8 x, |z| <= 0.45 x)."""
+    length, width, height = draw(st.floats(0.3, 8)), draw(st.floats(0.3, 4)), draw(st.floats(0.3, 4))
+    reach = 0.5 * np.hypot(length, width)  # how far the box reaches from its centre in the ground plane
+    x = draw(st.floats(max(-6.0, NEAR_PLANE - reach), 40))
+    ahead = max(x + reach, 0.0)  # the box's farthest depth
+    side = min(15.0, 0.8 * ahead + reach)
+    up = min(3.0, 0.45 * ahead + height / 2)
+    return np.array([x, draw(st.floats(-side, side)), draw(st.floats(-up, up)), length, width, height,
+                     draw(st.floats(-np.pi, np.pi))])
+
+
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
-@given(st.floats(-6, 40), st.floats(-15, 15), st.floats(-3, 3), st.floats(0.3, 8), st.floats(0.3, 4),
-       st.floats(0.3, 4), st.floats(-np.pi, np.pi))
-def test_project_boxes_matches_dense_sampling(x, y, z, length, width, height, yaw):
-    box = np.array([x, y, z, length, width, height, yaw])
+@given(boxes_that_may_be_in_view())
+def test_project_boxes_matches_dense_sampling(box):
     got, visible = project_boxes(box[None], K, LIDAR2CAM, SIZE)
     ref = _brute_force_box(box)
-    if ref is None:
-        return  # nothing (or a sliver) in view: no reference to compare with
+    assume(ref is not None)  # nothing (or a sliver) in view: no reference to compare with
     assert visible[0]
     b = got[0]
     # The exact extent contains every sampled projection and is close to the dense sample's extent.
     assert b[0] <= ref[0] + 1e-6 and b[1] <= ref[1] + 1e-6 and b[2] >= ref[2] - 1e-6 and b[3] >= ref[3] - 1e-6
     nearest = transform_points(box_corners(box[None])[0], LIDAR2CAM)[:, 2].min()
-    ref_area = (ref[2] - ref[0]) * (ref[3] - ref[1])
-    if nearest > 1.0 and ref_area > 400:  # else a finite grid misses extremes that project far out
-        assert iou_2d_paired(b, ref) > 0.95
+    if nearest > 1.0:  # else the near-plane cut projects far out, where a finite grid misses the extremes
+        # Every point of the faces lies within one grid step of a sample, and a step moves a projection in view by at
+        # most about 1.4 f step / depth: the exact extent exceeds the sampled one by no more on any side.
+        slack = 2.0 * K[0, 0] * box[3:6].max() / (GRID - 1) / nearest
+        assert b[0] >= ref[0] - slack and b[1] >= ref[1] - slack and b[2] <= ref[2] + slack \
+            and b[3] <= ref[3] + slack, (b, ref, slack)
+        if min(ref[2] - ref[0], ref[3] - ref[1]) > 10 * slack:  # well resolved: the boxes agree closely
+            assert iou_2d_paired(b, ref) > 0.95
 
 
 def test_partly_behind_and_fully_behind():

@@ -6,14 +6,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hqov3d.data.frame import Camera
 from hqov3d.geometry.boxes import box_corners, points_in_boxes
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.localizer import GroundModel, LocalizerConfig, fit_box, geometry_scores, localize
-
-K = np.array([[1000.0, 0.0, 800.0], [0.0, 1000.0, 450.0], [0.0, 0.0, 1.0]])
-LIDAR2CAM = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
-CAMERA = Camera("CAM", K, LIDAR2CAM, (1600, 900))
+from tests.localizer.scenes import CAMERA, road_points, surface_points
 
 
 def test_geometry_score_prefers_the_box_centre_and_near_points():
@@ -51,15 +47,9 @@ def test_fit_box_degenerate_clusters():
         fit_box(np.zeros((0, 3)))
 
 
-def _road(rng, slope=0.03):
-    xy = rng.uniform(-40, 40, (20000, 2))
-    z = -1.8 + slope * xy[:, 0] + rng.normal(0, 0.02, len(xy))
-    return np.column_stack([xy, z])
-
-
 def test_ground_follows_a_sloped_road_and_keeps_objects():
     rng = np.random.default_rng(0)
-    road = _road(rng)
+    road = road_points(rng)
     car = np.array([12.0, 5.0, 0.0, 4.5, 1.9, 1.5, 0.3])
     car[2] = -1.8 + 0.03 * 12.0 + 0.2 + 0.75  # 20 cm clearance under the body
     body = box_corners(car[None])[0]
@@ -73,21 +63,10 @@ def test_ground_follows_a_sloped_road_and_keeps_objects():
     assert under == pytest.approx(-1.8 + 0.03 * 12.0, abs=0.12)
 
 
-def _surface_points(box, rng, n=300):
-    """Points on the faces of a box that face the LiDAR at the origin."""
-    local = rng.uniform(-0.5, 0.5, (n, 3))
-    axis = rng.integers(0, 2, n)
-    c, s = np.cos(box[6]), np.sin(box[6])
-    to_sensor = -np.array([c * box[0] + s * box[1], -s * box[0] + c * box[1]])
-    local[np.arange(n), axis] = 0.5 * np.sign(to_sensor[axis])
-    local *= box[3:6]
-    return np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1], local[:, 2]], 1) + box[:3]
-
-
 def test_merge_joins_an_objects_parts_but_not_the_background():
     rng = np.random.default_rng(3)
     truck = np.array([20.0, 1.0, 0.0, 6.9, 2.5, 2.8, 0.0])
-    pts = _surface_points(truck, rng)
+    pts = surface_points(truck, rng)
     # a gap splits the truck's points in two clusters (a dark stripe the LiDAR misses)
     local_y = pts[:, 1] - truck[1]
     pts = pts[np.abs(local_y) > 0.35]
@@ -98,10 +77,10 @@ def test_merge_joins_an_objects_parts_but_not_the_background():
     inside = proj.in_image & (proj.uv[:, 0] >= box2d[0]) & (proj.uv[:, 0] <= box2d[2]) & \
         (proj.uv[:, 1] >= box2d[1]) & (proj.uv[:, 1] <= box2d[3])
     prior = np.array([6.93, 2.51, 2.84])
-    loc = localize(cloud[inside], proj.uv[inside], box2d, CAMERA, prior, LocalizerConfig())
+    loc = localize(cloud[inside], proj.uv[inside], box2d, CAMERA, prior, LocalizerConfig()).localized
     assert loc.merged >= 2 and loc.clusters >= 3
     assert (loc.points[:, 0] < 30).all(), "the wall behind stays out"
-    alone = localize(cloud[inside], proj.uv[inside], box2d, CAMERA, prior, LocalizerConfig(merge=False))
+    alone = localize(cloud[inside], proj.uv[inside], box2d, CAMERA, prior, LocalizerConfig(merge=False)).localized
     assert alone.merged == 1 and len(alone.points) < len(loc.points)
     assert loc.s_iou > alone.s_iou
     assert localize(np.zeros((0, 3)), np.zeros((0, 2)), box2d, CAMERA, prior, LocalizerConfig()) is None

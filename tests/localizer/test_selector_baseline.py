@@ -7,7 +7,7 @@ from hqov3d.baseline import BaselineConfig, find_and_propagate
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.localizer import GroundModel, fit_box
 from hqov3d.selector import SelectorConfig, candidate_boxes, select
-from tests.localizer.test_localizer import CAMERA, _road, _surface_points
+from tests.localizer.scenes import CAMERA, road_points, surface_points
 
 CAR = np.array([15.0, 3.0, -1.8 + 0.8, 4.6, 1.9, 1.6, 0.4])
 PRIOR = np.array([4.63, 1.97, 1.74])
@@ -15,8 +15,8 @@ PRIOR = np.array([4.63, 1.97, 1.74])
 
 def _scene(seed=0):
     rng = np.random.default_rng(seed)
-    pts = _surface_points(CAR, rng, 250)
-    ground = GroundModel.fit(np.concatenate([_road(rng, slope=0.0), pts]))
+    pts = surface_points(CAR, rng, 250)
+    ground = GroundModel.fit(np.concatenate([road_points(rng, slope=0.0), pts]))
     return pts, ground
 
 

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from hqov3d.classes import BASE_CLASSES, NOVEL_CLASSES
-from hqov3d.data import DataError, DatasetSpec, open_dataset
+from hqov3d.data import DatasetSpec, open_dataset
 from hqov3d.data.io import load_pickle_safely
+from hqov3d.data.records import record_path
+from hqov3d.errors import DataError
 from hqov3d.pipeline.export import run_export
-from hqov3d.pipeline.propose import ProposeConfig
-from hqov3d.data.io import record_path
-from hqov3d.pipeline.runner import run_propose
+from hqov3d.pipeline.propose import ProposeConfig, run_propose
 
 MMDET3D_ORDER = ("car", "truck", "trailer", "bus", "construction_vehicle", "bicycle", "motorcycle", "pedestrian",
                  "traffic_cone", "barrier")  # mmdet3d 1.x NuScenesDataset.METAINFO['classes']

@@ -10,8 +10,7 @@ import pytest
 from hqov3d.classes import NUSCENES_CLASSES
 from hqov3d.data import DatasetSpec, open_dataset
 from hqov3d.evaluation import QualityAccumulator
-from hqov3d.pipeline.propose import ProposeConfig, propose_frame
-from hqov3d.pipeline.runner import run_propose
+from hqov3d.pipeline.propose import ProposeConfig, propose_frame, run_propose
 from hqov3d.seeker import SeekerConfig, detections_for_frame, make_mask_source, make_seeker
 
 ALL = tuple(NUSCENES_CLASSES)
@@ -32,6 +31,7 @@ def _quality(path, classes, method, limit=None, masks="box"):
     return acc.summary()["all"]
 
 
+@pytest.mark.slow
 def test_imcv_beats_the_baseline_on_the_synthetic_world(synth_world):
     imcv, base = _quality(synth_world, ALL, "imcv"), _quality(synth_world, ALL, "baseline")
     assert imcv["recall_bev@0.5"] > base["recall_bev@0.5"], (imcv, base)
@@ -79,6 +79,7 @@ def _records(out):
             for p in sorted((out / "frames").glob("*.json"))}
 
 
+@pytest.mark.slow
 def test_resume_workers_and_determinism(synth_world, tmp_path):
     spec = DatasetSpec(str(synth_world))
     cfg = ProposeConfig(classes=("car", "pedestrian", "truck"))
@@ -101,7 +102,7 @@ def test_resume_workers_and_determinism(synth_world, tmp_path):
 
 def test_kitti_label_output(kitti_root, tmp_path):
     from hqov3d.data.kitti import parse_kitti_labels
-    from hqov3d.geometry.boxes import boxes_from_kitti
+    from hqov3d.geometry.box_conversions import boxes_from_kitti
 
     spec = DatasetSpec(str(kitti_root.parent))
     cfg = ProposeConfig(classes=("Car", "Pedestrian", "Cyclist", "Truck"))
@@ -160,6 +161,7 @@ def test_empty_detections_file(nuscenes_demo_info, tmp_path):
     assert results == {"ca9a282c9e77460f8360f564131a8af5": []}
 
 
+@pytest.mark.slow
 def test_show_overlays_a_propose_output(synth_world, tmp_path):
     from typer.testing import CliRunner
 
@@ -187,49 +189,3 @@ def test_detections_without_points_are_skipped_with_a_reason(nuscenes_demo_info,
         rec = json.loads((tmp_path / method / "frames" / f"{token}.json").read_text())
         assert rec["proposals"] == [] and [s["reason"] for s in rec["skipped"]] == [reason]
 
-
-def test_two_cameras_seeing_parts_of_one_truck_give_one_box():
-    """A truck beside the ego: each camera's view covers one half; the halves' boxes barely overlap in BEV but their
-    returns touch, so the views are grouped. Two trucks a lane apart, or a truck seen twice by one camera, are not."""
-    from hqov3d.pipeline.propose import Proposal, _Found, _view_groups
-
-    rng = np.random.default_rng(0)
-    front = np.c_[rng.uniform(0.0, 3.4, 300), rng.uniform(-1.1, 1.1, 300), rng.uniform(-1, 1.5, 300)]
-    back = front - [3.6, 0, 0]  # a 0.2 m gap between the halves
-    far = back - [0, 6.0, 0]  # another truck, a lane away
-    points = np.concatenate([front, back, far])
-
-    def found(idx, camera, yaw, rank):
-        pts = points[idx]
-        box = np.r_[pts[:, :3].mean(0), 3.4, 2.2, 2.5, yaw]
-        return _Found(Proposal(box, "truck", 1.0, {"camera": camera}), rank, idx, [])
-
-    a = found(np.arange(300), "CAM_FRONT_LEFT", 0.6, 0.9)
-    b = found(np.arange(300, 600), "CAM_BACK_LEFT", -0.6, 0.8)
-    c = found(np.arange(600, 900), "CAM_BACK", 0.0, 0.7)
-    d = found(np.arange(300, 600), "CAM_FRONT_LEFT", 0.0, 0.6)  # same camera as a: another detection
-    cfg = ProposeConfig(classes=("truck",))
-    assert _view_groups([a, b, c], points, cfg) == [[0, 1], [2]]
-    assert _view_groups([a, d], points, cfg) == [[0], [1]]
-    from hqov3d.localizer import LocalizerConfig
-
-    no_gap = ProposeConfig(classes=("truck",), localizer=LocalizerConfig(merge_gap=float("inf")))
-    assert _view_groups([a, b, c], points, no_gap) == [[0], [1], [2]]
-
-
-def test_a_barrier_seen_by_two_cameras_is_grouped_by_its_returns():
-    """The barrier prior (0.5 x 2.53 m) is wider than long: the size limit compares longest sides first, as the
-    cluster merge does (it once compared the 2.5 m side with the 0.6 m limit, and barriers never grouped)."""
-    from hqov3d.pipeline.propose import Proposal, _Found, _view_groups
-
-    rng = np.random.default_rng(1)
-    left = np.c_[rng.uniform(-0.2, 0.2, 200), rng.uniform(0.05, 1.2, 200), rng.uniform(-1.5, -0.7, 200)] + [8, 0, 0]
-    right = left - [0, 1.25, 0]  # the other half, 0.1 m away
-    points = np.concatenate([left, right])
-
-    def found(idx, camera, rank):
-        box = np.r_[points[idx].mean(0), 0.4, 1.15, 0.8, 0.0]
-        return _Found(Proposal(box, "barrier", 1.0, {"camera": camera}), rank, idx, [])
-
-    views = [found(np.arange(200), "CAM_FRONT", 0.9), found(np.arange(200, 400), "CAM_FRONT_RIGHT", 0.8)]
-    assert _view_groups(views, points, ProposeConfig(classes=("barrier",))) == [[0, 1]]

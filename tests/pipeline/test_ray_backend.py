@@ -10,11 +10,10 @@ import pytest
 
 from hqov3d.classes import NOVEL_CLASSES
 from hqov3d.data import DatasetSpec
-from hqov3d.denoiser.config import BevConfig, DenoiserConfig, ModelConfig, TrainConfig
 from hqov3d.denoiser.train import train_denoiser
-from hqov3d.pipeline.propose import ProposeConfig
+from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.refine import run_refine
-from hqov3d.pipeline.runner import run_propose
+from tests.conftest import small_denoiser_config
 
 pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'hqov3d[ray]'")
 
@@ -43,10 +42,8 @@ def test_ray_backend_matches_local_for_propose_and_refine(synth_world, tmp_path)
     assert summary["backend"] == "ray" and summary["processed"] == 6 and not summary["failed"]
 
     ckpt = tmp_path / "ckpt"
-    train_denoiser(DatasetSpec(str(synth_world), split="synth_train"),
-                   DenoiserConfig(bev=BevConfig(extent=40.0, cell=0.5), model=ModelConfig(channels=16, d_model=32),
-                                  train=TrainConfig(epochs=1, lr=1e-3, batch_frames=2, noisy_copies=2)),
-                   ckpt, progress=False)
+    train_denoiser(DatasetSpec(str(synth_world), split="synth_train"), small_denoiser_config(epochs=1), ckpt,
+                   progress=False)
     run_refine(local, spec, ckpt, tmp_path / "ref-local", progress=False)
     summary = run_refine(local, spec, ckpt, tmp_path / "ref-ray", progress=False, backend="ray", workers=2)
     assert summary["processed"] == 6 and not summary["failed"]

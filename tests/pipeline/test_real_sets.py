@@ -13,10 +13,9 @@ from typer.testing import CliRunner
 
 from hqov3d.cli import app
 from hqov3d.data import DatasetSpec, open_dataset
-from hqov3d.evaluation.records import evaluate_output
-from hqov3d.pipeline.propose import ProposeConfig
-from hqov3d.pipeline.runner import run_propose
-from tests.conftest import DATA, need
+from hqov3d.evaluation.quality import evaluate_output
+from hqov3d.pipeline.propose import ProposeConfig, run_propose
+from tests.conftest import DATA, need, small_denoiser_config
 
 runner = CliRunner()
 ARGO = DATA / "argoverse1" / "sample_log"
@@ -112,6 +111,7 @@ def test_argoverse_train_denoiser_and_refine(tmp_path):
     assert len(recs) == 3 and all(r["status"] == "ok" for r in recs)
 
 
+@pytest.mark.slow
 def test_kitti_tracking_imcv_beats_the_baseline(tmp_path):
     need(TRACKING)
     spec = DatasetSpec(str(TRACKING))
@@ -129,6 +129,7 @@ def test_kitti_tracking_imcv_beats_the_baseline(tmp_path):
     assert (tmp_path / "imcv" / "kitti" / "0000_000140.txt").is_file()
 
 
+@pytest.mark.slow
 def test_class_names_as_typed_on_kitti(tmp_path):
     need(KITTI)
     res = runner.invoke(app, ["propose", str(KITTI), "--classes", "car,PEDESTRIAN", "--out", str(tmp_path / "p")])
@@ -149,6 +150,7 @@ def test_class_names_as_typed_on_kitti(tmp_path):
     assert report["quality"]["classes"]["car"]["gt"] == 5  # KITTI's Car boxes, not Van
 
 
+@pytest.mark.slow
 def test_unknown_class_is_one_line_listing_the_dataset_names(tmp_path):
     need(KITTI)
     proc = _cli("propose", str(KITTI), "--classes", "motorcycle", "--out", str(tmp_path / "p"))
@@ -165,12 +167,10 @@ def test_lidar_only_frames_fail_propose_with_the_reason_and_train(tmp_path):
                           progress=False)
     assert len(summary["failed"]) == 6
     assert all("no camera image" in reason for reason in summary["failed"].values())
-    from hqov3d.denoiser.config import BevConfig, DenoiserConfig, ModelConfig, TrainConfig
     from hqov3d.denoiser.train import train_denoiser
 
-    cfg = DenoiserConfig(base_classes=("Car", "Pedestrian", "Cyclist"), novel_classes=("Van", "Truck"),
-                         bev=BevConfig(extent=40.0, cell=0.5), model=ModelConfig(channels=8, d_model=16),
-                         train=TrainConfig(epochs=1, batch_frames=2))
+    cfg = small_denoiser_config(base_classes=("Car", "Pedestrian", "Cyclist"), novel_classes=("Van", "Truck"),
+                                channels=8, d_model=16, epochs=1)
     train_denoiser(DatasetSpec(str(LIDAR_ONLY)), cfg, tmp_path / "ck", progress=False)
     counts = json.loads((tmp_path / "ck" / "checkpoint.json").read_text())["trained_on"]["box_counts"]
     assert counts.get("Car", 0) > 10 and "Van" not in counts and "Truck" not in counts
@@ -191,6 +191,7 @@ def test_missing_scans_are_reported_by_info_and_propose(tmp_path):
     assert summary["frames"] == 9 and list(summary["missing_frames"]) == ["0000_000004"]
 
 
+@pytest.mark.slow
 def test_train_denoiser_mixes_datasets_and_stays_base_only(tmp_path):
     need(ARGO), need(KITTI), need(LIDAR_ONLY)
     args = ["train-denoiser", str(KITTI), str(LIDAR_ONLY), str(ARGO), "--out", str(tmp_path / "ck"), "--epochs", "1",

@@ -24,13 +24,12 @@ import numpy as np
 import pytest
 
 from hqov3d.classes import NOVEL_CLASSES
-from hqov3d.data import DataError, DatasetSpec
+from hqov3d.data import DatasetSpec
 from hqov3d.data.io import load_pickle_safely
+from hqov3d.errors import DataError
 from hqov3d.evaluation.report import evaluate
-from hqov3d.pipeline.propose import ProposeConfig
-from hqov3d.pipeline.runner import run_propose
+from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.seeker import SeekerConfig
-
 from tests.conftest import NUSCENES_DEMO_INFO
 
 GOOD = "ca9a282c9e77460f8360f564131a8af5"

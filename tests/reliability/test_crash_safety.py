@@ -16,15 +16,12 @@ from safetensors.torch import load_file
 
 from hqov3d.classes import NUSCENES_CLASSES
 from hqov3d.data import DatasetSpec
-from hqov3d.denoiser.config import BevConfig, DenoiserConfig, ModelConfig, TrainConfig
 from hqov3d.denoiser.train import train_denoiser
-from hqov3d.pipeline.propose import ProposeConfig
+from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.refine import run_refine
-from hqov3d.pipeline.runner import run_propose
+from tests.conftest import small_denoiser_config, small_denoiser_toml
 
 CLI = [sys.executable, "-m", "hqov3d.cli"]
-SMALL_TOML = ("[denoiser.bev]\nextent = 40.0\ncell = 0.5\n[denoiser.model]\nchannels = 16\nd_model = 32\n"
-              "[denoiser.train]\nepochs = 4\nbatch_frames = 2\nnoisy_copies = 2\n")
 
 
 def _kill_when(cmd: list[str], ready: Callable[[], bool], timeout: float = 300) -> None:
@@ -79,7 +76,7 @@ def test_killed_propose_resumes_to_the_uninterrupted_output(synth_world, tmp_pat
 @pytest.mark.slow
 def test_killed_training_resumes_the_same_loss_curve(synth_world, tmp_path):
     cfg = tmp_path / "small.toml"
-    cfg.write_text(SMALL_TOML)
+    cfg.write_text(small_denoiser_toml(epochs=4))
     args = [str(synth_world), "--split", "synth_train", "--config", str(cfg)]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     assert subprocess.run(CLI + ["train-denoiser", *args, "--out", str(whole)], capture_output=True).returncode == 0
@@ -104,11 +101,10 @@ def test_killed_training_resumes_the_same_loss_curve(synth_world, tmp_path):
 
 def test_checkpoint_write_interrupted_at_every_stage_stays_consistent(synth_world, tmp_path):
     """A kill between the checkpoint's three moves: before the commit the old checkpoint stands, after it the new."""
-    from hqov3d.denoiser.checkpoint import _sha256, load_model, read_checkpoint_json, save_checkpoint
+    from hqov3d.denoiser.checkpoint import load_model, read_checkpoint_json, save_checkpoint, sha256_of
 
     spec = DatasetSpec(str(synth_world), split="synth_train")
-    cfg = DenoiserConfig(bev=BevConfig(extent=40.0, cell=0.5), model=ModelConfig(channels=16, d_model=32),
-                         train=TrainConfig(epochs=1, batch_frames=2, noisy_copies=2))
+    cfg = small_denoiser_config(epochs=1)
     out = tmp_path / "ck"
     train_denoiser(spec, cfg, out, progress=False)
     old = (out / "model.safetensors").read_bytes()
@@ -120,23 +116,23 @@ def test_checkpoint_write_interrupted_at_every_stage_stays_consistent(synth_worl
     (out / "optimizer.safetensors").rename(out / "optimizer.safetensors.next")
     meta = read_checkpoint_json(out)  # any reader rolls a committed write forward
     for name in ("model.safetensors", "optimizer.safetensors"):
-        assert meta["sha256"][name] == _sha256(out / name) and not (out / f"{name}.next").exists()
+        assert meta["sha256"][name] == sha256_of(out / name) and not (out / f"{name}.next").exists()
     (out / "model.safetensors.next").write_bytes(b"uncommitted again")
     (out / ".checkpoint.json.x.tmp").write_text("{")
     model, _, meta = load_model(out)
     save_checkpoint(out, model, None, cfg, {"epoch": 2, "history": meta["history"]})  # the next writer clears them
     assert read_checkpoint_json(out)["epoch"] == 2 and not _temporaries(out)
-    assert read_checkpoint_json(out)["sha256"]["model.safetensors"] == _sha256(out / "model.safetensors")
+    assert read_checkpoint_json(out)["sha256"]["model.safetensors"] == sha256_of(out / "model.safetensors")
 
 
+@pytest.mark.slow
 def test_same_seed_same_bytes(synth_world, kitti_root, tmp_path):
     spec = DatasetSpec(str(synth_world))
     for run in ("a", "b"):
         run_propose(spec, ProposeConfig(), tmp_path / f"p{run}", progress=False)
         run_propose(DatasetSpec(str(kitti_root)), ProposeConfig(classes=("Car", "Pedestrian", "Cyclist")),
                     tmp_path / f"k{run}", progress=False)
-        cfg = DenoiserConfig(bev=BevConfig(extent=40.0, cell=0.5), model=ModelConfig(channels=16, d_model=32),
-                             train=TrainConfig(epochs=1, batch_frames=2, noisy_copies=2))
+        cfg = small_denoiser_config(epochs=1)
         train_denoiser(DatasetSpec(str(synth_world), split="synth_train"), cfg, tmp_path / f"c{run}", progress=False)
         run_refine(tmp_path / f"p{run}", spec, tmp_path / f"c{run}", tmp_path / f"r{run}", progress=False)
     for name in ("p", "r"):

@@ -6,15 +6,15 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hqov3d.data import DataError
+from hqov3d.errors import DataError
 from hqov3d.geometry.boxes import points_in_boxes
 from hqov3d.geometry.iou import bev_iou, iou_2d, iou_3d
 from hqov3d.geometry.projection import project_boxes
 from hqov3d.seeker.detections_file import load_detections
-
 from tests.geometry.strategies import boxes as box_rows
 
 anything = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
@@ -43,6 +43,7 @@ def _valid(rec: dict) -> bool:
             and 0.0 <= rec["score"] <= 1.0 and isinstance(rec["label"], str) and isinstance(rec["camera"], str))
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(record, min_size=1, max_size=8))
 def test_detections_parser_accepts_only_valid_records(records):

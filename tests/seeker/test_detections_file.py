@@ -7,7 +7,8 @@ import logging
 import numpy as np
 import pytest
 
-from hqov3d.data import DataError, open_dataset
+from hqov3d.data import open_dataset
+from hqov3d.errors import DataError
 from hqov3d.seeker.detections_file import FileSeeker, load_detections
 
 TOKEN = "ca9a282c9e77460f8360f564131a8af5"

@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hqov3d.data import DataError, open_dataset
+from hqov3d.data import open_dataset
+from hqov3d.errors import DataError
 from hqov3d.seeker import SeekerConfig, detections_for_frame, make_mask_source, make_seeker
 
 CLASSES = {c: c for c in ("truck", "bus", "motorcycle", "traffic_cone")}
@@ -16,6 +17,7 @@ def demo_frame(nuscenes_demo_info):
     return ds.load_frame(ds.frame_ids()[0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["grounding-dino", "owlv2"])
 def test_detector_runs_on_the_six_real_images(kind, tiny_models, demo_frame):
     cfg = SeekerConfig(seeker=kind, model_dir=str(tiny_models[kind]), score_threshold=0.0, text_threshold=0.0,

@@ -22,13 +22,23 @@ def test_devkit_loads_tables_and_splits(synth_world):
     assert len(nusc.scene) == 3 and len(nusc.sample) == 6
     splits = json.loads((synth_world / "v1.0-synth" / "splits.json").read_text())
     assert len(splits["synth_train"]) == 2 and len(splits["synth_val"]) == 1
-    sample = nusc.sample[0]
-    assert set(sample["data"]) == {"LIDAR_TOP", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK",
-                                   "CAM_BACK_LEFT", "CAM_BACK_RIGHT"}
-    lidar = nusc.get("sample_data", sample["data"]["LIDAR_TOP"])
-    # Two non-key sweeps precede every keyframe in the LiDAR chain.
-    prev = nusc.get("sample_data", lidar["prev"]) if lidar["prev"] else None
-    assert prev is None or not prev["is_key_frame"]
+    assert set(nusc.sample[0]["data"]) == {"LIDAR_TOP", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK",
+                                           "CAM_BACK_LEFT", "CAM_BACK_RIGHT"}
+    # Two non-key sweeps of the same sample precede every keyframe in the LiDAR chain, the previous sample's keyframe
+    # (none for a scene's first sample) precedes them, and time runs forward along the chain.
+    for sample in nusc.sample:
+        sd = nusc.get("sample_data", sample["data"]["LIDAR_TOP"])
+        assert sd["is_key_frame"]
+        for _ in range(2):
+            assert sd["prev"], f"fewer than two sweeps before the keyframe of sample {sample['token']}"
+            later, sd = sd, nusc.get("sample_data", sd["prev"])
+            assert not sd["is_key_frame"] and sd["sample_token"] == sample["token"]
+            assert sd["timestamp"] < later["timestamp"]
+        if sample["prev"]:
+            before = nusc.get("sample_data", sd["prev"])
+            assert before["is_key_frame"] and before["sample_token"] == sample["prev"]
+        else:
+            assert sd["prev"] == ""
     assert sum(not sd["is_key_frame"] for sd in nusc.sample_data if sd["channel"] == "LIDAR_TOP") == 12
     for sd in nusc.sample_data:
         assert (synth_world / sd["filename"]).is_file()
@@ -147,6 +157,7 @@ def _digest(root: Path) -> str:
     return h.hexdigest()
 
 
+@pytest.mark.slow
 def test_deterministic_and_resumable(tmp_path):
     cfg = SynthConfig(scenes=2, samples_per_scene=1, sweeps_per_sample=0, seed=11)
     a, b = tmp_path / "a", tmp_path / "b"
@@ -161,7 +172,15 @@ def test_deterministic_and_resumable(tmp_path):
 
 
 def test_generation_speed_reported(tmp_path):
-    summary = generate_world(tmp_path, SynthConfig(scenes=1, samples_per_scene=1, sweeps_per_sample=0),
-                             progress=False)
-    assert summary["frames"] == 1 and summary["frames_per_second"] > 0
-    assert summary["points_per_frame"]["mean"] > 25_000
+    cfg = SynthConfig(scenes=1, samples_per_scene=1, sweeps_per_sample=0)
+    summary = generate_world(tmp_path, cfg, progress=False)
+    assert summary["frames"] == summary["generated_frames"] == 1
+    # the speed is the frames generated over the wall time spent on them, which covers the one scene's time
+    assert len(summary["scene_seconds"]) == 1 and 0 < summary["scene_seconds"][0] <= summary["seconds"]
+    assert summary["frames_per_second"] == pytest.approx(1 / summary["seconds"])
+    # the point count reported is that of the frame written
+    ds = open_dataset(tmp_path)
+    assert summary["points_per_frame"]["mean"] == len(ds.load_frame(ds.frame_ids()[0]).points) > 25_000
+    # nothing generated on a rerun: no speed to report
+    again = generate_world(tmp_path, cfg, progress=False)
+    assert again["generated_frames"] == 0 and again["frames_per_second"] is None and again["scene_seconds"] == []

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hqov3d.data.io import write_atomic
+from hqov3d.files import write_atomic
 from hqov3d.geometry.boxes import as_boxes
 from hqov3d.geometry.transforms import invert_rigid
 

@@ -20,8 +20,9 @@ import numpy as np
 
 from hqov3d.classes import ClassMap
 from hqov3d.data.dataset import Dataset
+from hqov3d.data.label_files import detection_boxes
+from hqov3d.data.records import FrameRecord, Proposal
 from hqov3d.evaluation.groundtruth import devkit_slots, frame_ground_truth
-from hqov3d.geometry.boxes import boxes_to_nuscenes
 
 TP_GEOMETRIC = ("trans_err", "scale_err", "orient_err")
 
@@ -32,37 +33,10 @@ def _config():
     return config_factory("detection_cvpr_2019")
 
 
-def _detection_boxes(sample_token: str, boxes: np.ndarray, names: list[str], scores: np.ndarray | None,
-                     lidar2global: np.ndarray | None, num_pts: np.ndarray | None = None) -> list:
-    """DetectionBox objects (global frame where there is a pose, else the LiDAR frame with the ego at its origin) of
-    boxes whose ``names`` are devkit slots (None: not scored)."""
-    from nuscenes.eval.detection.data_classes import DetectionBox
-
-    from hqov3d.data.writers import DEFAULT_ATTRIBUTES
-
-    keep = [i for i, n in enumerate(names) if n is not None]
-    if not keep:
-        return []
-    pose = np.eye(4) if lidar2global is None else np.asarray(lidar2global)
-    nusc = boxes_to_nuscenes(np.asarray(boxes)[keep], pose)
-    out = []
-    for i, b in zip(keep, nusc):
-        name = names[i]
-        ego = np.asarray(b.center) - pose[:3, 3]
-        out.append(DetectionBox(
-            sample_token=sample_token, translation=tuple(float(v) for v in b.center),
-            size=tuple(float(v) for v in b.wlh), rotation=tuple(float(v) for v in b.orientation.elements),
-            velocity=(0.0, 0.0), ego_translation=tuple(float(v) for v in ego),
-            num_pts=int(num_pts[i]) if num_pts is not None else -1, detection_name=name,
-            detection_score=float(scores[i]) if scores is not None else -1.0,
-            attribute_name=DEFAULT_ATTRIBUTES[name] if scores is not None else ""))
-    return out
-
-
-def proposal_key(p: dict) -> tuple:
+def proposal_key(p: Proposal) -> tuple:
     """A stable order of a frame's proposals that does not depend on how a file lists them: score first (the devkit
     breaks equal scores by position), then class and box."""
-    return (-float(p["score"]), str(p["name"]), *(round(float(v), 4) for v in p["box"]))
+    return (-float(p.score), str(p.name), *(round(float(v), 4) for v in p.box))
 
 
 def canonical_results(path: Path, folder: Path) -> Path:
@@ -116,8 +90,9 @@ def _metrics(gt, pred, cfg, geometric_only: bool, kind_of: dict[str, str | None]
     return metrics, mdl
 
 
-def detection_metrics(dataset: Dataset, records: dict[str, dict], cmap: ClassMap, results_json: Path | None = None,
-                      split: str | None = None, min_points: int = 1, ground_truth: dict | None = None,
+def detection_metrics(dataset: Dataset, records: dict[str, FrameRecord], cmap: ClassMap,
+                      results_json: Path | None = None, split: str | None = None, min_points: int = 1,
+                      ground_truth: dict | None = None,
                       use_devkit: bool = True) -> tuple[dict, object, dict[str, str]]:
     """Per-class AP and TP errors for proposals of a dataset.
 
@@ -162,14 +137,14 @@ def detection_metrics(dataset: Dataset, records: dict[str, dict], cmap: ClassMap
         gt, pred = EvalBoxes(), EvalBoxes()
         for fid in sorted(records):
             rec = records[fid]
-            pose = rec.get("lidar2global")
+            pose = rec.lidar2global
             boxes, names, num = (ground_truth[fid] if ground_truth is not None
                                  else frame_ground_truth(dataset, fid, cmap, min_points))
-            gt.add_boxes(fid, _detection_boxes(fid, boxes, [slots[n] for n in names], None, pose, num))
-            props = sorted(rec.get("proposals", []), key=proposal_key)
-            pred.add_boxes(fid, _detection_boxes(fid, np.array([p["box"] for p in props]).reshape(-1, 7),
-                                                 [slots.get(p["name"]) for p in props],
-                                                 np.array([p["score"] for p in props]), pose))
+            gt.add_boxes(fid, detection_boxes(fid, boxes, [slots[n] for n in names], None, pose, num))
+            props = sorted(rec.proposals, key=proposal_key)
+            pred.add_boxes(fid, detection_boxes(fid, np.array([p.box for p in props]).reshape(-1, 7),
+                                                [slots.get(p.name) for p in props], np.array([p.score for p in props]),
+                                                pose))
         geometric_only = True  # loader ground truth carries no velocities or attributes to score
         metrics, mdl = _metrics(_filter(gt, cfg, True), _filter(pred, cfg, False), cfg, geometric_only, kind_of)
         evaluator = "nuscenes-devkit accumulate/calc_ap/calc_tp (NDS over ATE, ASE, AOE)"
@@ -201,12 +176,3 @@ def summarise(per_class: dict, classes: list[str], mean_ap_weight: float, geomet
         errors[m] = float(np.mean(vals)) if vals else 1.0  # the devkit scores a missing error as 1
     nds = (mean_ap_weight * m_ap + sum(max(1.0 - e, 0.0) for e in errors.values())) / (mean_ap_weight + len(errors))
     return {"mAP": m_ap, "NDS": float(nds), **{f"m{k}": v for k, v in errors.items()}, "classes": names}
-
-
-def load_records(pred: Path) -> dict[str, dict]:
-    """Records of a propose/refine output folder, by frame id."""
-    records = {}
-    for path in sorted((Path(pred) / "frames").glob("*.json")):
-        rec = json.loads(path.read_text())
-        records[rec["frame_id"]] = rec
-    return records

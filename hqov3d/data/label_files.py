@@ -1,4 +1,5 @@
-"""Writers at the edge: nuScenes detection results JSON and KITTI label files."""
+"""Label files in each dataset's own format, written at the edge: nuScenes detection results (the devkit's
+``DetectionBox``), KITTI ``label_2`` lines and Argoverse 1 per-sweep records."""
 from __future__ import annotations
 
 import json
@@ -7,8 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from hqov3d.classes import to_nuscenes_name
-from hqov3d.data.io import write_atomic
-from hqov3d.geometry.boxes import boxes_to_kitti, boxes_to_nuscenes
+from hqov3d.files import write_atomic
+from hqov3d.geometry.box_conversions import boxes_to_kitti, boxes_to_nuscenes
 
 #: Attribute written with each class when nothing better is known (mmdetection3d's defaults).
 DEFAULT_ATTRIBUTES = {
@@ -18,24 +19,38 @@ DEFAULT_ATTRIBUTES = {
 }
 
 
+def detection_boxes(sample_token: str, boxes: np.ndarray, names: list[str | None], scores: np.ndarray | None,
+                    lidar2global: np.ndarray | None, num_pts: np.ndarray | None = None) -> list:
+    """The devkit's ``DetectionBox`` of each (N, 7) LiDAR-frame box whose name (a nuScenes detection name, or a
+    devkit slot) is not None: global frame where there is a pose (else the LiDAR frame, ego at its origin), zero
+    velocity, the class's default attribute. ``scores`` None: ground truth (score -1, no attribute)."""
+    from nuscenes.eval.detection.data_classes import DetectionBox
+
+    keep = [i for i, n in enumerate(names) if n is not None]
+    if not keep:
+        return []
+    pose = np.eye(4) if lidar2global is None else np.asarray(lidar2global)
+    out = []
+    for i, b in zip(keep, boxes_to_nuscenes(np.asarray(boxes)[keep], pose)):
+        ego = np.asarray(b.center) - pose[:3, 3]
+        out.append(DetectionBox(
+            sample_token=sample_token, translation=tuple(float(v) for v in b.center),
+            size=tuple(float(v) for v in b.wlh), rotation=tuple(float(v) for v in b.orientation.elements),
+            velocity=(0.0, 0.0), ego_translation=tuple(float(v) for v in ego),
+            num_pts=int(num_pts[i]) if num_pts is not None else -1, detection_name=names[i],
+            detection_score=float(scores[i]) if scores is not None else -1.0,
+            attribute_name=DEFAULT_ATTRIBUTES.get(names[i], "") if scores is not None else ""))
+    return out
+
+
 def nuscenes_result_boxes(sample_token: str, boxes: np.ndarray, names: list[str], scores: np.ndarray,
                           lidar2global: np.ndarray) -> list[dict]:
     """Entries of a nuScenes results file for one sample (LiDAR-frame boxes -> global, wlh, quaternion).
 
     Names without a nuScenes detection name are left out (the devkit would reject them).
     """
-    keep = [i for i, n in enumerate(names) if to_nuscenes_name(n) is not None]
-    if not keep:
-        return []
-    nusc = boxes_to_nuscenes(np.asarray(boxes)[keep], lidar2global)
-    out = []
-    for i, b in zip(keep, nusc):
-        det_name = to_nuscenes_name(names[i])
-        out.append({"sample_token": sample_token, "translation": [float(v) for v in b.center],
-                    "size": [float(v) for v in b.wlh], "rotation": [float(v) for v in b.orientation.elements],
-                    "velocity": [0.0, 0.0], "detection_name": det_name, "detection_score": float(scores[i]),
-                    "attribute_name": DEFAULT_ATTRIBUTES[det_name]})
-    return out
+    return [b.serialize() for b in detection_boxes(sample_token, boxes, [to_nuscenes_name(n) for n in names], scores,
+                                                   lidar2global)]
 
 
 def write_nuscenes_results(path: str | Path, results: dict[str, list[dict]], meta: dict | None = None) -> None:
@@ -59,6 +74,18 @@ def kitti_label_lines(boxes: np.ndarray, names: list[str], scores: np.ndarray | 
                 f"{h:.2f} {w:.2f} {length:.2f} {x:.2f} {y:.2f} {z:.2f} {ry:.2f}")
         lines.append(line if scores is None else f"{line} {float(scores[i]):.4f}")
     return lines
+
+
+def frame_kitti_lines(frame, boxes: np.ndarray, names: list[str], scores: np.ndarray | None) -> list[str]:
+    """KITTI ``label_2`` lines of a frame's (N, 7) LiDAR-frame boxes: camera coordinates through the frame's
+    ``rect_from_lidar`` (KITTI) or its first camera's extrinsics (other data exported as KITTI), 2D boxes projected
+    into that camera."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    if not len(boxes):
+        return []
+    cam = next(iter(frame.cameras.values()))
+    rect = frame.meta.get("rect_from_lidar", cam.lidar2cam)
+    return kitti_label_lines(boxes, list(names), scores, rect, cam.project_boxes(boxes)[0])
 
 
 def argoverse_label_records(boxes: np.ndarray, names: list[str], scores: np.ndarray, timestamp_ns: int,

@@ -1,8 +1,7 @@
-"""Detections, the seeker/mask-source interfaces and their factory."""
+"""The seeker's types: 2D detections, its config and the seeker / mask-source interfaces (factories: ``factory.py``)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -40,10 +39,14 @@ class Detection2D:
         """(x, y) pixel of the mask crop's top-left corner."""
         return int(np.floor(self.box[0])), int(np.floor(self.box[1]))
 
+    def in_box(self, uv: np.ndarray) -> np.ndarray:
+        """(N,) which (N, 2) pixels fall in the box (half-open: ``x1 <= u < x2``, ``y1 <= v < y2``)."""
+        x1, y1, x2, y2 = self.box
+        return (uv[:, 0] >= x1) & (uv[:, 0] < x2) & (uv[:, 1] >= y1) & (uv[:, 1] < y2)
+
     def contains(self, uv: np.ndarray) -> np.ndarray:
         """(N,) which (N, 2) pixels fall in the box and, where there is one, the mask."""
-        x1, y1, x2, y2 = self.box
-        inside = (uv[:, 0] >= x1) & (uv[:, 0] < x2) & (uv[:, 1] >= y1) & (uv[:, 1] < y2)
+        inside = self.in_box(uv)
         if self.mask is None or not inside.any():
             return inside
         ox, oy = self.origin
@@ -102,47 +105,3 @@ class Seeker(Protocol):
 class MaskSource(Protocol):
     def attach(self, frame: Frame, detections: list[Detection2D]) -> None:
         """Fill ``Detection2D.mask`` for each detection (in place)."""
-
-
-def make_seeker(cfg: SeekerConfig, dataset_root: Path | None = None) -> Seeker:
-    if cfg.seeker == "gt2d":
-        from hqov3d.seeker.gt2d import GroundTruthSeeker
-
-        return GroundTruthSeeker(cfg.min_box_pixels, cfg.gt2d_min_points)
-    if cfg.seeker == "file":
-        from hqov3d.seeker.detections_file import FileSeeker
-
-        if not cfg.detections:
-            raise ValueError("seeker 'file' needs a detections file (--detections FILE)")
-        return FileSeeker(Path(cfg.detections), cfg.score_threshold, cfg.min_box_pixels, cfg.skip_invalid)
-    from hqov3d.seeker.open_vocabulary import OpenVocabularySeeker
-
-    if not cfg.model_dir:
-        raise ValueError(f"seeker {cfg.seeker!r} needs local weights (--model-dir DIR); nothing is downloaded")
-    return OpenVocabularySeeker(cfg.seeker, Path(cfg.model_dir), cfg.score_threshold, cfg.text_threshold,
-                                cfg.min_box_pixels, cfg.device, cfg.prompts)
-
-
-def make_mask_source(cfg: SeekerConfig, dataset_root: Path | None = None) -> MaskSource | None:
-    if cfg.masks == "box":
-        return None
-    if cfg.masks == "oracle":
-        from hqov3d.seeker.masks import OracleMasks
-
-        if dataset_root is None:
-            raise ValueError("oracle masks need a synthetic dataset root with masks/")
-        return OracleMasks(dataset_root)
-    from hqov3d.seeker.masks import SamMasks
-
-    if not cfg.sam_dir:
-        raise ValueError("masks 'sam' need local SAM weights (--sam-dir DIR); nothing is downloaded")
-    return SamMasks(Path(cfg.sam_dir), cfg.device)
-
-
-def detections_for_frame(seeker: Seeker, masks: MaskSource | None, frame: Frame,
-                         classes: dict[str, str]) -> list[Detection2D]:
-    """Run the seeker and the mask source on one frame."""
-    dets = seeker.detect(frame, classes)
-    if masks is not None and dets:
-        masks.attach(frame, dets)
-    return dets

@@ -1,0 +1,3 @@
+from hqov3d.cli import main
+
+main()

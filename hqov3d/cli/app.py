@@ -1,0 +1,29 @@
+"""The ``hqov3d`` Typer application and its entry point: a user's mistake (bad data, an unknown class, a bad
+config) is one logged line and exit status 2, never a traceback."""
+from __future__ import annotations
+
+import logging
+import sys
+from typing import Annotated
+
+import typer
+
+from hqov3d.errors import ConfigError, DataError, UnknownClassError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="High-quality 3D box pseudo-labels for unannotated classes (HQ-OV3D).")
+log = logging.getLogger("hqov3d")
+
+
+@app.callback()
+def main_options(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False) -> None:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+
+
+def main() -> None:
+    try:
+        app()
+    except (DataError, UnknownClassError, ConfigError) as exc:
+        log.error("%s", exc)
+        sys.exit(2)

@@ -1,0 +1,70 @@
+"""What a frame run writes besides its records: each frame's boxes in its dataset's own label layout, the nuScenes
+results file and the counts / timings part of ``summary.json``.
+
+Output layout (``OUT``)::
+
+    frames/<frame id>.json   one record per frame (:mod:`hqov3d.data.records`)
+    results_nusc.json        nuScenes detection results (global frame, wlh, quaternion) for nuScenes-like data,
+                             with every frame's sample token present
+    kitti/<frame id>.txt     KITTI label_2 files with a score column, for KITTI (object and tracking) data
+    argoverse/<log>/per_sweep_annotations_amodal/tracked_object_labels_<ns>.json
+                             Argoverse 1 label records with a score, for Argoverse data
+    summary.json             config, counts, mean stage timings, failed frames
+"""
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from hqov3d.data.frame import Frame
+from hqov3d.data.label_files import (
+    argoverse_label_records,
+    frame_kitti_lines,
+    nuscenes_result_boxes,
+    write_nuscenes_results,
+)
+from hqov3d.data.records import FrameRecord
+from hqov3d.files import write_atomic
+
+log = logging.getLogger(__name__)
+
+
+def write_native_labels(out: Path, frame: Frame, record: FrameRecord) -> None:
+    """A frame's boxes in its dataset's own label layout too, where it has one: KITTI (object, tracking) label
+    files, Argoverse per-sweep records."""
+    boxes, names, scores = record.boxes, list(record.names), record.scores
+    if "rect_from_lidar" in frame.meta:
+        lines = frame_kitti_lines(frame, boxes, names, scores)
+        write_atomic(Path(out) / "kitti" / f"{frame.frame_id}.txt", "".join(line + "\n" for line in lines))
+    if frame.dataset == "argoverse":
+        recs = argoverse_label_records(boxes, names, scores, int(frame.frame_id))
+        folder = Path(out) / "argoverse" / str(frame.meta.get("log_id", "log")) / "per_sweep_annotations_amodal"
+        write_atomic(folder / f"tracked_object_labels_{frame.frame_id}.json", json.dumps(recs))
+
+
+def write_outputs(out: Path, frame_ids: list[str], records: dict[str, FrameRecord], method: str) -> dict:
+    """nuScenes results (when every frame has a global pose) and the counts/timings part of ``summary.json``."""
+    ok = [records[f] for f in frame_ids if records[f].ok]
+    failed = {f: records[f].error for f in frame_ids if not records[f].ok}
+    if ok and all(r.lidar2global is not None for r in ok):
+        results = {}
+        for f in frame_ids:
+            r = records[f]
+            results[f] = (nuscenes_result_boxes(f, r.boxes, list(r.names), r.scores, r.lidar2global)
+                          if r.proposals else [])
+        write_nuscenes_results(Path(out) / "results_nusc.json", results, {"hqov3d_method": method})
+    skipped: dict[str, int] = {}
+    for r in ok:
+        for s in r.skipped:
+            skipped[s["reason"]] = skipped.get(s["reason"], 0) + 1
+    stages = sorted({k for r in ok for k in r.timings_ms})
+    timing = {k: float(np.mean([r.timings_ms.get(k, 0.0) for r in ok])) for k in stages} if ok else {}
+    if failed:
+        log.warning("%d of %d frames failed (see %s): %s", len(failed), len(frame_ids), Path(out) / "summary.json",
+                    next(iter(failed.values())))
+    return {"method": method, "frames": len(frame_ids), "failed": failed,
+            "detections": int(sum(r.detections for r in ok)), "proposals": int(sum(len(r.proposals) for r in ok)),
+            "skipped_detections": skipped, "mean_ms_per_frame": timing}
