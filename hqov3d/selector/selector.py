@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hqov3d.geometry.boxes import points_in_boxes, wrap_angle
+from hqov3d.geometry.boxes import box_frame_xy, points_in_boxes, wrap_angle
 from hqov3d.geometry.camera import Camera
 from hqov3d.localizer.ground import GroundModel
 
@@ -62,9 +62,8 @@ def candidate_boxes(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, s
     offset = np.tile(offsets, len(yaws) * len(sizes))
     c, s = np.cos(yaw), np.sin(yaw)
     # Points and sensor in each candidate's axes: (K, N) and (K,).
-    px = points[None, :, 0] * c[:, None] + points[None, :, 1] * s[:, None]
-    py = -points[None, :, 0] * s[:, None] + points[None, :, 1] * c[:, None]
-    sx, sy = sensor[0] * c + sensor[1] * s, -sensor[0] * s + sensor[1] * c
+    px, py = box_frame_xy(points[None, :, :2], yaw[:, None])
+    sx, sy = box_frame_xy(np.asarray(sensor, dtype=np.float64)[None, :2], yaw)
     centre = []
     axes = ((px.min(1), px.max(1), sx, size[:, 0]), (py.min(1), py.max(1), sy, size[:, 1]))
     for lo, hi, sensor_coord, extent in axes:
