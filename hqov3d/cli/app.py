@@ -2,6 +2,7 @@
 config) is one logged line and exit status 2, never a traceback."""
 from __future__ import annotations
 
+import errno
 import logging
 import sys
 from typing import Annotated
@@ -26,4 +27,10 @@ def main() -> None:
         app()
     except (DataError, UnknownClassError, ConfigError) as exc:
         log.error("%s", exc)
+        sys.exit(2)
+    except OSError as exc:
+        if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM):
+            raise
+        log.error("%s: %s (nothing half-written is left; the run resumes once this is fixed)",
+                  exc.filename or "writing", exc.strerror or exc)
         sys.exit(2)

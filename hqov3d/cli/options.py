@@ -31,6 +31,8 @@ BackendOpt = Annotated[Optional[str], typer.Option("--backend", help="local (wor
                                                                      "pip install 'hqov3d[ray]'). Default local.")]
 RayAddressOpt = Annotated[Optional[str], typer.Option("--address", help="Ray cluster address (default: start a "
                                                                         "local Ray instance of --workers CPUs).")]
+OverwriteOpt = Annotated[bool, typer.Option("--overwrite", help="Replace another run's files in --out (only files "
+                                                                "hqov3d wrote there; never its inputs).")]
 WorkersOpt = Annotated[Optional[int], typer.Option("--workers", min=1, help="Worker processes (default 1).")]
 
 #: The dataset flags every command that reads data takes: (flag, DatasetSpec field, type, help).

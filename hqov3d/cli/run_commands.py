@@ -13,6 +13,7 @@ from hqov3d.cli.options import (
     DATA_HELP,
     BackendOpt,
     ConfigOpt,
+    OverwriteOpt,
     RayAddressOpt,
     SetOpt,
     WorkersOpt,
@@ -25,7 +26,16 @@ from hqov3d.cli.options import (
 
 
 def _names(text: str | None) -> list[str] | None:
-    return text.split(",") if text else None
+    """A comma-separated list as given (None: not given; an empty one stays empty, which the command refuses)."""
+    return None if text is None else [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _fail_if_nothing_worked(summary: dict, command: str) -> None:
+    """Exit 1 when every frame failed: a run that made nothing must not look like a success."""
+    if summary["frames"] and len(summary["failed"]) == summary["frames"]:
+        typer.echo(f"{command}: every one of the {summary['frames']} frames failed, e.g. "
+                   f"{next(iter(summary['failed'].values()))}", err=True)
+        raise typer.Exit(1)
 
 
 @app.command()
@@ -45,6 +55,7 @@ def propose(
     workers: WorkersOpt = None,
     limit: Annotated[Optional[int], typer.Option(min=1, help="Only the first N frames.")] = None,
     backend: BackendOpt = None, address: RayAddressOpt = None,
+    overwrite: OverwriteOpt = False,
     config: ConfigOpt = None, set_: SetOpt = None, data_flags: dict | None = None,
 ) -> None:
     """3D box proposals for the requested classes from 2D boxes (IMCV or the baseline)."""
@@ -58,8 +69,9 @@ def propose(
                                                   "address": address})
     cfg, spec, run = part(ProposeConfig, values), dataset_spec(data, values), part(RunOptions, values, "run")
     summary = run_propose(spec, cfg, out, workers=run.workers, limit=run.limit, backend=run.backend,
-                          ray_address=run.address)
+                          ray_address=run.address, overwrite=overwrite)
     t = summary["mean_ms_per_frame"]
+    _fail_if_nothing_worked(summary, "propose")
     typer.echo(f"{summary['proposals']} proposals from {summary['detections']} detections in "
                f"{summary['frames'] - len(summary['failed'])}/{summary['frames']} frames -> {out} "
                f"({t.get('total', 0):.0f} ms/frame; {len(summary['failed'])} failed)")
@@ -117,6 +129,7 @@ def refine(
                                                           "every GT2D box).")] = None,
     device: Annotated[Optional[str], typer.Option(help="cpu (default) or cuda.")] = None,
     workers: WorkersOpt = None, backend: BackendOpt = None, address: RayAddressOpt = None,
+    overwrite: OverwriteOpt = False,
     config: ConfigOpt = None, set_: SetOpt = None, data_flags: dict | None = None,
 ) -> None:
     """Refine proposals with the ACA denoiser; scores become 0.6 IoU_pred + 0.4 of the proposal's confidence."""
@@ -128,7 +141,8 @@ def refine(
                             run={"workers": workers, "backend": backend, "address": address})
     cfg, spec, run = part(RefineConfig, values), dataset_spec(data, values), part(RunOptions, values, "run")
     summary = run_refine(proposals, spec, checkpoint, out, cfg, backend=run.backend, ray_address=run.address,
-                         workers=run.workers, limit=run.limit)
+                         workers=run.workers, limit=run.limit, overwrite=overwrite)
+    _fail_if_nothing_worked(summary, "refine")
     rate = summary.get("boxes_per_second")
     typer.echo(f"refined {summary['proposals']} boxes in {summary['frames'] - len(summary['failed'])}/"
                f"{summary['frames']} frames -> {out}" + (f" ({rate:.0f} boxes/s)" if rate else ""))
@@ -146,6 +160,7 @@ def export(
                                                              "(default: the paper's six base classes).")] = None,
     score_threshold: Annotated[Optional[float], typer.Option(help="Pseudo-labels scoring lower are left out "
                                                                   "(default 0.3).")] = None,
+    overwrite: OverwriteOpt = False,
     config: ConfigOpt = None, set_: SetOpt = None, data_flags: dict | None = None,
 ) -> None:
     """Base-class ground truth + pseudo-labels as training infos/labels for mmdetection3d, OpenPCDet or KITTI."""
@@ -154,7 +169,7 @@ def export(
     values = command_values("export", config, set_, to=to, base_classes=_names(base_classes),
                             score_threshold=score_threshold, data=data_flags)
     cfg, spec = part(ExportConfig, values), dataset_spec(data, values)
-    summary = run_export(pred, spec, out, cfg.to, cfg.base_classes, cfg.score_threshold)
+    summary = run_export(pred, spec, out, cfg.to, cfg.base_classes, cfg.score_threshold, overwrite=overwrite)
     typer.echo(f"exported {summary['frames']} frames ({summary['labels']['base']} base-class boxes, "
                f"{summary['labels']['pseudo']} pseudo-labels >= {cfg.score_threshold}) -> {out}"
                + (f"; {summary['frames_left_out']} frames without a complete record left out"
@@ -175,6 +190,7 @@ def evaluate(
     all_gt: Annotated[Optional[bool], typer.Option("--all-gt", help="Count ground truth no camera of its frame sees "
                                                                     "too (default: only what a camera sees can be "
                                                                     "found).", show_default=False)] = None,
+    overwrite: OverwriteOpt = False,
     config: ConfigOpt = None, set_: SetOpt = None, data_flags: dict | None = None,
 ) -> None:
     """nuScenes metrics (devkit) and pseudo-label quality of a run, base vs novel."""
@@ -194,12 +210,15 @@ def evaluate(
             raise typer.BadParameter(f"{summary} names no classes; give --classes")
     report = run_evaluate(spec.open(), pred, list(cls), out, cfg.base and list(cfg.base),
                           cfg.novel and list(cfg.novel), spec.split, cfg.min_points, cfg.pictures,
-                          camera_view=not cfg.all_gt, config=effective(evaluate=cfg, data=spec))
+                          camera_view=not cfg.all_gt, config=effective(evaluate=cfg, data=spec), overwrite=overwrite)
     for name, s in report["detection"]["subsets"].items():
         q = report["quality"]["subsets"][name]
         typer.echo(f"{name:<6} mAP {s['mAP']:.3f}  NDS {s['NDS']:.3f}  |  mean BEV IoU {q['mean_bev_iou']:.3f}  "
                    f"recall BEV@0.5 {q['recall_bev@0.5']:.3f}  recall 3D@0.5 {q['recall_3d@0.5']:.3f}  "
                    f"({q['gt']} GT, {q['pred']} pred)")
+    if report["failed_frames"]:
+        typer.echo(f"{len(report['failed_frames'])} frames failed in the run and are left out "
+                   f"(e.g. {next(iter(report['failed_frames']))}); see {out / 'metrics.json'}")
     typer.echo(f"report: {out / 'report.md'}")
 
 

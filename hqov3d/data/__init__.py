@@ -81,6 +81,9 @@ def open_dataset(
     if format == "mmdet3d":
         from hqov3d.data.mmdet3d import Mmdet3dInfoDataset
 
+        if split is not None:
+            raise DataError(f"--split {split!r} does not apply to an info file: it holds one split already", path)
+
         return Mmdet3dInfoDataset(path, data_root=data_root, box_convention=box_convention, sweeps=sweeps,
                                   nonfinite=nonfinite)
     if format == "argoverse":
@@ -109,6 +112,17 @@ class DatasetSpec:
     box_convention: str = "auto"
     nonfinite: str = "error"
     kitti_fov_only: bool = True
+
+    def __post_init__(self) -> None:
+        from hqov3d.data.mmdet3d import BOX_CONVENTIONS
+
+        choices = {"format": (self.format, FORMATS), "nonfinite": (self.nonfinite, ("error", "drop")),
+                   "box_convention": (self.box_convention, BOX_CONVENTIONS)}
+        for key, (value, allowed) in choices.items():
+            if value not in allowed:
+                raise ValueError(f"data.{key} must be one of {', '.join(allowed)}, got {value!r}")
+        if not isinstance(self.sweeps, int) or self.sweeps < 1:
+            raise ValueError(f"data.sweeps must be an integer >= 1, got {self.sweeps!r}")
 
     def open(self) -> Dataset:
         return open_dataset(self.path, self.format, version=self.version, split=self.split, sweeps=self.sweeps,

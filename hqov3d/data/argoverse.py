@@ -22,7 +22,7 @@ from hqov3d.classes import ARGOVERSE_CLASSES
 from hqov3d.data.argoverse_labels import read_argoverse_labels
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
 from hqov3d.data.frame import Frame
-from hqov3d.data.io import image_size_of
+from hqov3d.data.io import drop_bad_points, image_size_of
 from hqov3d.data.ply import read_ply_vertices
 from hqov3d.errors import DataError
 from hqov3d.geometry.camera import Camera
@@ -213,17 +213,10 @@ class ArgoverseDataset(Dataset):
         if missing:
             raise DataError(f"PLY lacks vertex properties {missing} (it has {list(data.dtype.names)})", path, frame_id)
         points = np.stack([data[n].astype(np.float32) for n in ("x", "y", "z", "intensity", "laser_number")], 1)
-        finite = np.isfinite(points[:, :3]).all(axis=1)  # the integer channels are always finite
-        bad = int((~finite).sum())
-        if bad and self.nonfinite != "drop":
-            raise DataError(f"{bad} of {len(points)} points have NaN/inf values (pass nonfinite='drop' to drop them)",
-                            path, frame_id)
-        if bad:
-            log.warning("%s: frame %s: dropping %d points with NaN/inf values", path, frame_id, bad)
-            points = points[finite]
         if len(points) == 0:
-            raise DataError("no finite points" if bad else "empty point cloud", path, frame_id)
-        return points
+            raise DataError("empty point cloud", path, frame_id)
+        # NaN/inf coordinates or beyond any sensor's range (the integer channels are always finite)
+        return drop_bad_points(points, path, frame_id, self.nonfinite, checked=3)
 
     def _cameras(self, lg: _Log, ns: int, ego2city: np.ndarray, frame_id: str
                  ) -> tuple[dict[str, Camera], list[str], dict[str, float]]:
@@ -241,7 +234,7 @@ class ArgoverseDataset(Dataset):
             # The ego moves between the sweep and the exposure: go through the city frame.
             lidar2cam = cam_from_ego @ invert_rigid(self._pose(lg, img_ns, frame_id)) @ ego2city
             if path.parent not in self._sizes:
-                size = image_size_of(path)
+                size = image_size_of(path, frame_id)
                 if size is None:
                     raise DataError(f"image of camera {name} is unreadable (its size is needed)", path, frame_id)
                 self._sizes[path.parent] = size

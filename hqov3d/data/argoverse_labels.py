@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hqov3d.data.dataset import Annotations
+from hqov3d.data.dataset import Annotations, bad_box_rows, warn_dropped_boxes
 from hqov3d.errors import DataError
 from hqov3d.geometry.boxes import wrap_angle
 from hqov3d.geometry.transforms import quaternion_matrix
@@ -25,10 +25,11 @@ def read_argoverse_labels(path: Path, frame: str | None = None) -> Annotations:
 
     Returns:
         Annotations with (M, 7) boxes ``[cx, cy, cz, length, width, height, yaw]``, ``label_class`` names and
-        ``track_label_uuid`` track ids.
+        ``track_label_uuid`` track ids. A box with a non-finite value or a size that is not positive is one bad
+        annotation: it is dropped with a logged warning (file, frame, box index), the others stay.
 
     Raises:
-        DataError: malformed JSON, a missing or non-numeric field, a non-finite value, a non-positive size or a
+        DataError: malformed JSON, a missing or non-numeric field, a rotation that is not a unit quaternion or a
             tilt over ``MAX_BOX_TILT``; the message names the file, the frame and the box index.
     """
     try:
@@ -48,17 +49,19 @@ def read_argoverse_labels(path: Path, frame: str | None = None) -> Annotations:
         except (KeyError, TypeError, ValueError) as exc:
             raise DataError(f"box {i}: missing or bad field: {type(exc).__name__}: {exc}", path, frame) from exc
     arr = np.array(rows, dtype=np.float64).reshape(-1, 10)  # centre (3), size (3), quaternion w, x, y, z (4)
-    for bad, why in ((~np.isfinite(arr).all(axis=1), "non-finite values"),
-                     ((arr[:, 3:6] <= 0).any(axis=1), "non-positive size (length, width, height)"),
-                     (np.abs(np.linalg.norm(arr[:, 6:], axis=1) - 1) > 1e-3, "rotation is not a unit quaternion")):
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise DataError(f"box {i}: {why}: {arr[i].tolist()}", path, frame)
+    bad = bad_box_rows(arr)  # one bad annotation (non-finite, a size that is not positive) drops only itself
+    warn_dropped_boxes(bad, arr, names, path, frame)
+    keep = np.flatnonzero(~bad)  # box numbers in the file, for the messages
+    arr, names, tracks = arr[keep], [names[i] for i in keep], [tracks[i] for i in keep]
+    off = np.abs(np.linalg.norm(arr[:, 6:], axis=1) - 1) > 1e-3
+    if off.any():
+        i = int(np.argmax(off))
+        raise DataError(f"box {keep[i]}: rotation is not a unit quaternion: {arr[i].tolist()}", path, frame)
     rot = quaternion_matrix(arr[:, 6:])
     tilt = np.arccos(np.clip(rot[:, 2, 2], -1.0, 1.0))  # angle between the box's up axis and +z
     if np.any(tilt > MAX_BOX_TILT):
-        bad = int(np.argmax(tilt > MAX_BOX_TILT))
-        raise DataError(f"box {bad}: roll/pitch tilt {tilt[bad]:.3f} rad exceeds {MAX_BOX_TILT} rad "
+        i = int(np.argmax(tilt > MAX_BOX_TILT))
+        raise DataError(f"box {keep[i]}: roll/pitch tilt {tilt[i]:.3f} rad exceeds {MAX_BOX_TILT} rad "
                         "(a corrupt or mis-ordered rotation quaternion?)", path, frame)
     yaw = wrap_angle(np.arctan2(rot[:, 1, 0], rot[:, 0, 0]))  # heading (box +x) projected onto the ground
     return Annotations(np.concatenate([arr[:, :6], yaw[:, None]], axis=1), tuple(names), None, tuple(tracks))

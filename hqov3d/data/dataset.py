@@ -33,6 +33,40 @@ class Annotations:
     track_ids: tuple[str, ...] | None = None
 
 
+def bad_box_rows(boxes: np.ndarray) -> np.ndarray:
+    """(M,) bool: rows of (M, >=7) box numbers with a non-finite value or a size (l, w, h) that is not positive."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(len(boxes), -1)
+    with np.errstate(invalid="ignore"):
+        return ~np.isfinite(boxes).all(axis=1) | ~(boxes[:, 3:6] > 0).all(axis=1)
+
+
+def warn_dropped_boxes(bad: np.ndarray, boxes, names, path: str | Path, frame: str | None, what: str = "box") -> None:
+    """Log one warning per dropped annotation: file, frame, its index (``what`` and number), class and values."""
+    for i in np.flatnonzero(bad).tolist():
+        log.warning("%s: frame %s: dropping annotation %s %d (%s): a non-finite value or a size that is not "
+                    "positive: %s", path, frame, what, i, names[i] if i < len(names) else "?",
+                    np.round(np.asarray(boxes[i], dtype=np.float64), 3).tolist())
+
+
+def drop_bad_boxes(ann: Annotations, path: str | Path, frame: str | None) -> Annotations:
+    """``ann`` without its boxes with a non-finite value or a size that is not positive, each one logged (file,
+    frame, box index, class and values); the other boxes of the frame stay."""
+    bad = bad_box_rows(ann.boxes)
+    if not bad.any():
+        return ann
+    warn_dropped_boxes(bad, ann.boxes, ann.names, path, frame)
+    keep = ~bad
+
+    def kept(values):  # a column of another length is left as it is: the Frame then reports the mismatch
+        if values is None or len(values) != len(keep):
+            return values
+        return np.asarray(values)[keep] if isinstance(values, np.ndarray) else tuple(v for v, k in zip(values, keep)
+                                                                                      if k)
+
+    return Annotations(np.asarray(ann.boxes, dtype=np.float64)[keep], kept(ann.names), kept(ann.num_points),
+                       kept(ann.track_ids))
+
+
 @dataclass
 class DatasetSummary:
     """What loads from a dataset: sizes, cameras, classes and whether the sensor files are there."""

@@ -7,9 +7,20 @@ from pathlib import Path
 
 import numpy as np
 
+from hqov3d.data.point_layout import (
+    MAX_POINT_RANGE_M,
+    beyond_range,
+    finite_rows,
+    implausible,
+    layout_hint,
+    sniff_not_points,
+)
 from hqov3d.errors import DataError
 
 log = logging.getLogger(__name__)
+
+#: Largest image side (px) a header, a mask or a detections file may declare: anything beyond is corrupt data.
+MAX_IMAGE_SIDE = 20000
 
 # Globals a pickle of numpy arrays and builtin containers needs; anything else (os.system, eval,
 # subprocess, arbitrary classes) is refused before it can be called.
@@ -79,43 +90,77 @@ def read_point_file(
         (N, num_channels) float32 array.
 
     Raises:
-        DataError: missing file, a size that is not a whole number of records, an empty cloud or
-            NaN/inf points (with ``nonfinite="error"``).
+        DataError: missing file, an image or text file, a size that is not a whole number of records, values that
+            do not fit ``num_channels`` features (the message says which count fits), an empty cloud, or NaN/inf
+            points or points beyond ``MAX_POINT_RANGE_M`` (with ``nonfinite="error"``).
     """
     path = Path(path)
     if not path.is_file():
         raise DataError("point file does not exist", path, frame)
     size = path.stat().st_size
-    record = 4 * num_channels
-    if size % record:
-        raise DataError(f"truncated point file: {size} bytes is not a multiple of the {record}-byte record "
-                        f"({num_channels} float32 channels)", path, frame)
     if size == 0:
         raise DataError("empty point cloud", path, frame)
-    points = np.fromfile(path, dtype=np.float32).reshape(-1, num_channels)
-    finite = np.isfinite(points).all(axis=1)
-    if not finite.all():
-        bad = int((~finite).sum())
-        if nonfinite == "drop":
-            log.warning("%s: frame %s: dropping %d points with NaN/inf values", path, frame, bad)
-            points = points[finite]
-            if len(points) == 0:
-                raise DataError("no finite points", path, frame)
-        else:
-            raise DataError(f"{bad} of {len(points)} points have NaN/inf values "
-                            "(pass nonfinite='drop' to drop them)", path, frame)
+    what = sniff_not_points(path)
+    if what is not None:
+        raise DataError(f"not a raw float32 point file: this is {what}", path, frame)
+    record = 4 * num_channels
+    if size % record:
+        hint = f"; {layout_hint(np.fromfile(path, dtype=np.float32), num_channels)}" if size % 4 == 0 else ""
+        raise DataError(f"truncated point file: {size} bytes is not a multiple of the {record}-byte record "
+                        f"({num_channels} float32 channels){hint}", path, frame)
+    flat = np.fromfile(path, dtype=np.float32)
+    points = flat.reshape(-1, num_channels)
+    wrong = implausible(points)
+    if wrong:
+        raise DataError(f"read as {num_channels} float32 features per point, the values are implausible "
+                        f"({'; '.join(wrong)}): wrong feature count? {layout_hint(flat, num_channels)}", path, frame)
+    return drop_bad_points(points, path, frame, nonfinite)
+
+
+def drop_bad_points(points: np.ndarray, path: Path, frame: str | None, nonfinite: str = "error",
+                    checked: int | None = None) -> np.ndarray:
+    """Refuse (``nonfinite="error"``) or drop with a logged count (``"drop"``) the points with a NaN/inf value in
+    their first ``checked`` channels (default: all) or a coordinate beyond ``MAX_POINT_RANGE_M``.
+
+    Raises:
+        DataError: bad points under ``"error"``; no point left under ``"drop"``.
+    """
+    nan = ~finite_rows(points[:, :checked])
+    far = ~nan & beyond_range(points)
+    bad = nan | far
+    if not bad.any():
+        return points
+    n_nan, n_far, n_bad = int(nan.sum()), int(far.sum()), int(bad.sum())
+    beyond = f"a coordinate beyond {MAX_POINT_RANGE_M:g} m (no sensor ranges that far)"
+    what = "NaN/inf values" if not n_far else beyond if not n_nan else \
+        f"NaN/inf values ({n_nan}) or {beyond} ({n_far})"
+    if nonfinite != "drop":
+        raise DataError(f"{n_bad} of {len(points)} points have {what} (pass nonfinite='drop' to drop them)",
+                        path, frame)
+    log.warning("%s: frame %s: dropping %d points with %s", path, frame, n_bad, what)
+    points = points[~bad]
+    if len(points) == 0:
+        raise DataError(f"no finite points within {MAX_POINT_RANGE_M:g} m", path, frame)
     return points
 
 
-def image_size_of(path: str | Path) -> tuple[int, int] | None:
-    """(width, height) from an image's header, or None if the file is missing or unreadable."""
+def image_size_of(path: str | Path, frame: str | None = None) -> tuple[int, int] | None:
+    """(width, height) from an image's header, or None if the file is missing or unreadable.
+
+    Raises:
+        DataError: a header declaring a side of 0 or over ``MAX_IMAGE_SIDE`` (read from the header only).
+    """
     from PIL import Image, UnidentifiedImageError
 
     try:
         with Image.open(path) as img:
-            return img.size
+            size = img.size
     except (OSError, UnidentifiedImageError):
         return None
+    if not all(0 < side <= MAX_IMAGE_SIDE for side in size):
+        raise DataError(f"image header declares an absurd size {size[0]}x{size[1]} (sides must lie in "
+                        f"1-{MAX_IMAGE_SIDE} px)", path, frame)
+    return size
 
 
 def resolve_data_path(recorded: str, roots: list[Path], subdirs: tuple[str, ...] = ()) -> Path:

@@ -94,7 +94,8 @@ class KittiCalib:
             raise DataError(f"bad calibration: {exc}", self.path, frame) from exc
 
 
-def parse_label_fields(fields: list[str], lead: int, line_no: int, path: Path, frame: str | None) -> np.ndarray:
+def parse_label_fields(fields: list[str], lead: int, line_no: int, path: Path,
+                       frame: str | None) -> np.ndarray | None:
     """Check and convert one KITTI label line, already split into fields.
 
     A line is ``lead`` leading fields (0 for ``label_2``; 2 for tracking: frame, track id, which the caller
@@ -102,10 +103,12 @@ def parse_label_fields(fields: list[str], lead: int, line_no: int, path: Path, f
     an optional score. DontCare regions (-1 sizes, -1000 positions) only need to be numbers.
 
     Returns:
-        (15,) float64 numbers after the type, the score NaN where absent.
+        (15,) float64 numbers after the type, the score NaN where absent; None for an object whose numbers
+        are non-finite or whose size is not positive (one bad annotation): logged and dropped, the file's other
+        lines stay.
 
     Raises:
-        DataError: a wrong field count, a non-number; for objects non-finite values or a non-positive size.
+        DataError: a wrong field count or a non-number (a malformed file, not one bad box).
     """
     if len(fields) not in (lead + 15, lead + 16):
         raise DataError(f"line {line_no}: {len(fields)} fields, expected {lead + 15} or {lead + 16}", path, frame)
@@ -114,10 +117,11 @@ def parse_label_fields(fields: list[str], lead: int, line_no: int, path: Path, f
     except ValueError as exc:
         raise DataError(f"line {line_no}: {exc}", path, frame) from exc
     if fields[lead] != "DontCare":
-        if not np.all(np.isfinite(vals[:14])):
-            raise DataError(f"line {line_no}: non-finite values in labels", path, frame)
-        if np.any(vals[7:10] <= 0):
-            raise DataError(f"line {line_no}: non-positive size h w l = {vals[7:10].tolist()}", path, frame)
+        why = "non-finite values" if not np.all(np.isfinite(vals[:14])) else \
+            f"non-positive size h w l = {vals[7:10].tolist()}" if not np.all(vals[7:10] > 0) else None
+        if why:
+            log.warning("%s: frame %s: line %d: dropping annotation %s: %s", path, frame, line_no, fields[lead], why)
+            return None
     return vals
 
 
@@ -141,7 +145,7 @@ def parse_kitti_labels(path: Path, frame: str) -> dict[str, np.ndarray | list]:
         if not fields:
             continue
         vals = parse_label_fields(fields, 0, line_no, path, frame)
-        if fields[0] != "DontCare":
+        if vals is not None and fields[0] != "DontCare":
             names.append(fields[0])
             rows.append(vals)
     return label_columns(rows, names)
@@ -178,7 +182,11 @@ class KittiDataset(Dataset):
         nonfinite: str = "error",
     ):
         root = Path(root)
+        scans = ("velodyne", "velodyne_reduced")
         split_dir = root / split if (root / split).is_dir() else root
+        if split_dir == root and not any((root / s).is_dir() for s in scans) and root.is_dir():
+            splits = sorted(p.name for p in root.iterdir() if any((p / s).is_dir() for s in scans))
+            raise DataError(f"no KITTI split {split!r} here (splits: {', '.join(splits) or 'none'})", root)
         super().__init__(split_dir)
         self.camera = camera
         self.fov_only = fov_only
@@ -239,7 +247,7 @@ class KittiDataset(Dataset):
         cameras: dict[str, Camera] = {}
         meta: dict = {}
         if self.has_images:
-            size = image_size_of(image_path)
+            size = image_size_of(image_path, frame_id)
             if size is None:
                 raise DataError(f"image of camera {self.camera} is missing or unreadable (its size is needed; a "
                                 f"split without a {self.camera}/ folder loads LiDAR-only)", image_path, frame_id)

@@ -78,6 +78,8 @@ def parse_tracking_labels(path: Path, seq: str) -> SequenceLabels:
         if fields[2] == "DontCare":  # an image region to ignore, not an object
             out.dontcare += 1
             continue
+        if vals is None:  # one bad annotation (non-finite, a size that is not positive): logged, dropped alone
+            continue
         try:
             track = str(int(fields[1]))
         except ValueError:
@@ -213,7 +215,7 @@ class KittiTrackingDataset(Dataset):
         cameras: dict[str, Camera] = {}
         if cam_name is not None:
             path = self.image_path(cam_name, seq, index)
-            size = image_size_of(path)
+            size = image_size_of(path, frame_id)
             if size is None:
                 raise DataError(f"image of camera {cam_name} is unreadable (its size is needed)", path, frame_id)
             view = cameras[cam_name] = calib.camera(cam_name, size, path, frame_id)

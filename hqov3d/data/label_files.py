@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,9 @@ from hqov3d.classes import to_nuscenes_name
 from hqov3d.files import write_atomic
 from hqov3d.geometry.box_conversions import boxes_to_kitti, boxes_to_nuscenes
 
+log = logging.getLogger(__name__)
+#: The nuScenes detection challenge's limit (the devkit refuses results with more boxes in a sample).
+MAX_BOXES_PER_SAMPLE = 500
 #: Attribute written with each class when nothing better is known (mmdetection3d's defaults).
 DEFAULT_ATTRIBUTES = {
     "car": "vehicle.parked", "pedestrian": "pedestrian.moving", "trailer": "vehicle.parked",
@@ -47,10 +51,18 @@ def nuscenes_result_boxes(sample_token: str, boxes: np.ndarray, names: list[str]
                           lidar2global: np.ndarray) -> list[dict]:
     """Entries of a nuScenes results file for one sample (LiDAR-frame boxes -> global, wlh, quaternion).
 
-    Names without a nuScenes detection name are left out (the devkit would reject them).
+    Names without a nuScenes detection name are left out (the devkit would reject them); beyond
+    :data:`MAX_BOXES_PER_SAMPLE` boxes only the best-scoring are kept (ties in input order), with a warning.
     """
-    return [b.serialize() for b in detection_boxes(sample_token, boxes, [to_nuscenes_name(n) for n in names], scores,
-                                                   lidar2global)]
+    names = [to_nuscenes_name(n) for n in names]
+    keep = [i for i, n in enumerate(names) if n is not None]
+    if len(keep) > MAX_BOXES_PER_SAMPLE:
+        order = np.argsort(-np.asarray(scores, dtype=np.float64)[keep], kind="stable")[:MAX_BOXES_PER_SAMPLE]
+        log.warning("sample %s: %d boxes, more than the nuScenes limit of %d; keeping the %d best-scoring",
+                    sample_token, len(keep), MAX_BOXES_PER_SAMPLE, MAX_BOXES_PER_SAMPLE)
+        dropped = set(keep) - {keep[i] for i in order}
+        names = [None if i in dropped else n for i, n in enumerate(names)]
+    return [b.serialize() for b in detection_boxes(sample_token, boxes, names, scores, lidar2global)]
 
 
 def write_nuscenes_results(path: str | Path, results: dict[str, list[dict]], meta: dict | None = None) -> None:

@@ -9,7 +9,8 @@ Three layouts are read, each loaded through the restricted unpickler (numpy arra
   calibration as ``cams[...]['sensor2lidar_rotation/translation']``. Before mmdet3d 1.0 the boxes were
   ``[x, y, z_center, w, l, h, -yaw - pi/2]`` (convention ``mmdet3d-v0``); from 1.0 ``[x, y, z, l, w, h, yaw]``
   (``lwh``). The file does not say which, so ``auto`` compares each convention's heading with the annotated
-  velocities of moving objects and falls back to ``mmdet3d-v0`` (with a warning) if too few objects move.
+  velocities of moving objects and falls back to ``mmdet3d-v0`` (with a warning) if too few objects move
+  (:mod:`hqov3d.data.legacy_boxes`; its names are importable from here too).
 * **OpenPCDet** (a plain list of dicts): ``gt_boxes`` ``[x, y, z, l, w, h, yaw, (vx, vy)]``, pose as
   ``ref_from_car`` / ``car_from_global``; no camera calibration.
 
@@ -24,11 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from hqov3d.classes import NUSCENES_CLASSES
-from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
+from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary, drop_bad_boxes
 from hqov3d.data.frame import Frame
 from hqov3d.data.io import image_size_of, load_pickle_safely, read_point_file, resolve_data_path
+from hqov3d.data.legacy_boxes import BOX_CONVENTIONS, convert_legacy_boxes, detect_legacy_convention
 from hqov3d.errors import DataError
-from hqov3d.geometry.boxes import wrap_angle
 from hqov3d.geometry.camera import Camera
 from hqov3d.geometry.transforms import invert_rigid, pose_matrix
 
@@ -36,51 +37,6 @@ log = logging.getLogger(__name__)
 
 NUSCENES_IMAGE_SIZE = (1600, 900)
 NUSCENES_CHANNELS = ("x", "y", "z", "intensity", "ring")
-BOX_CONVENTIONS = ("auto", "mmdet3d-v0", "lwh")
-
-
-def convert_legacy_boxes(raw: np.ndarray, convention: str) -> np.ndarray:
-    """(N, >=7) info-file boxes -> (N, 7) hqov3d boxes for convention ``mmdet3d-v0`` or ``lwh``."""
-    raw = np.asarray(raw, dtype=np.float64)
-    if raw.size == 0:
-        return np.zeros((0, 7))
-    if raw.ndim != 2 or raw.shape[1] < 7:
-        raise ValueError(f"gt_boxes must have shape (N, >=7), got {raw.shape}")
-    boxes = raw[:, :7].copy()
-    if convention == "mmdet3d-v0":
-        boxes[:, 3], boxes[:, 4] = raw[:, 4], raw[:, 3]
-        boxes[:, 6] = -raw[:, 6] - np.pi / 2
-    elif convention != "lwh":
-        raise ValueError(f"unknown box convention {convention!r}; choose from {BOX_CONVENTIONS[1:]}")
-    boxes[:, 6] = wrap_angle(boxes[:, 6])
-    return boxes
-
-
-def detect_legacy_convention(infos: list[dict], min_moving: int = 10) -> str | None:
-    """Pick the legacy box convention whose headings agree with the velocities of moving boxes.
-
-    Returns None when fewer than ``min_moving`` boxes move faster than 1 m/s.
-    """
-    raws, vels = [], []
-    for info in infos:
-        if "gt_velocity" in info and len(info.get("gt_boxes", [])):
-            raws.append(np.asarray(info["gt_boxes"])[:, :7])
-            vels.append(np.asarray(info["gt_velocity"])[:, :2])
-    if not raws:
-        return None
-    raw, vel = np.concatenate(raws), np.concatenate(vels)
-    speed = np.hypot(vel[:, 0], vel[:, 1])
-    moving = np.isfinite(speed) & (speed > 1.0)
-    if moving.sum() < min_moving:
-        return None
-    heading = np.arctan2(vel[moving, 1], vel[moving, 0])
-    scores = {}
-    for conv in ("mmdet3d-v0", "lwh"):
-        yaw = convert_legacy_boxes(raw[moving], conv)[:, 6]
-        scores[conv] = float(np.mean(np.cos(yaw - heading) > 0.9))
-    best = max(scores, key=scores.get)
-    log.info("legacy info box convention by velocity agreement: %s", scores)
-    return best if scores[best] > 0.5 else None
 
 
 class Mmdet3dInfoDataset(Dataset):
@@ -142,6 +98,12 @@ class Mmdet3dInfoDataset(Dataset):
                 raise DataError(f"duplicated sample token {token} (entries {self._index[token]} and {i})",
                                 info_path)
             self._index[token] = i
+        #: entries without camera records: they load as frames without cameras (nothing to find objects in)
+        self.without_cameras = sum(not entry.get("images", entry.get("cams")) for entry in self.entries)
+        if self.without_cameras:
+            log.warning("%s: %d of %d frames have no camera entries ('images' or 'cams'%s): they load without "
+                        "cameras, so no image detections and no proposals for them", info_path, self.without_cameras,
+                        len(self.entries), "; an OpenPCDet info file has none" if self.layout == "openpcdet" else "")
 
     # ---------------------------------------------------------------------------------------------- ids
     def _token(self, entry: dict, index: int) -> str:
@@ -181,13 +143,15 @@ class Mmdet3dInfoDataset(Dataset):
                 boxes = np.array([i["bbox_3d"] for i in inst], dtype=np.float64).reshape(-1, 7)
                 names = tuple(self.categories.get(int(i["bbox_label_3d"]), "other") for i in inst)
                 num = np.array([i.get("num_lidar_pts", -1) for i in inst], dtype=np.int64)
-                return Annotations(boxes, names, num if len(num) and (num >= 0).all() else None)
-            boxes = convert_legacy_boxes(entry.get("gt_boxes", np.zeros((0, 7))), self.convention)
-            names = tuple(str(n) for n in entry.get("gt_names", []))
-            num = entry.get("num_lidar_pts")
-            return Annotations(boxes, names, None if num is None else np.asarray(num, dtype=np.int64))
+                ann = Annotations(boxes, names, num if len(num) and (num >= 0).all() else None)
+            else:
+                boxes = convert_legacy_boxes(entry.get("gt_boxes", np.zeros((0, 7))), self.convention)
+                names = tuple(str(n) for n in entry.get("gt_names", []))
+                num = entry.get("num_lidar_pts")
+                ann = Annotations(boxes, names, None if num is None else np.asarray(num, dtype=np.int64))
         except (KeyError, ValueError, TypeError) as exc:
             raise DataError(f"malformed annotations: {type(exc).__name__}: {exc}", self.root, frame_id) from exc
+        return drop_bad_boxes(ann, self.root, frame_id)  # one bad box drops only itself, logged
 
     # ---------------------------------------------------------------------------------------------- frames
     def _lidar2global(self, entry: dict) -> np.ndarray | None:
@@ -228,12 +192,14 @@ class Mmdet3dInfoDataset(Dataset):
                     lidar2cam = invert_rigid(cam2lidar)
                     recorded = rec["data_path"]
                 path = resolve_data_path(recorded, self.roots, (f"samples/{name}",))
-                size = image_size_of(path)
+                size = image_size_of(path, frame_id)
                 if size is None:
                     log.warning("%s: frame %s: image %s not found; using the nuScenes size %s",
                                 self.root, frame_id, path, NUSCENES_IMAGE_SIZE)
                     size = NUSCENES_IMAGE_SIZE
                 cams[name] = Camera(name, intr, lidar2cam, size, path)
+            except DataError:
+                raise
             except (KeyError, TypeError) as exc:
                 raise DataError(f"camera {name}: missing calibration field {exc}", self.root, frame_id) from exc
             except ValueError as exc:
@@ -291,5 +257,7 @@ class Mmdet3dInfoDataset(Dataset):
 
     def summary(self) -> DatasetSummary:
         out = super().summary()
-        out.details = {"layout": self.layout, "convention": self.convention}
+        out.details.update({"layout": self.layout, "convention": self.convention})
+        if self.without_cameras:
+            out.details["images"] = f"{self.without_cameras} of {len(self.entries)} frames have no camera entries"
         return out

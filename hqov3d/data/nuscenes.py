@@ -6,6 +6,10 @@
 * ``sweeps > 1`` merges the previous ``sweeps - 1`` LiDAR sweeps, motion-compensated into the keyframe's LiDAR
   frame through their ego poses, and adds a ``time_lag`` channel (seconds before the keyframe), as mmdet3d and
   OpenPCDet do. Keyframe-only annotations stay in the keyframe frame.
+* ``Frame.meta`` also carries what the training-info exports write (:mod:`hqov3d.data.training_sensors`):
+  ``sensors`` (a :class:`SensorRecord` per channel of the sample), ``lidar_sweeps`` (:class:`LidarSweep` s, up to
+  ``LISTED_SWEEPS`` previous sweeps nearest first whatever ``sweeps`` is, with the transforms ``sweeps > 1`` uses)
+  and ``ann_attributes`` (each kept annotation's first attribute name; ``"None"`` where it has none).
 * GT names are nuScenes detection names (devkit's ``category_to_detection_name``); categories without one
   keep their category name (``movable_object.debris``...).
 """
@@ -13,12 +17,15 @@ from __future__ import annotations
 
 import json
 import logging
+from dataclasses import dataclass
+from itertools import islice
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
 from hqov3d.classes import NUSCENES_CLASSES
-from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
+from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary, bad_box_rows
 from hqov3d.data.frame import Frame
 from hqov3d.data.io import read_point_file
 from hqov3d.errors import DataError
@@ -30,6 +37,42 @@ log = logging.getLogger(__name__)
 
 LIDAR_CHANNEL = "LIDAR_TOP"
 POINT_CHANNELS = ("x", "y", "z", "intensity", "ring")
+#: Previous sweeps listed in ``Frame.meta["lidar_sweeps"]``: mmdetection3d's converter lists 10, OpenPCDet's 9.
+LISTED_SWEEPS = 10
+
+
+@dataclass(frozen=True)
+class SensorRecord:
+    """One ``sample_data`` row with its calibration and ego pose.
+
+    Attributes:
+        token: the sample_data token.
+        path: its file.
+        timestamp: seconds.
+        sensor2ego: (4, 4) sensor -> ego (its calibrated_sensor).
+        ego2global: (4, 4) ego -> global at its timestamp (its ego_pose).
+    """
+
+    token: str
+    path: Path
+    timestamp: float
+    sensor2ego: np.ndarray
+    ego2global: np.ndarray
+
+
+@dataclass(frozen=True)
+class LidarSweep:
+    """A LiDAR sweep before a keyframe, as ``sweeps > 1`` merges it.
+
+    Attributes:
+        record: its sample_data row.
+        time_lag: keyframe time minus sweep time, seconds.
+        sweep2lidar: (4, 4) sweep LiDAR -> keyframe LiDAR, through the global frame at each one's ego pose.
+    """
+
+    record: SensorRecord
+    time_lag: float
+    sweep2lidar: np.ndarray
 
 
 def find_versions(dataroot: Path) -> list[str]:
@@ -119,19 +162,53 @@ class NuScenesDataset(Dataset):
         return self.root / sd["filename"]
 
     def _sensor2global(self, sd: dict) -> np.ndarray:
+        record = self._record(sd)
+        return record.ego2global @ record.sensor2ego
+
+    def _record(self, sd: dict) -> SensorRecord:
         cs = self.nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
         ep = self.nusc.get("ego_pose", sd["ego_pose_token"])
-        return pose_matrix(ep["translation"], ep["rotation"]) @ pose_matrix(cs["translation"], cs["rotation"])
+        return SensorRecord(sd["token"], self.root / sd["filename"], sd["timestamp"] / 1e6,
+                            pose_matrix(cs["translation"], cs["rotation"]),
+                            pose_matrix(ep["translation"], ep["rotation"]))
+
+    def _previous_sweeps(self, sd: dict) -> Iterator[LidarSweep]:
+        """The LiDAR sweeps before keyframe ``sd``, nearest first, with their transforms into its frame."""
+        global2key = invert_rigid(self._sensor2global(sd))
+        prev = sd["prev"]
+        while prev:
+            sweep = self.nusc.get("sample_data", prev)
+            prev = sweep["prev"]
+            record = self._record(sweep)
+            yield LidarSweep(record, (sd["timestamp"] - sweep["timestamp"]) / 1e6,
+                             global2key @ record.ego2global @ record.sensor2ego)
 
     def lidar2global(self, frame_id: str) -> np.ndarray:
         return self._sensor2global(self.nusc.get("sample_data", self._sample(frame_id)["data"][LIDAR_CHANNEL]))
+
+    def _good_annotations(self, anns: list[dict], frame_id: str, warn: bool = True) -> list[dict]:
+        """``anns`` without those with a non-finite value, a size that is not positive or a zero rotation
+        quaternion, each dropped one logged with its token (``warn``); the other annotations of the sample stay."""
+        path = self.root / self.version / "sample_annotation.json"
+        try:
+            raw = np.array([[*a["translation"], *a["size"], *a["rotation"]] for a in anns],
+                           dtype=np.float64).reshape(len(anns), 10)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DataError(f"malformed annotations: {type(exc).__name__}: {exc}", path, frame_id) from exc
+        with np.errstate(invalid="ignore"):
+            bad = bad_box_rows(raw) | ~(np.linalg.norm(raw[:, 6:], axis=1) > 1e-6)
+        for i in np.flatnonzero(bad).tolist() if warn else ():
+            log.warning("%s: frame %s: dropping annotation %s (%s): a non-finite value, a size that is not positive "
+                        "or a zero rotation: translation, size (w, l, h), rotation = %s", path, frame_id,
+                        anns[i]["token"], anns[i]["category_name"], raw[i].tolist())
+        return [a for a, b in zip(anns, bad) if not b]
 
     def annotations(self, frame_id: str) -> Annotations:
         from nuscenes.eval.detection.utils import category_to_detection_name
 
         sample = self._sample(frame_id)
         sd = self.nusc.get("sample_data", sample["data"][LIDAR_CHANNEL])
-        anns = [self.nusc.get("sample_annotation", a) for a in sample["anns"]]
+        anns = self._good_annotations([self.nusc.get("sample_annotation", a) for a in sample["anns"]], frame_id)
         boxes = boxes_from_nuscenes([self.nusc.get_box(a["token"]) for a in anns],
                                     invert_rigid(self._sensor2global(sd)))
         names = tuple(category_to_detection_name(a["category_name"]) or a["category_name"] for a in anns)
@@ -143,21 +220,18 @@ class NuScenesDataset(Dataset):
         points = read_point_file(self.root / sd["filename"], 5, frame_id, self.nonfinite)
         if self.sweeps == 1:
             return points, POINT_CHANNELS
-        key2global = self._sensor2global(sd)
-        global2key = invert_rigid(key2global)
         stacked = [np.concatenate([points, np.zeros((len(points), 1), np.float32)], axis=1)]
-        prev = sd["prev"]
-        while prev and len(stacked) < self.sweeps:
-            sweep = self.nusc.get("sample_data", prev)
-            prev = sweep["prev"]
+        for sweep in self._previous_sweeps(sd):
+            if len(stacked) >= self.sweeps:
+                break
             try:
-                pts = read_point_file(self.root / sweep["filename"], 5, frame_id, self.nonfinite)
+                pts = read_point_file(sweep.record.path, 5, frame_id, self.nonfinite)
             except DataError as exc:
                 log.warning("skipping sweep: %s", exc)
                 continue
-            to_key = global2key @ self._sensor2global(sweep)
+            to_key = sweep.sweep2lidar
             xyz = pts[:, :3].astype(np.float64) @ to_key[:3, :3].T + to_key[:3, 3]
-            lag = np.full((len(pts), 1), (sd["timestamp"] - sweep["timestamp"]) / 1e6, np.float32)
+            lag = np.full((len(pts), 1), sweep.time_lag, np.float32)
             stacked.append(np.concatenate([xyz.astype(np.float32), pts[:, 3:], lag], axis=1))
         return np.concatenate(stacked), POINT_CHANNELS + ("time_lag",)
 
@@ -183,15 +257,22 @@ class NuScenesDataset(Dataset):
         lidar2global = self._sensor2global(sd)
         points, channels = self._points(sample, frame_id)
         ann = self.annotations(frame_id)
+        # the tokens of the boxes kept, in gt_boxes' order (oracle masks look a GT box's mask up by them)
+        ann_tokens = [a["token"] for a in self._good_annotations(
+            [self.nusc.get("sample_annotation", t) for t in sample["anns"]], frame_id, warn=False)]
         scene = self.nusc.get("scene", sample["scene_token"])
+        attributes = [self.nusc.get("sample_annotation", t)["attribute_tokens"] for t in ann_tokens]
         return Frame(
             frame_id=frame_id, points=points, point_channels=channels,
             cameras=self._cameras(sample, lidar2global, frame_id),
             gt_boxes=ann.boxes, gt_names=ann.names, gt_num_points=ann.num_points,
             lidar2global=lidar2global, timestamp=sample["timestamp"] / 1e6,
             source=str(self.root / sd["filename"]), dataset=self.kind,
-            meta={"scene": scene["name"], "ann_tokens": list(sample["anns"]), "lidar_token": sd["token"],
-                  "camera_tokens": {c: t for c, t in sample["data"].items() if c != LIDAR_CHANNEL}},
+            meta={"scene": scene["name"], "ann_tokens": ann_tokens, "lidar_token": sd["token"],
+                  "camera_tokens": {c: t for c, t in sample["data"].items() if c != LIDAR_CHANNEL},
+                  "sensors": {c: self._record(self.nusc.get("sample_data", t)) for c, t in sample["data"].items()},
+                  "lidar_sweeps": list(islice(self._previous_sweeps(sd), LISTED_SWEEPS)),
+                  "ann_attributes": [self.nusc.get("attribute", a[0])["name"] if a else "None" for a in attributes]},
         )
 
     def summary(self) -> DatasetSummary:

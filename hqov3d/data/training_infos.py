@@ -8,12 +8,12 @@ them in the layout a downstream detector (TransFusion / CenterPoint in mmdetecti
   (``num_lidar_pts > 0``, the devkit's valid flag), ``num_lidar_pts``, ``num_radar_pts``, ``velocity`` and two
   extra keys, ``is_pseudo`` and ``score`` (1.0 for ground truth). mmdet3d reads an instance's keys from the
   first instance of a frame, so every instance has the same keys. ``metainfo['pseudo_labels']`` says how the
-  labels were made.
+  labels were made. Sweeps, cameras and ``cam_instances``: :mod:`hqov3d.data.training_sensors`.
 * **OpenPCDet nuScenes** (a list of frame dicts, as ``nuscenes_utils.fill_trainval_infos`` writes):
   ``gt_boxes`` (N, 9) ``[x, y, z, l, w, h, yaw, vx, vy]`` (velocities 0: hqov3d boxes are static),
   ``gt_names``, ``num_lidar_pts``, ``num_radar_pts``, ``ref_from_car``, ``car_from_global``, ``timestamp`` in
-  seconds, plus ``is_pseudo`` and ``gt_scores``. ``sweeps`` lists the keyframe itself ``max_sweeps - 1`` times, as
-  OpenPCDet's converter does at the start of a scene (so ``MAX_SWEEPS`` > 1 configs run; they see one sweep).
+  seconds, plus ``is_pseudo`` and ``gt_scores``. ``sweeps``: the real previous sweeps, unpadded
+  (:func:`hqov3d.data.training_sensors.openpcdet_sweeps`).
 * **KITTI**: ``label_2/<frame>.txt`` with 15 fields per object and a 16th score column, DontCare lines last (the
   KITTI converters of OpenPCDet and mmdetection3d index objects on that assumption).
 
@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hqov3d.data.training_sensors import matrix_list
 from hqov3d.files import write_atomic
 from hqov3d.geometry.boxes import as_boxes
 from hqov3d.geometry.transforms import invert_rigid
@@ -36,8 +37,6 @@ EXPORT_FORMATS = ("mmdet3d", "openpcdet", "kitti")
 #: a file's own ``metainfo`` says.
 MMDET3D_NUSCENES_CLASSES = ("car", "truck", "trailer", "bus", "construction_vehicle", "bicycle", "motorcycle",
                             "pedestrian", "traffic_cone", "barrier")
-#: OpenPCDet's nuScenes converter always lists ``max_sweeps - 1`` sweeps (default 10 sweeps in all).
-OPENPCDET_MAX_SWEEPS = 10
 
 
 @dataclass(frozen=True)
@@ -66,10 +65,6 @@ class FrameLabels:
                 raise ValueError(f"FrameLabels.{field} has {len(value)} entries for {n} boxes")
 
 
-def _mat(m: np.ndarray) -> list[list[float]]:
-    return [[float(v) for v in row] for row in np.asarray(m, dtype=np.float64)]
-
-
 def mmdet3d_instances(labels: FrameLabels, categories: dict[str, int],
                       velocities: np.ndarray | None = None) -> list[dict]:
     """v2 ``instances`` of one frame; ``categories`` maps names to label indices (unknown names: -1)."""
@@ -84,22 +79,25 @@ def mmdet3d_instances(labels: FrameLabels, categories: dict[str, int],
     return out
 
 
-def mmdet3d_entry(sample_idx: int, token: str, timestamp: float, lidar2global: np.ndarray, lidar_path: str,
-                  num_pts_feats: int, cameras: dict, instances: list[dict]) -> dict:
+def mmdet3d_entry(sample_idx: int, token: str, timestamp: float, ego2global: np.ndarray, lidar_points: dict,
+                  images: dict[str, dict], instances: list[dict], cam_instances: dict[str, list[dict]],
+                  lidar_sweeps: list[dict] | None = None) -> dict:
     """A v2 ``data_list`` entry for a frame that has no info entry of its own.
 
-    The ego frame is taken to be the LiDAR frame (``lidar2ego`` = identity, ``ego2global`` = the LiDAR pose), which
-    keeps ``ego2global @ lidar2ego`` and every ``lidar2cam`` exact. ``cameras`` maps names to
-    ``(image path, 3x3 intrinsics, 4x4 lidar2cam)``.
+    Args:
+        sample_idx, token: the entry's index and sample token.
+        timestamp: the keyframe's time in seconds.
+        ego2global: (4, 4) ego pose at the keyframe LiDAR's timestamp.
+        lidar_points: ``{num_pts_feats, lidar_path, lidar2ego}``.
+        images, cam_instances, lidar_sweeps: as :mod:`hqov3d.data.training_sensors` builds them; an empty
+            ``lidar_sweeps`` is left out, as mmdetection3d's converter leaves it out.
     """
-    images = {name: {"img_path": path, "cam2img": _mat(k), "cam2ego": _mat(invert_rigid(l2c)),
-                     "sample_data_token": "", "timestamp": float(timestamp), "lidar2cam": _mat(l2c)}
-              for name, (path, k, l2c) in cameras.items()}
-    return {"sample_idx": int(sample_idx), "token": token, "timestamp": float(timestamp),
-            "ego2global": _mat(lidar2global), "images": images,
-            "lidar_points": {"num_pts_feats": int(num_pts_feats), "lidar_path": lidar_path,
-                             "lidar2ego": _mat(np.eye(4))},
-            "instances": instances, "cam_instances": {name: [] for name in cameras}}
+    entry = {"sample_idx": int(sample_idx), "token": token, "timestamp": float(timestamp),
+             "ego2global": matrix_list(ego2global), "images": images, "lidar_points": lidar_points,
+             "instances": instances, "cam_instances": cam_instances}
+    if lidar_sweeps:
+        entry["lidar_sweeps"] = lidar_sweeps
+    return entry
 
 
 def write_mmdet3d_infos(path: str | Path, entries: list[dict], categories: dict[str, int], metainfo: dict) -> None:
@@ -108,16 +106,14 @@ def write_mmdet3d_infos(path: str | Path, entries: list[dict], categories: dict[
     write_atomic(path, pickle.dumps(payload, protocol=4))
 
 
-def openpcdet_info(token: str, lidar_path: str, timestamp: float, lidar2global: np.ndarray,
-                   labels: FrameLabels) -> dict:
-    """One OpenPCDet nuScenes info dict (the LiDAR frame doubles as the car frame, as in :func:`mmdet3d_entry`)."""
+def openpcdet_info(token: str, lidar_path: str, timestamp: float, lidar2ego: np.ndarray, ego2global: np.ndarray,
+                   labels: FrameLabels, sweeps: list[dict]) -> dict:
+    """One OpenPCDet nuScenes info dict; ``lidar2ego`` / ``ego2global`` (4, 4) give ``ref_from_car`` and
+    ``car_from_global``, ``sweeps`` comes from :func:`hqov3d.data.training_sensors.openpcdet_sweeps`."""
     n = len(labels.boxes)
     gt_boxes = np.concatenate([np.asarray(labels.boxes, dtype=np.float64).reshape(-1, 7), np.zeros((n, 2))], axis=1)
-    keyframe = {"lidar_path": lidar_path, "sample_data_token": "", "transform_matrix": None, "time_lag": 0.0}
-    return {"lidar_path": lidar_path, "token": token,
-            "sweeps": [dict(keyframe) for _ in range(OPENPCDET_MAX_SWEEPS - 1)],
-            "timestamp": float(timestamp),
-            "ref_from_car": np.eye(4), "car_from_global": invert_rigid(np.asarray(lidar2global, dtype=np.float64)),
+    return {"lidar_path": lidar_path, "token": token, "sweeps": list(sweeps), "timestamp": float(timestamp),
+            "ref_from_car": invert_rigid(lidar2ego), "car_from_global": invert_rigid(ego2global),
             "gt_boxes": gt_boxes, "gt_boxes_velocity": np.zeros((n, 3)), "gt_names": np.array(labels.names, dtype=str),
             "gt_boxes_token": np.array([""] * n, dtype=str), "num_lidar_pts": labels.num_points.astype(np.int64),
             "num_radar_pts": np.zeros(n, dtype=np.int64), "is_pseudo": labels.pseudo.astype(bool),

@@ -107,6 +107,16 @@ class TrainConfig:
     device: str = "cpu"
     num_workers: int = 0
 
+    def __post_init__(self) -> None:
+        positive = {"epochs": self.epochs, "batch_frames": self.batch_frames, "noisy_copies": self.noisy_copies,
+                    "t_max": self.t_max, "max_boxes_per_frame": self.max_boxes_per_frame}
+        bad = {k: v for k, v in positive.items() if not v >= 1}
+        if bad or not self.lr > 0 or self.proposal_pairs < 0 or self.min_points < 0:
+            raise ValueError(f"train settings out of range: {bad or ''} (epochs, batch_frames, noisy_copies, t_max and "
+                             "max_boxes_per_frame must be >= 1, lr > 0, proposal_pairs and min_points >= 0)")
+        if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
+            raise ValueError(f"train.device must be cpu or cuda, got {self.device!r}")
+
 
 @dataclass
 class DenoiserConfig:

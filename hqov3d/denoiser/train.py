@@ -11,9 +11,10 @@ their noise, steps and prior jitter) comes from a generator seeded by (seed, epo
 stream shared across frames, so neither resuming nor the number of processes changes what a frame sees.
 
 Under ``torchrun`` (``WORLD_SIZE > 1``) it runs as torch DistributedDataParallel (NCCL on CUDA, gloo on CPU).
-``batch_frames`` stays the global batch: rank r takes frames r, r + W, ... of each step's batch, and the losses are
-normalised by the step's global box count (one all-reduce), so W processes compute the same step as one process
-with the same seed, up to float summation order. A final batch with fewer frames than ranks is dropped (logged).
+``batch_frames`` stays the global batch: rank r takes frames r, r + W, ... of each step's batch (:func:`rank_steps`:
+every frame once, no frame dropped, the steps of one process), and the losses are normalised by the step's global
+box count (one all-reduce), so W processes compute the same step as one process with the same seed, up to float
+summation order. A rank left without frames in a step (fewer frames than ranks) runs a step of weight zero.
 Rank 0 writes checkpoints.
 """
 from __future__ import annotations
@@ -27,11 +28,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hqov3d.config import fingerprint
 from hqov3d.data import DatasetSpec
 from hqov3d.denoiser.checkpoint import (
     architecture_differences,
     config_of,
-    fingerprint,
     load_optimizer_state,
     read_checkpoint_json,
     save_checkpoint,
@@ -80,12 +81,18 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
     optimizer = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     history: list[dict] = []
     start_epoch = 0
+    data_fp = data_fingerprint(specs)
     if (out / "checkpoint.json").is_file() and not restart:
         meta = read_checkpoint_json(out)
         if meta["fingerprint"] != fingerprint(cfg):
             diff = architecture_differences(cfg, config_of(meta)) or ["training settings differ"]
             raise DataError("holds a checkpoint of another configuration (" + "; ".join(diff) +
                             "); use another --out or --restart", out)
+        trained_on = meta.get("trained_on", {})
+        if trained_on.get("data_fingerprint", data_fp) != data_fp:
+            was = ", ".join(f"{d.get('path')} (split {d.get('split')})" for d in trained_on.get("datasets", []))
+            raise DataError(f"holds a checkpoint trained on other data ({was or 'unknown'}); resuming would mix "
+                            "them: use another --out or --restart", out)
         from safetensors.torch import load_file
 
         model.load_state_dict(load_file(str(out / "model.safetensors")))
@@ -150,12 +157,16 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
                     for k in ("loss", "l1", "vfl", "quality")}}
         history.append(entry)
         counts = box_counts(seen, len(frames), sorted({n for base, _ in frames.names for n in base}), world, device)
+        if not counts:  # nothing was learnt: a checkpoint now would be an untrained network that refine trusts
+            raise DataError(f"no box of the base classes {list(cfg.base_classes)} with at least "
+                            f"{tc.min_points} LiDAR points to train on; nothing was written",
+                            ", ".join(s.path for s in specs))
         if rank == 0:
             save_checkpoint(out, model, optimizer, cfg, {
                 "epoch": epoch + 1, "history": history,
                 "trained_on": {"dataset": dataclasses.asdict(specs[0]),
                                "datasets": [dataclasses.asdict(s) for s in specs], "frames": len(frames),
-                               "box_counts": counts}})
+                               "box_counts": counts, "data_fingerprint": data_fp}})
             log.info("epoch %d: loss %.4f (%d steps, %.1f steps/s)", epoch + 1, entry["loss"] or float("nan"),
                      entry["steps"], entry["steps_per_second"] or 0.0)
     if world > 1:
@@ -163,6 +174,14 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
 
         dist.barrier()
     return {"out": str(out), "epochs": tc.epochs, "history": history, "frames": len(frames), "world_size": world}
+
+
+def data_fingerprint(specs: list[DatasetSpec]) -> str:
+    """What a checkpoint was trained on (datasets by absolute path, split and loader options): resuming needs the
+    same."""
+    return fingerprint([dataclasses.asdict(dataclasses.replace(
+        s, path=str(Path(s.path).resolve()), data_root=s.data_root and str(Path(s.data_root).resolve())))
+        for s in specs])
 
 
 def box_counts(seen: dict[int, list[str]], frames: int, classes: list[str], world: int,
@@ -183,12 +202,10 @@ def box_counts(seen: dict[int, list[str]], frames: int, classes: list[str], worl
 
 def rank_steps(order: np.ndarray, batch: int, rank: int, world: int) -> list[list[int]]:
     """This rank's frames of each step of an epoch: frames r, r + W, ... of every global batch of ``batch`` frames
-    of ``order``. A final batch with fewer frames than ranks is dropped so that every rank takes part in every
-    step."""
+    of ``order`` (the last batch may be shorter). Over the ranks every frame of ``order`` is taken exactly once and
+    every rank has the same number of steps as one process; a rank may get no frame in a step (a batch, such as
+    the short last one, with fewer frames than ranks) and then takes part with a step of weight zero."""
     steps = [order[k:k + batch] for k in range(0, len(order), batch)]
-    if world > 1 and steps and len(steps[-1]) < world:
-        log.warning("dropping the last %d frames of the epoch: fewer than the %d processes", len(steps[-1]), world)
-        steps = steps[:-1]
     return [[int(i) for i in step[rank::world]] for step in steps]
 
 

@@ -86,25 +86,30 @@ def train_step(net, items: list, cfg: DenoiserConfig, alpha_bar: torch.Tensor, e
     The losses are sums over this rank's boxes divided by the global counts, times ``world`` because DDP averages
     gradients over ranks: the gradient is that of the global batch's mean loss.
     """
-    tc = cfg.train
+    tc, m = cfg.train, cfg.model
     parts = [frame_targets(it, cfg, alpha_bar, epoch) for it in items]
-    frame_idx = torch.cat([torch.full((len(x[0]),), f, dtype=torch.long) for f, x in enumerate(parts)])
-    noisy, t, target, gt, priors, supers, valid = (torch.cat([x[k] for x in parts]) for k in range(7))
-    n_local = len(noisy)
+    frame_idx = torch.cat([torch.full((len(x[0]),), f, dtype=torch.long) for f, x in enumerate(parts)]
+                          or [torch.zeros(0, dtype=torch.long)])
+    noisy, t, target, gt, priors, supers, valid = (torch.cat([x[k] for x in parts]) if parts else None
+                                                   for k in range(7))
+    n_local = len(frame_idx)
     if n_local == 0:
-        # no boxes on this rank: it still runs a forward/backward, of weight zero, so that DDP's gradient
-        # all-reduce stays in step with the other ranks
+        # no boxes (or no frames) on this rank: it still runs a forward/backward, of weight zero, so that DDP's
+        # gradient all-reduce stays in step with the other ranks
         noisy = gt = torch.tensor([[5.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0]])
         priors, target = gt[:, 3:6].clone(), torch.zeros((1, 8))
         t, supers, frame_idx = (torch.zeros(1, dtype=torch.long) + k for k in (1, 0, 0))
         valid = torch.ones(1, dtype=torch.bool)
-    bev = torch.stack([it[0] for it in items]).to(device)
-    m = cfg.model
+    if items:
+        bev = torch.stack([it[0] for it in items]).to(device)
+    else:  # an empty frame for the weight-zero step
+        bev = torch.zeros((1, cfg.bev.channels, cfg.bev.size, cfg.bev.size), device=device)
     points = None
     if m.box_points > 0:
-        rngs = [np.random.default_rng((tc.seed, epoch, it[5], 2)) for it in items]
-        points = box_point_features([FramePoints(it[7].numpy()) for it in items], frame_idx, noisy.to(device),
-                                    m.window_scale, m.window_margin, m.box_points, rngs)
+        clouds = [FramePoints(it[7].numpy()) for it in items] or [FramePoints(np.zeros((0, 3)))]
+        rngs = [np.random.default_rng((tc.seed, epoch, it[5], 2)) for it in items] or [np.random.default_rng(0)]
+        points = box_point_features(clouds, frame_idx, noisy.to(device), m.window_scale, m.window_margin,
+                                    m.box_points, rngs)
     # the whole forward, backbone included, goes through ``net`` so DDP synchronises every gradient
     pred, iou_logit, quality_logit = net(bev, frame_idx.to(device), noisy.to(device), priors.to(device),
                                          t.to(device), supers.to(device), points=points)

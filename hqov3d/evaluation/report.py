@@ -17,7 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from hqov3d.classes import BASE_CLASSES, NOVEL_CLASSES, name_words, resolve_classes
+from hqov3d.config import fingerprint
 from hqov3d.data.dataset import Dataset
+from hqov3d.data.manifest import MANIFEST, Manifest, check_apart, prepare_output
 from hqov3d.data.records import read_records, records_from_nuscenes_results
 from hqov3d.errors import DataError, UnknownClassError
 from hqov3d.evaluation.groundtruth import frame_ground_truth
@@ -26,6 +28,8 @@ from hqov3d.evaluation.quality import QualityAccumulator
 from hqov3d.files import safe_name, write_atomic
 
 log = logging.getLogger(__name__)
+#: What ``evaluate`` writes in its folder (the only files ``--overwrite`` deletes there).
+EVALUATION_FILES = ("metrics.json", "report.md", "pr_curves.png", "iou_histogram.png", "worst/*_bev.png", MANIFEST)
 
 
 @dataclass
@@ -57,7 +61,8 @@ class CompareConfig:
 
 def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: list[str] | None = None,
              novel: list[str] | None = None, split: str | None = None, min_points: int = 1,
-             pictures: bool = True, camera_view: bool = True, config: dict | None = None) -> dict:
+             pictures: bool = True, camera_view: bool = True, config: dict | None = None,
+             overwrite: bool = False) -> dict:
     """Evaluate a run (see the module docstring); returns what ``metrics.json`` holds.
 
     ``camera_view``: only ground truth some camera of its frame sees counts (:mod:`hqov3d.evaluation.groundtruth`).
@@ -65,6 +70,7 @@ def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: 
     the results JSON with its own ground truth.
     """
     pred, out = Path(pred), Path(out)
+    check_apart(out, {"PRED": pred, "DATA": dataset.root}, "evaluate")
     if pred.is_dir():
         records = read_records(pred)
         results_json = pred / "results_nusc.json"
@@ -77,6 +83,17 @@ def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: 
     if unknown:
         raise DataError(f"{len(unknown)} frames of the predictions are not in {dataset.root} (e.g. {unknown[:3]}); "
                         "pass the dataset and split the run used", pred)
+    failed = {f: r.error for f, r in records.items() if not r.ok}
+    if failed:  # not scored as frames without boxes: a failed frame says nothing about the method
+        log.warning("%d of %d frames of %s failed and are left out of the evaluation (e.g. %s: %s)", len(failed),
+                    len(records), pred, *next(iter(failed.items())))
+        records = {f: r for f, r in records.items() if r.ok}
+        if not records:
+            raise DataError(f"every frame of the run failed ({len(failed)}); nothing to evaluate", pred)
+    partial = set(records) != known
+    if partial:
+        log.warning("the run covers %d of the %d frames of %s: scoring those (with the loader's ground truth)",
+                    len(records), len(known), dataset.root)
     cmap = resolve_classes(classes, dataset.vocabulary, f"{dataset.kind} data at {dataset.root}")
     classes = list(cmap.classes)
     if not pred.is_dir():  # a results JSON names nuScenes classes: back to the requested ones
@@ -98,13 +115,16 @@ def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: 
     quality["subsets"] = {k: acc.summary_of(v) for k, v in subsets.items() if v}
     # DetectionEval scores with the devkit's own ground truth where it can; --all-gt scores the loader's as it is
     det, mdl, slots = detection_metrics(dataset, records, cmap, results_json, split, min_points, truth,
-                                        use_devkit=camera_view)
+                                        use_devkit=camera_view and not partial)
     det["subsets"] = {k: summarise(det["classes"], v, det["mean_ap_weight"], det["geometric_only"])
                       for k, v in subsets.items() if v}
     report = {"pred": str(pred), "dataset": str(dataset.root), "config": config or {}, "frames": len(records),
+              "failed_frames": failed, "frames_of_dataset": len(known),
               "classes": list(classes),
               "subsets": subsets, "detection": det, "quality": quality, "worst_frames": _worst(acc.frames)}
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_output(out, Manifest("evaluate", fingerprint([str(pred.resolve()), classes, base, novel, split, min_points,
+                                                          camera_view]), {"PRED": str(pred), "DATA": str(dataset.root)},
+                                 sorted(records)), overwrite, EVALUATION_FILES)
     write_atomic(out / "metrics.json", json.dumps(report, indent=1))
     write_atomic(out / "report.md", markdown(report))
     if pictures:
@@ -124,8 +144,12 @@ def _fmt(v, digits: int = 3) -> str:
 
 def markdown(report: dict) -> str:
     det, q = report["detection"], report["quality"]
-    lines = [f"# Evaluation of `{report['pred']}`", "", f"{report['frames']} frames of `{report['dataset']}`; "
-             f"metrics by {det['evaluator']}.", "", "## nuScenes detection metrics", "",
+    failed = report.get("failed_frames") or {}
+    lines = [f"# Evaluation of `{report['pred']}`", "", f"{report['frames']} frames of `{report['dataset']}` "
+             f"(which has {report.get('frames_of_dataset', report['frames'])}); metrics by {det['evaluator']}."
+             + (f" {len(failed)} frames failed in the run and are left out: "
+                + ", ".join(f"`{f}`" for f in list(failed)[:10]) + (" ..." if len(failed) > 10 else "") + "."
+                if failed else ""), "", "## nuScenes detection metrics", "",
              "| class | AP | ATE | ASE | AOE |", "| --- | --- | --- | --- | --- |"]
     for cls, m in det["classes"].items():
         lines.append(f"| {cls} | {_fmt(m['ap'])} | {_fmt(m['trans_err'])} | {_fmt(m['scale_err'])} | "

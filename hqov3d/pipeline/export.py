@@ -11,8 +11,8 @@ file its entries are kept and only ``instances`` / ``cam_instances`` change; oth
 mmdetection3d's converter writes them, file names that its nuScenes configs' ``data_prefix`` completes),
 ``openpcdet`` (nuScenes info ``.pkl``) for nuScenes-like data, and ``kitti`` (:mod:`hqov3d.pipeline.export_kitti`;
 ``ImageSets/train.txt`` lists the exported frames) for KITTI object and tracking and Argoverse data. Entries built from
-frames carry the keyframe sweep only: multi-sweep configs pad with it (mmdetection3d's ``pad_empty_sweeps``, OpenPCDet's
-converter).
+frames (:mod:`hqov3d.pipeline.export_infos`) carry the real sensor records, previous LiDAR sweeps and per-camera
+instances where the loader has them (:mod:`hqov3d.data.training_sensors`).
 """
 from __future__ import annotations
 
@@ -26,24 +26,34 @@ from pathlib import Path
 import numpy as np
 
 from hqov3d.classes import BASE_CLASSES, resolve_present, to_nuscenes_name
+from hqov3d.config import fingerprint
 from hqov3d.data import DatasetSpec
+from hqov3d.data.manifest import MANIFEST, Manifest, check_apart, prepare_output
 from hqov3d.data.records import FrameRecord, read_record, read_run_summary
 from hqov3d.data.training_infos import (
     EXPORT_FORMATS,
     MMDET3D_NUSCENES_CLASSES,
     FrameLabels,
-    mmdet3d_entry,
     mmdet3d_instances,
-    openpcdet_info,
     write_mmdet3d_infos,
     write_openpcdet_infos,
 )
+from hqov3d.data.training_sensors import OPENPCDET_MAX_SWEEPS
 from hqov3d.errors import DataError
 from hqov3d.files import write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
+from hqov3d.pipeline.export_infos import (
+    check_openpcdet_sweeps,
+    gt_attributes,
+    mmdet3d_frame_entry,
+    openpcdet_frame_info,
+)
 from hqov3d.pipeline.export_kitti import write_kitti_frame
 
 log = logging.getLogger(__name__)
+#: What a KITTI export writes in its folder (the only files ``--overwrite`` deletes there).
+KITTI_EXPORT_FILES = ("label_2/*.txt", "calib/*.txt", "velodyne/*.bin", "image_2/*", "ImageSets/train.txt",
+                      "summary.json", MANIFEST)
 KITTI_SOURCES = ("kitti", "kitti-tracking", "argoverse")
 
 
@@ -84,23 +94,6 @@ class BaseClasses:
         return name in self.native or name in self.run
 
 
-def _relative(path: Path, roots: list[Path]) -> str:
-    for root in roots:
-        try:
-            return str(Path(path).resolve().relative_to(Path(root).resolve()))
-        except ValueError:
-            continue
-    return str(Path(path).resolve())
-
-
-def _mmdet3d_path(path: Path, roots: list[Path]) -> str:
-    """As mmdetection3d's converter writes paths: a bare file name for ``samples/<channel>/<file>`` (its configs'
-    ``data_prefix`` adds the folder), else the path relative to the data root."""
-    rel = _relative(path, roots)
-    parts = Path(rel).parts
-    return parts[-1] if len(parts) == 3 and parts[0] == "samples" else rel
-
-
 def frame_labels(frame, record: FrameRecord, is_base, score_threshold: float) -> tuple[FrameLabels, dict]:
     """Base GT + pseudo-labels of one loaded frame and its run record; also counts of what was left out."""
     gt_keep = np.array([is_base(n) for n in frame.gt_names], dtype=bool)
@@ -131,7 +124,8 @@ def _labelled(labels: FrameLabels, cats: dict[str, int]) -> FrameLabels:
 
 
 def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt: str,
-               base_classes: tuple[str, ...], score_threshold: float = 0.3, progress: bool = True) -> dict:
+               base_classes: tuple[str, ...], score_threshold: float = 0.3, progress: bool = True,
+               overwrite: bool = False) -> dict:
     """Write the export; returns its summary (also ``<out>.summary.json`` or ``<out>/summary.json``)."""
     from tqdm import tqdm
 
@@ -140,12 +134,17 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
     if fmt not in EXPORT_FORMATS:
         raise ValueError(f"format must be one of {EXPORT_FORMATS}, got {fmt!r}")
     predictions, out = Path(predictions), Path(out)
+    inputs = {"PRED": predictions, "DATA": spec.path, "data root": spec.data_root}
+    check_apart(out, inputs, "export", folder=fmt == "kitti")
     run = read_run_summary(predictions)
     dataset = dataclasses.replace(spec, sweeps=1).open()  # counts and paths refer to the keyframe sweep
     if (fmt == "kitti") != (dataset.kind in KITTI_SOURCES):
         raise DataError(f"--format {fmt} does not fit {dataset.kind} data: KITTI (object, tracking) and Argoverse "
                         "data export as 'kitti', nuScenes-like data as 'mmdet3d' or 'openpcdet'", spec.path)
     base = BaseClasses(base_classes, dataset, run.get("config", {}).get("classes"))
+    if fmt == "kitti":  # only once the inputs are known to be good
+        prepare_output(out, Manifest("export", fingerprint([fmt, list(base_classes), score_threshold, run.get(
+            "fingerprint")]), {k: str(v) for k, v in inputs.items() if v}), overwrite, KITTI_EXPORT_FILES)
     v2_source = isinstance(dataset, Mmdet3dInfoDataset) and dataset.layout == "v2"
     roots = dataset.roots if isinstance(dataset, Mmdet3dInfoDataset) else [dataset.root]
     entries, infos, missing, counts = [], [], [], {"base": 0, "pseudo": 0}
@@ -174,8 +173,7 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
                 continue
             write_kitti_frame(out, dataset, frame, labels, base)
         elif fmt == "openpcdet":
-            infos.append(openpcdet_info(fid, _relative(dataset.point_file(fid), roots), frame.timestamp or 0.0,
-                                        frame.lidar2global if frame.lidar2global is not None else np.eye(4), labels))
+            infos.append(openpcdet_frame_info(dataset.point_file(fid), roots, frame, labels))
         else:
             entries.append((index, fid, frame, labels))
     if fmt == "mmdet3d":
@@ -198,6 +196,8 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
                "frames_left_out": len(missing), "left_out_examples": missing[:5], "labels": counts,
                "not_written": dropped_total, "score_threshold": score_threshold, "base_classes": base.names,
                "dataset": dataclasses.asdict(spec), "predictions": str(predictions.resolve())}
+    if fmt == "openpcdet":  # OpenPCDet cannot draw more sweeps than a frame lists
+        summary["openpcdet_max_sweeps"] = check_openpcdet_sweeps(infos, OPENPCDET_MAX_SWEEPS, log)
     if missing:
         log.warning("%d frames have no complete record in %s and are left out of the export (e.g. %s)",
                     len(missing), predictions, missing[:3])
@@ -220,8 +220,5 @@ def _mmdet3d_entry(dataset, v2_source: bool, roots, index: int, fid: str, frame,
             dataset.categories.get(int(c.get("bbox_label_3d", -1)), "other"))]
             for cam, items in entry.get("cam_instances", {}).items()}
         return entry
-    cams = {name: (_mmdet3d_path(cam.image_path, roots) if cam.image_path else "", cam.intrinsics, cam.lidar2cam)
-            for name, cam in frame.cameras.items()}
-    return mmdet3d_entry(index, fid, frame.timestamp or 0.0,
-                         frame.lidar2global if frame.lidar2global is not None else np.eye(4),
-                         _mmdet3d_path(dataset.point_file(fid), roots), frame.points.shape[1], cams, instances)
+    return mmdet3d_frame_entry(dataset.point_file(fid), roots, index, frame, instances,
+                               gt_attributes(frame, base, labels))

@@ -18,6 +18,7 @@ from hqov3d.classes import NOVEL_CLASSES, checked_priors, resolve_classes, size_
 from hqov3d.config import fingerprint
 from hqov3d.data import DatasetSpec
 from hqov3d.data.frame import Frame
+from hqov3d.data.manifest import Manifest, check_apart, prepare_output
 from hqov3d.data.records import FrameRecord, Proposal
 from hqov3d.errors import DataError
 from hqov3d.files import write_atomic
@@ -25,7 +26,14 @@ from hqov3d.geometry.boxes import count_points_in_boxes
 from hqov3d.localizer import GroundConfig, GroundModel, LocalizerConfig, fitted_placement, localize, size_limit
 from hqov3d.pipeline.outputs import write_outputs
 from hqov3d.pipeline.runner import BACKENDS, FrameJob, run_frames
-from hqov3d.seeker import Detection2D, SeekerConfig, detections_for_frame, make_mask_source, make_seeker
+from hqov3d.seeker import (
+    Detection2D,
+    SeekerConfig,
+    check_seeker_files,
+    detections_for_frame,
+    make_mask_source,
+    make_seeker,
+)
 from hqov3d.selector import SelectorConfig, ViewProposal, best_of_groups, fuse_views, select
 from hqov3d.selector.confidence import ConfidenceConfig, proposal_confidence
 
@@ -63,8 +71,6 @@ class ProposeConfig:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
         self.classes = tuple(self.classes)
         self.priors = checked_priors(self.priors)
-        for cls in self.classes:
-            self.prior(cls)
 
     def prior(self, cls: str, members: tuple[str, ...] = ()) -> np.ndarray:
         """(3,) size prior of a class (see :func:`hqov3d.classes.size_prior`).
@@ -231,14 +237,19 @@ class ProposeWorker:
 
 def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, workers: int = 1,
                 limit: int | None = None, progress: bool = True, backend: str = "local",
-                ray_address: str | None = None) -> dict:
+                ray_address: str | None = None, overwrite: bool = False) -> dict:
     """Propose boxes for every frame (or the first ``limit``) of a dataset, resumably (:func:`run_frames`); returns
-    the summary (also ``out/summary.json``, see :mod:`hqov3d.pipeline.outputs`)."""
+    the summary (also ``out/summary.json``, see :mod:`hqov3d.pipeline.outputs`). ``out`` may not be or hold an
+    input, and holds one run (:mod:`hqov3d.data.manifest`; ``overwrite`` replaces another run's files)."""
     from hqov3d.pipeline.ray_backend import resolved
 
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     out = Path(out)
+    inputs = {"DATA": spec.path, "data root": spec.data_root, "detections file": cfg.seeker.detections,
+              "model dir": cfg.seeker.model_dir, "SAM dir": cfg.seeker.sam_dir}
+    check_apart(out, inputs, "propose")
+    check_seeker_files(cfg.seeker)
     dataset = spec.open()
     cmap = resolve_classes(cfg.classes, dataset.vocabulary, f"{dataset.kind} data at {spec.path}")
     # the run's config carries every class's effective prior (the dataset's own where it has one)
@@ -253,6 +264,8 @@ def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, workers:
         if unknown:
             log.warning("%s: %d frames of the detections file are not in %s (e.g. %s)", cfg.seeker.detections,
                         len(unknown), spec.path, sorted(unknown)[:3])
+    prepare_output(out, Manifest("propose", fp, {k: str(v) for k, v in inputs.items() if v}, list(frame_ids)),
+                   overwrite)
     job = ProposeJob(resolved(spec) if backend == "ray" else spec, cfg, fp, str(out.resolve() if backend == "ray"
                                                                                 else out))
     records, processed, wall = run_frames(job, frame_ids, workers, backend, ray_address, progress,

@@ -19,6 +19,7 @@ import numpy as np
 from hqov3d.config import fingerprint
 from hqov3d.data import DatasetSpec
 from hqov3d.data.frame import Frame
+from hqov3d.data.manifest import Manifest, check_apart, prepare_output
 from hqov3d.data.records import FrameRecord, Proposal, read_record, read_records, read_run_summary
 from hqov3d.errors import DataError
 from hqov3d.files import write_atomic
@@ -91,7 +92,7 @@ class RefineWorker:
         if not source.ok:
             raise DataError(f"proposals of this frame failed: {source.error}", self.job.proposals, fid)
         if fid not in self.known:
-            raise DataError(f"frame {fid} of the proposals is not in {self.job.spec.path}", self.job.proposals, fid)
+            raise DataError(f"the frame is not in {self.job.spec.path} (other data or split?)", self.job.proposals, fid)
         t0 = time.perf_counter()
         frame = self.dataset.load_frame(fid)
         t1 = time.perf_counter()
@@ -112,7 +113,8 @@ class RefineWorker:
 
 def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path, out: str | Path,
                cfg: RefineConfig | None = None, progress: bool = True, backend: str = "local",
-               ray_address: str | None = None, workers: int = 1, limit: int | None = None) -> dict:
+               ray_address: str | None = None, workers: int = 1, limit: int | None = None,
+               overwrite: bool = False) -> dict:
     """Refine every frame's proposals; returns the summary (also ``out/summary.json``).
 
     ``backend="ray"`` refines frames as Ray tasks (a local instance of ``workers`` CPUs when ``ray_address`` is
@@ -125,6 +127,8 @@ def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path,
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     cfg = cfg or RefineConfig()
     proposals, out = Path(proposals), Path(out)
+    inputs = {"PROPOSALS": proposals, "DATA": spec.path, "data root": spec.data_root, "checkpoint": checkpoint}
+    check_apart(out, inputs, "refine")
     src_summary = read_run_summary(proposals, "a propose output folder")
     source = read_records(proposals)
     refiner = Refiner(checkpoint, cfg.device, cfg.t_start, cfg.steps, cfg.iou_weight, cfg.gate, cfg.fuse_with)
@@ -135,6 +139,8 @@ def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path,
     method = f"{src_summary.get('method', '?')}+aca"
     frame_ids = [f for f in source if source[f].ok] + [f for f in source if not source[f].ok]
     frame_ids = frame_ids[:limit] if limit else frame_ids
+    prepare_output(out, Manifest("refine", fingerprint(settings), {k: str(v) for k, v in inputs.items() if v},
+                                 list(frame_ids)), overwrite)
     remote = backend == "ray"
     job = RefineJob(resolved(spec) if remote else spec, str(Path(checkpoint).resolve() if remote else checkpoint),
                     cfg, str(proposals.resolve() if remote else proposals), fingerprint(settings), method,

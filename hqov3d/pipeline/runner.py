@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -22,6 +23,7 @@ from typing import Protocol
 from hqov3d.data.frame import Frame
 from hqov3d.data.records import FrameRecord, read_record
 from hqov3d.errors import DataError
+from hqov3d.files import TEMP_PREFIX
 from hqov3d.pipeline.outputs import write_native_labels
 
 log = logging.getLogger(__name__)
@@ -107,7 +109,11 @@ def process_frame(job: FrameJob, frame_id: str) -> FrameRecord:
         write_native_labels(Path(job.out), frame, record)
     except Exception as exc:
         mark_failed(record, exc)
-    record.write(job.out)
+    try:
+        record.write(job.out)
+    except OSError as exc:  # a full disk, lost permissions: stop the run, which resumes here once fixed
+        raise DataError(f"cannot write the frame's record ({exc.strerror or exc}); the run stops and resumes from "
+                        "this frame once the problem is fixed", job.out, frame_id) from exc
     # what every later step sees is what the file holds (rounded): a fresh run and a resumed one agree exactly
     return FrameRecord.from_json(record.to_json())
 
@@ -119,14 +125,16 @@ def mark_failed(record: FrameRecord, exc: Exception) -> None:
         log.warning("skipping frame %s: %s", record.frame_id, exc)
         record.fail(str(exc))
     else:
-        log.error("frame %s failed: %s", record.frame_id, exc)
-        record.fail(f"{type(exc).__name__}: {exc}", traceback.format_exc())
+        log.error("frame %s failed: %s: %s", record.frame_id, type(exc).__name__, exc)
+        record.fail(f"internal error of hqov3d on this frame ({type(exc).__name__}: {exc}); the record holds the "
+                    "traceback, please report it", traceback.format_exc())
 
 
 def remove_stale_temporaries(out: Path) -> int:
-    """Delete the temporary files of atomic writes that a killed run left behind (one writer per folder)."""
+    """Delete the temporary files of the tool's own atomic writes that a killed run left behind (one writer per
+    folder; :data:`hqov3d.files.TEMP_PREFIX` marks them, so no other file is touched)."""
     stale = [p for sub in ("frames", "kitti", "argoverse/*/per_sweep_annotations_amodal")
-             for p in out.glob(f"{sub}/.*.tmp")] + list(out.glob(".*.tmp"))
+             for p in out.glob(f"{sub}/{TEMP_PREFIX}*.tmp")] + list(out.glob(f"{TEMP_PREFIX}*.tmp"))
     for path in stale:
         path.unlink(missing_ok=True)
     if stale:
@@ -134,13 +142,38 @@ def remove_stale_temporaries(out: Path) -> int:
     return len(stale)
 
 
-def _init_pool_worker(job: FrameJob) -> None:
+def _init_pool_worker(job: FrameJob, parent: int) -> None:
     """A pool worker: one BLAS/OpenMP thread, since N spinning thread pools on N cores slow every worker down
     several times over (measured: 2 workers on 2 cores took 2.4x longer than 1 without this)."""
     from threadpoolctl import threadpool_limits
 
+    _die_with_parent(parent)
     _PROCESS.threads = threadpool_limits(limits=1)
     _worker(job)
+
+
+def _die_with_parent(parent: int) -> None:
+    """A worker whose parent (pid ``parent``) is killed stops at once instead of writing on: Linux delivers SIGKILL
+    when the parent dies (``PR_SET_PDEATHSIG``); elsewhere a watchdog thread notices the parent is gone."""
+    import ctypes
+    import signal
+    import sys
+    import threading
+
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent died while this process was starting
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="hqov3d-parent-watch").start()
 
 
 def run_frames(job: FrameJob, frame_ids: list[str], workers: int = 1, backend: str = "local",
@@ -181,7 +214,7 @@ def run_frames(job: FrameJob, frame_ids: list[str], workers: int = 1, backend: s
         # spawn, not fork: the parent may hold OpenMP/BLAS thread pools (DBSCAN, torch) that a forked child
         # would inherit locked
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_init_pool_worker, initargs=(job,)) as pool:
+                                 initializer=_init_pool_worker, initargs=(job, os.getpid())) as pool:
             futures = {pool.submit(process_frame, job, f): f for f in todo}
             for fut in as_completed(futures):
                 records[futures[fut]] = fut.result()

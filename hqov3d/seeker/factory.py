@@ -4,7 +4,28 @@ from __future__ import annotations
 from pathlib import Path
 
 from hqov3d.data.frame import Frame
+from hqov3d.errors import DataError
 from hqov3d.seeker.types import Detection2D, MaskSource, Seeker, SeekerConfig
+
+
+def check_seeker_files(cfg: SeekerConfig) -> None:
+    """Fail before any work when a file or folder the seeker needs is missing.
+
+    Raises:
+        DataError: a missing detections file, detector weights or SAM weights (naming the path).
+    """
+    needs = {"detections file (--detections)": cfg.detections if cfg.seeker == "file" else None,
+             "detector weights (--model-dir)": cfg.model_dir if cfg.seeker in ("grounding-dino", "owlv2") else None,
+             "SAM weights (--sam-dir)": cfg.sam_dir if cfg.masks == "sam" else None}
+    for what, path in needs.items():
+        if path is not None and not Path(path).exists():
+            raise DataError(f"{what} does not exist", path)
+    if cfg.seeker == "file" and not cfg.detections:
+        raise DataError("seeker 'file' needs a detections file (--detections FILE)")
+    if cfg.seeker in ("grounding-dino", "owlv2") and not cfg.model_dir:
+        raise DataError(f"seeker {cfg.seeker!r} needs local weights (--model-dir DIR); nothing is downloaded")
+    if cfg.masks == "sam" and not cfg.sam_dir:
+        raise DataError("masks 'sam' need local SAM weights (--sam-dir DIR); nothing is downloaded")
 
 
 def make_seeker(cfg: SeekerConfig) -> Seeker:

@@ -300,22 +300,6 @@ def test_calibration_without_the_stereo_camera(argo_log, tmp_path):
     assert len(ds.annotations(fid).boxes) == 63  # the labels do not need the calibration
 
 
-@pytest.mark.parametrize("field, value, match", [("length", float("nan"), "non-finite"),
-                                                 ("width", 0.0, "non-positive size"),
-                                                 ("center", None, "missing or bad field")])
-def test_bad_box_in_a_label_file(argo_log, tmp_path, field, value, match):
-    ids = ArgoverseDataset(argo_log).frame_ids()
-    name = f"per_sweep_annotations_amodal/tracked_object_labels_{ids[3]}.json"
-    boxes = json.loads((argo_log / name).read_text())
-    boxes[5][field] = value
-    ds = ArgoverseDataset(_log_copy(tmp_path, replace={name: json.dumps(boxes).encode()}))
-    with pytest.raises(DataError, match=match) as err:
-        ds.load_frame(ids[3])
-    msg = str(err.value)
-    assert f"tracked_object_labels_{ids[3]}.json" in msg and f"frame {ids[3]}" in msg and "box 5" in msg
-    assert len(ds.load_frame(ids[4]).gt_boxes) > 0
-
-
 def test_malformed_label_json_and_tilted_box(argo_log, tmp_path):
     ids = ArgoverseDataset(argo_log).frame_ids()
     name = f"per_sweep_annotations_amodal/tracked_object_labels_{ids[0]}.json"

@@ -1,6 +1,7 @@
 """The real KITTI tracking sequence (image_02 and right-camera-only frames) and KITTI object frames without images."""
 from __future__ import annotations
 
+import logging
 from collections import Counter
 from itertools import pairwise
 from pathlib import Path
@@ -188,20 +189,39 @@ def test_calibration_with_tracking_key_names(tracking_root, tmp_path, frames):
 @pytest.mark.parametrize("edit, message", [
     (lambda f: f[:-1], "line 3: 16 fields, expected 17 or 18"),
     (lambda f: f[:12] + ["abc"] + f[13:], "line 3: could not convert string to float: 'abc'"),
-    (lambda f: f[:10] + ["0"] + f[11:], "line 3: non-positive size"),
-    (lambda f: f[:13] + ["nan"] + f[14:], "line 3: non-finite values"),
     (lambda f: f[:1] + ["x"] + f[2:], "line 3: track id 'x' is not an integer"),
 ])
 def test_bad_tracking_label_line(tracking_root, tmp_path, edit, message):
+    label = _edited_label_copy(tracking_root, tmp_path, edit)
+    with pytest.raises(DataError, match=message) as err:
+        KittiTrackingDataset(tmp_path).load_frame(LEFT[0])
+    assert str(label) in str(err.value) and "frame 0000_000000" in str(err.value)
+
+
+def _edited_label_copy(tracking_root: Path, tmp_path: Path, edit) -> Path:
     _link_copy(tracking_root, tmp_path / "training", skip=("label_02/0000.txt",))
     lines = (tracking_root / "label_02" / "0000.txt").read_text().splitlines()
     lines[2] = " ".join(edit(lines[2].split()))  # the Van of frame 0
     label = tmp_path / "training" / "label_02" / "0000.txt"
     label.parent.mkdir()
     label.write_text("\n".join(lines) + "\n")
-    with pytest.raises(DataError, match=message) as err:
-        KittiTrackingDataset(tmp_path).load_frame(LEFT[0])
-    assert str(label) in str(err.value) and "frame 0000_000000" in str(err.value)
+    return label
+
+
+@pytest.mark.parametrize("edit, why", [
+    (lambda f: f[:10] + ["0"] + f[11:], "non-positive size"),
+    (lambda f: f[:11] + ["-1.5"] + f[12:], "non-positive size"),
+    (lambda f: f[:13] + ["nan"] + f[14:], "non-finite values"),
+    (lambda f: f[:14] + ["inf"] + f[15:], "non-finite values"),
+])
+def test_one_bad_tracking_annotation_drops_only_that_box(tracking_root, tmp_path, caplog, frames, edit, why):
+    label = _edited_label_copy(tracking_root, tmp_path, edit)
+    with caplog.at_level(logging.WARNING):
+        frame = KittiTrackingDataset(tmp_path).load_frame(LEFT[0])
+    good = frames[LEFT[0]]
+    assert len(frame.gt_boxes) == len(good.gt_boxes) - 1 and "Van" in good.gt_names and "Van" not in frame.gt_names
+    msg = next(r.getMessage() for r in caplog.records if "dropping annotation" in r.getMessage())
+    assert str(label) in msg and "frame 0000_000000" in msg and "line 3" in msg and why in msg
 
 
 def test_lidar_only_object_frames(lidar_only_root):

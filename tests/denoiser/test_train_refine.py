@@ -140,14 +140,17 @@ def test_refine_bad_input(synth_world, trained, tmp_path):
     run_propose(DatasetSpec(str(synth_world), split="synth_train"), ProposeConfig(classes=("car",)), props,
                 progress=False)
     summary = run_refine(props, val, out, tmp_path / "r", progress=False)  # frames of another split
-    assert len(summary["failed"]) == 4 and all("is not in" in e for e in summary["failed"].values())
+    assert len(summary["failed"]) == 4 and all("the frame is not in" in e for e in summary["failed"].values())
     none = tmp_path / "none"
     run_propose(val, ProposeConfig(classes=("bus",), seeker=SeekerConfig(gt2d_min_points=10**6)), none,
                 progress=False)
     empty = run_refine(none, val, out, tmp_path / "r2", progress=False)
     assert empty["proposals"] == 0 and empty["failed"] == {}
+    (tmp_path / "not_a_run").mkdir()
     with pytest.raises(DataError, match="not a propose output folder"):
-        run_refine(tmp_path, val, out, tmp_path / "r3", progress=False)
+        run_refine(tmp_path / "not_a_run", val, out, tmp_path / "r3", progress=False)
+    with pytest.raises(DataError, match="write over or inside its input PROPOSALS"):
+        run_refine(props, val, out, props / "refined", progress=False)
 
 
 def test_ablation_modes_train_and_refine(synth_world, tmp_path):
@@ -198,3 +201,20 @@ def test_torchrun_ddp_on_cpu_matches_one_process(synth_world, tmp_path):
     w_ddp, w_one = (load_file(str(tmp_path / d / "model.safetensors")) for d in ("ddp", "one"))
     for name in w_one:
         torch.testing.assert_close(w_ddp[name], w_one[name], rtol=1e-3, atol=1e-4, msg=name)
+
+
+def test_resume_refuses_other_data_and_untrained_checkpoints(synth_world, trained, tmp_path):
+    """A checkpoint resumes only on the data it was trained on; a run that learns nothing writes no checkpoint."""
+    import shutil
+
+    out = tmp_path / "ck"
+    shutil.copytree(trained[0], out)
+    cfg = small_denoiser_config()
+    with pytest.raises(DataError, match="trained on other data"):
+        train_denoiser(DatasetSpec(str(synth_world), split="synth_val"), cfg, out, progress=False)
+    nothing = tmp_path / "nothing"
+    with pytest.raises(DataError, match="no box of the base classes"):
+        train_denoiser(DatasetSpec(str(synth_world), split="synth_train"),
+                       small_denoiser_config(base_classes=("barrier",), novel_classes=("truck",), min_points=10**6),
+                       nothing, progress=False)
+    assert not (nothing / "checkpoint.json").exists() and not (nothing / "model.safetensors").exists()

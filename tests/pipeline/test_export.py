@@ -53,9 +53,10 @@ def test_info_exports_round_trip_on_the_real_frame(nuscenes_demo_info, demo_run,
     assert frame.points.shape == original.points.shape
     np.testing.assert_allclose(frame.lidar2global, original.lidar2global, atol=1e-9)
     assert frame.timestamp == pytest.approx(original.timestamp, abs=1e-6)  # seconds in both formats
-    if fmt == "openpcdet":  # OpenPCDet draws MAX_SWEEPS - 1 sweeps from the list without replacement
+    if fmt == "openpcdet":  # the demo has no sweep files: none listed, the keyframe is not repeated as one
         info = load_pickle_safely(out)[0]
-        assert len(info["sweeps"]) == 9 and info["gt_boxes"].shape == (len(got.boxes), 9)
+        assert info["sweeps"] == [] and summary["openpcdet_max_sweeps"] == 1
+        assert info["gt_boxes"].shape == (len(got.boxes), 9)
         assert info["is_pseudo"].sum() == len(pseudo_boxes) and list(info["gt_names"]) == list(got.names)
     if fmt == "mmdet3d":
         for name, cam in original.cameras.items():
@@ -146,7 +147,10 @@ def test_export_bad_input(nuscenes_demo_info, demo_run, kitti_root, tmp_path):
     with pytest.raises(DataError, match="does not fit"):
         run_export(demo_run, DatasetSpec(str(kitti_root)), tmp_path / "x.pkl", "mmdet3d", BASE_CLASSES,
                    progress=False)
+    (tmp_path / "not_a_run").mkdir()
     with pytest.raises(DataError, match="no summary.json"):
-        run_export(tmp_path, DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x.pkl", "mmdet3d", BASE_CLASSES)
+        run_export(tmp_path / "not_a_run", DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x.pkl", "mmdet3d",
+                   BASE_CLASSES)
+    assert not (tmp_path / "x").exists()  # nothing written before the inputs were checked
     with pytest.raises(ValueError, match="format"):
         run_export(demo_run, DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x.pkl", "coco", BASE_CLASSES)

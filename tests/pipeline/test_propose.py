@@ -9,6 +9,7 @@ import pytest
 
 from hqov3d.classes import NUSCENES_CLASSES
 from hqov3d.data import DatasetSpec, open_dataset
+from hqov3d.errors import DataError
 from hqov3d.evaluation import QualityAccumulator
 from hqov3d.pipeline.propose import ProposeConfig, propose_frame, run_propose
 from hqov3d.seeker import SeekerConfig, detections_for_frame, make_mask_source, make_seeker
@@ -95,9 +96,11 @@ def test_resume_workers_and_determinism(synth_world, tmp_path):
     victim.unlink()
     resumed = run_propose(spec, cfg, one, workers=1, progress=False)
     assert resumed["processed"] == 1 and _records(one) == _records(two)
-    assert not list((one / "frames").glob(".*.tmp"))
-    other = run_propose(spec, ProposeConfig(classes=("car",)), one, workers=1, progress=False)
-    assert other["processed"] == 6  # another configuration is not mistaken for finished work
+    assert not list((one / "frames").glob(".hqov3d-*.tmp"))
+    with pytest.raises(DataError, match="another configuration"):  # never mistaken for finished work, nor mixed
+        run_propose(spec, ProposeConfig(classes=("car",)), one, workers=1, progress=False)
+    other = run_propose(spec, ProposeConfig(classes=("car",)), one, workers=1, progress=False, overwrite=True)
+    assert other["processed"] == 6
 
 
 def test_kitti_label_output(kitti_root, tmp_path):
@@ -121,7 +124,7 @@ def test_kitti_label_output(kitti_root, tmp_path):
 
 def test_unknown_class_and_extra_prior():
     with pytest.raises(ValueError, match=r"no size prior for class 'Gizmo': add one with --set 'priors.Gizmo="):
-        ProposeConfig(classes=("Gizmo",))
+        ProposeConfig(classes=("Gizmo",)).prior("Gizmo")  # run_propose asks before any work
     cfg = ProposeConfig(classes=("Gizmo", "Car", "truck"), priors={"Gizmo": (1.5, 1.5, 1.5)})
     np.testing.assert_allclose(cfg.prior("Gizmo"), [1.5, 1.5, 1.5])
     np.testing.assert_allclose(cfg.prior("Car"), [3.90, 1.62, 1.50])  # KITTI's own (measured on the shared boxes)

@@ -206,7 +206,7 @@ CASES = [
 
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
 def test_bad_input_corpus(case: Case, tmp_path, caplog):
-    w = _world(tmp_path)
+    w = _world(tmp_path / "world")
     case.breaks(w)
     path = w.write() if case.writes_info else w.root / "infos.pkl"
     spec = DatasetSpec(str(path), format="mmdet3d", data_root=str(w.root), nonfinite=case.nonfinite)
@@ -236,7 +236,7 @@ def test_bad_input_corpus(case: Case, tmp_path, caplog):
 
 
 def test_detections_outside_the_image_and_unknown_labels_are_skipped(tmp_path, caplog):
-    w = _world(tmp_path)
+    w = _world(tmp_path / "world")
     path = w.write()
     dets = tmp_path / "dets.jsonl"
     rows = [{"frame": GOOD, "camera": "CAM_FRONT", "box": [5000, 5000, 5100, 5100], "score": 0.9, "label": "truck"},

@@ -63,7 +63,7 @@ def test_killed_propose_resumes_to_the_uninterrupted_output(synth_world, tmp_pat
                lambda: frames.is_dir() and len(list(frames.glob("*.json"))) >= 2)
     done = len(list(frames.glob("*.json")))
     assert 2 <= done < 6 and not (killed / "summary.json").exists()
-    (frames / ".0123.json.abcd.tmp").write_text('{"half": ')  # what a kill inside a write leaves behind
+    (frames / ".hqov3d-0123.json.abcd.tmp").write_text('{"half": ')  # what a kill inside a write leaves behind
     proc = subprocess.run(CLI + ["propose", *args, "--out", str(killed)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads((killed / "summary.json").read_text())
@@ -118,7 +118,7 @@ def test_checkpoint_write_interrupted_at_every_stage_stays_consistent(synth_worl
     for name in ("model.safetensors", "optimizer.safetensors"):
         assert meta["sha256"][name] == sha256_of(out / name) and not (out / f"{name}.next").exists()
     (out / "model.safetensors.next").write_bytes(b"uncommitted again")
-    (out / ".checkpoint.json.x.tmp").write_text("{")
+    (out / ".hqov3d-checkpoint.json.x.tmp").write_text("{")
     model, _, meta = load_model(out)
     save_checkpoint(out, model, None, cfg, {"epoch": 2, "history": meta["history"]})  # the next writer clears them
     assert read_checkpoint_json(out)["epoch"] == 2 and not _temporaries(out)

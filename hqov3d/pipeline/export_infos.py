@@ -1,0 +1,103 @@
+"""``hqov3d export --to mmdet3d / openpcdet`` for frames that have no info entry of their own (a nuScenes dataroot,
+``hqov3d synth`` output, legacy / OpenPCDet info files): one entry per frame from its sensor records.
+
+The LiDAR calibration, ego poses, camera records and previous sweeps come from ``Frame.meta`` where the loader
+gives them (:mod:`hqov3d.data.nuscenes`: ``sensors``, ``lidar_sweeps``, ``ann_attributes``). Without them the LiDAR
+frame doubles as the ego frame (``lidar2ego`` = identity, ``ego2global`` = the LiDAR pose, ``cam2ego`` =
+``cam2lidar``), which keeps ``ego2global @ lidar2ego`` and every ``lidar2cam`` exact, and no sweeps are listed.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from hqov3d.data.frame import Frame
+from hqov3d.data.nuscenes import LIDAR_CHANNEL
+from hqov3d.data.training_infos import FrameLabels, mmdet3d_entry, openpcdet_info
+from hqov3d.data.training_sensors import (
+    CameraRecord,
+    matrix_list,
+    mmdet3d_cam_instances,
+    mmdet3d_images,
+    mmdet3d_lidar_sweeps,
+    openpcdet_sweeps,
+)
+
+
+def relative_path(path: Path, roots: list[Path]) -> str:
+    """``path`` relative to the first of ``roots`` that holds it, else absolute."""
+    for root in roots:
+        try:
+            return str(Path(path).resolve().relative_to(Path(root).resolve()))
+        except ValueError:
+            continue
+    return str(Path(path).resolve())
+
+
+def mmdet3d_path(path: Path, roots: list[Path]) -> str:
+    """As mmdetection3d's converter writes paths: a bare file name for ``samples/<channel>/<file>`` (its configs'
+    ``data_prefix`` adds the folder), else the path relative to the data root."""
+    rel = relative_path(path, roots)
+    parts = Path(rel).parts
+    return parts[-1] if len(parts) == 3 and parts[0] == "samples" else rel
+
+
+def lidar_pose(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+    """(4, 4) ``lidar2ego`` and ``ego2global`` of the keyframe LiDAR (see the module docstring without records)."""
+    record = frame.meta.get("sensors", {}).get(LIDAR_CHANNEL)
+    if record is not None:
+        return record.sensor2ego, record.ego2global
+    return np.eye(4), frame.lidar2global if frame.lidar2global is not None else np.eye(4)
+
+
+def gt_attributes(frame: Frame, is_base, labels: FrameLabels) -> list[str]:
+    """nuScenes attribute names of ``labels`` (base GT first, in the frame's order, then pseudo-labels: "None")."""
+    given = frame.meta.get("ann_attributes")
+    base_attrs = [a for a, name in zip(given, frame.gt_names) if is_base(name)] \
+        if given is not None and len(given) == len(frame.gt_names) else []
+    n_base = int((~labels.pseudo).sum())
+    base_attrs = base_attrs if len(base_attrs) == n_base else ["None"] * n_base
+    return base_attrs + ["None"] * int(labels.pseudo.sum())
+
+
+def mmdet3d_frame_entry(point_file: Path, roots: list[Path], index: int, frame: Frame, instances: list[dict],
+                        attributes: list[str]) -> dict:
+    """The v2 ``data_list`` entry of a loaded frame whose v2 ``instances`` (and their attribute names) are given."""
+    lidar2ego, ego2global = lidar_pose(frame)
+    sensors = frame.meta.get("sensors", {})
+    cameras = {}
+    for name, cam in frame.cameras.items():
+        rec = sensors.get(name)
+        cameras[name] = CameraRecord(
+            mmdet3d_path(cam.image_path, roots) if cam.image_path else "", cam,
+            rec.sensor2ego if rec is not None else lidar2ego @ cam.cam2lidar,
+            rec.timestamp if rec is not None else frame.timestamp or 0.0, rec.token if rec is not None else "")
+    sweeps = frame.meta.get("lidar_sweeps", [])
+    lidar_points = {"num_pts_feats": int(frame.points.shape[1]), "lidar_path": mmdet3d_path(point_file, roots),
+                    "lidar2ego": matrix_list(lidar2ego)}
+    return mmdet3d_entry(index, frame.frame_id, frame.timestamp or 0.0, ego2global, lidar_points,
+                         mmdet3d_images(cameras), instances,
+                         mmdet3d_cam_instances(instances, frame.cameras, attributes),
+                         mmdet3d_lidar_sweeps(sweeps, [relative_path(s.record.path, roots) for s in sweeps]))
+
+
+def openpcdet_frame_info(point_file: Path, roots: list[Path], frame: Frame, labels: FrameLabels) -> dict:
+    """The OpenPCDet nuScenes info of a loaded frame, with its real previous sweeps (paths relative to the root)."""
+    lidar2ego, ego2global = lidar_pose(frame)
+    sweeps = frame.meta.get("lidar_sweeps", [])
+    return openpcdet_info(frame.frame_id, relative_path(point_file, roots), frame.timestamp or 0.0,
+                          lidar2ego, ego2global, labels,
+                          openpcdet_sweeps(sweeps, [relative_path(s.record.path, roots) for s in sweeps]))
+
+
+def check_openpcdet_sweeps(infos: list[dict], wanted: int, log) -> int:
+    """The largest ``MAX_SWEEPS`` OpenPCDet's ``get_lidar_with_sweeps`` can draw for every frame of ``infos``
+    (1 + the fewest sweeps listed; it draws ``MAX_SWEEPS - 1`` without replacement); warns below ``wanted``."""
+    most = 1 + min((len(i["sweeps"]) for i in infos), default=wanted - 1)
+    if most < wanted:
+        short = sum(len(i["sweeps"]) < wanted - 1 for i in infos)
+        log.warning("%d of %d frames list fewer than %d previous sweeps (a scene's first frames have fewer; data "
+                    "without sweep files has none): OpenPCDet draws MAX_SWEEPS - 1 sweeps per frame without "
+                    "replacement, so set MAX_SWEEPS <= %d for these infos", short, len(infos), wanted - 1, most)
+    return most
