@@ -90,13 +90,23 @@ def mmdet3d_lidar_sweeps(sweeps: list[LidarSweep], paths: list[str]) -> list[dic
             for s, path in zip(sweeps[:MMDET3D_LISTED_SWEEPS], paths)]
 
 
-def openpcdet_sweeps(sweeps: list[LidarSweep], paths: list[str]) -> list[dict]:
-    """OpenPCDet ``sweeps`` of the first ``OPENPCDET_MAX_SWEEPS - 1`` sweeps (nearest first), unpadded."""
-    return [{"lidar_path": path, "sample_data_token": s.record.token,
-             "transform_matrix": np.array(s.sweep2lidar, dtype=np.float64),
-             "global_from_car": np.array(s.record.ego2global, dtype=np.float64),
-             "car_from_current": np.array(s.record.sensor2ego, dtype=np.float64), "time_lag": float(s.time_lag)}
-            for s, path in zip(sweeps[: OPENPCDET_MAX_SWEEPS - 1], paths)]
+def openpcdet_sweeps(sweeps: list[LidarSweep], paths: list[str], keyframe_path: str, keyframe_token: str
+                     ) -> list[dict]:
+    """OpenPCDet ``sweeps``: the first ``OPENPCDET_MAX_SWEEPS - 1`` previous sweeps (nearest first), padded to that
+    count as OpenPCDet's converter (``fill_trainval_infos``) pads a scene's first frames: the last real sweep
+    repeated, or, without any, the keyframe itself (``transform_matrix`` None, lag 0). Its loader draws
+    ``MAX_SWEEPS - 1`` of them per frame, so every frame must list that many."""
+    out = [{"lidar_path": path, "sample_data_token": s.record.token,
+            "transform_matrix": np.array(s.sweep2lidar, dtype=np.float64),
+            "global_from_car": np.array(s.record.ego2global, dtype=np.float64),
+            "car_from_current": np.array(s.record.sensor2ego, dtype=np.float64), "time_lag": float(s.time_lag)}
+           for s, path in zip(sweeps[: OPENPCDET_MAX_SWEEPS - 1], paths)]
+    if not out:
+        out.append({"lidar_path": keyframe_path, "sample_data_token": keyframe_token, "transform_matrix": None,
+                    "time_lag": 0.0})
+    while len(out) < OPENPCDET_MAX_SWEEPS - 1:
+        out.append(dict(out[-1]))
+    return out
 
 
 def mmdet3d_cam_instances(instances: list[dict], cameras: dict[str, Camera],

@@ -38,15 +38,14 @@ from hqov3d.data.training_infos import (
     write_mmdet3d_infos,
     write_openpcdet_infos,
 )
-from hqov3d.data.training_sensors import OPENPCDET_MAX_SWEEPS
 from hqov3d.errors import DataError
 from hqov3d.files import write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
 from hqov3d.pipeline.export_infos import (
-    check_openpcdet_sweeps,
     gt_attributes,
     mmdet3d_frame_entry,
     openpcdet_frame_info,
+    padded_openpcdet_frames,
 )
 from hqov3d.pipeline.export_kitti import write_kitti_frame
 
@@ -197,7 +196,7 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
                "not_written": dropped_total, "score_threshold": score_threshold, "base_classes": base.names,
                "dataset": dataclasses.asdict(spec), "predictions": str(predictions.resolve())}
     if fmt == "openpcdet":  # OpenPCDet cannot draw more sweeps than a frame lists
-        summary["openpcdet_max_sweeps"] = check_openpcdet_sweeps(infos, OPENPCDET_MAX_SWEEPS, log)
+        summary["openpcdet_padded_frames"] = padded_openpcdet_frames(infos, log)
     if missing:
         log.warning("%d frames have no complete record in %s and are left out of the export (e.g. %s)",
                     len(missing), predictions, missing[:3])

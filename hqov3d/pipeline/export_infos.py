@@ -86,18 +86,18 @@ def openpcdet_frame_info(point_file: Path, roots: list[Path], frame: Frame, labe
     """The OpenPCDet nuScenes info of a loaded frame, with its real previous sweeps (paths relative to the root)."""
     lidar2ego, ego2global = lidar_pose(frame)
     sweeps = frame.meta.get("lidar_sweeps", [])
-    return openpcdet_info(frame.frame_id, relative_path(point_file, roots), frame.timestamp or 0.0,
-                          lidar2ego, ego2global, labels,
-                          openpcdet_sweeps(sweeps, [relative_path(s.record.path, roots) for s in sweeps]))
+    keyframe = relative_path(point_file, roots)
+    keyframe_token = frame.meta["sensors"]["LIDAR_TOP"].token if "LIDAR_TOP" in frame.meta.get("sensors", {}) else ""
+    return openpcdet_info(frame.frame_id, keyframe, frame.timestamp or 0.0, lidar2ego, ego2global, labels,
+                          openpcdet_sweeps(sweeps, [relative_path(s.record.path, roots) for s in sweeps], keyframe,
+                                           keyframe_token))
 
 
-def check_openpcdet_sweeps(infos: list[dict], wanted: int, log) -> int:
-    """The largest ``MAX_SWEEPS`` OpenPCDet's ``get_lidar_with_sweeps`` can draw for every frame of ``infos``
-    (1 + the fewest sweeps listed; it draws ``MAX_SWEEPS - 1`` without replacement); warns below ``wanted``."""
-    most = 1 + min((len(i["sweeps"]) for i in infos), default=wanted - 1)
-    if most < wanted:
-        short = sum(len(i["sweeps"]) < wanted - 1 for i in infos)
-        log.warning("%d of %d frames list fewer than %d previous sweeps (a scene's first frames have fewer; data "
-                    "without sweep files has none): OpenPCDet draws MAX_SWEEPS - 1 sweeps per frame without "
-                    "replacement, so set MAX_SWEEPS <= %d for these infos", short, len(infos), wanted - 1, most)
-    return most
+def padded_openpcdet_frames(infos: list[dict], log) -> int:
+    """How many frames of ``infos`` list fewer real previous sweeps than OpenPCDet's maximum (padded as its
+    converter pads them: a scene's first frames, or data without sweep files); logged."""
+    padded = sum(len({s["sample_data_token"] for s in i["sweeps"]}) < len(i["sweeps"]) for i in infos)
+    if padded:
+        log.info("%d of %d frames have fewer than %d previous sweeps: padded as OpenPCDet's converter pads them "
+                 "(the last sweep repeated, or the keyframe)", padded, len(infos), len(infos[0]["sweeps"]))
+    return padded

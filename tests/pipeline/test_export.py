@@ -53,9 +53,11 @@ def test_info_exports_round_trip_on_the_real_frame(nuscenes_demo_info, demo_run,
     assert frame.points.shape == original.points.shape
     np.testing.assert_allclose(frame.lidar2global, original.lidar2global, atol=1e-9)
     assert frame.timestamp == pytest.approx(original.timestamp, abs=1e-6)  # seconds in both formats
-    if fmt == "openpcdet":  # the demo has no sweep files: none listed, the keyframe is not repeated as one
+    if fmt == "openpcdet":  # the demo has no sweep files: padded with the keyframe, as OpenPCDet's converter does
         info = load_pickle_safely(out)[0]
-        assert info["sweeps"] == [] and summary["openpcdet_max_sweeps"] == 1
+        assert len(info["sweeps"]) == 9 and summary["openpcdet_padded_frames"] == 1
+        assert all(s["lidar_path"] == info["lidar_path"] and s["transform_matrix"] is None and s["time_lag"] == 0
+                   for s in info["sweeps"])
         assert info["gt_boxes"].shape == (len(got.boxes), 9)
         assert info["is_pseudo"].sum() == len(pseudo_boxes) and list(info["gt_names"]) == list(got.names)
     if fmt == "mmdet3d":

@@ -133,8 +133,11 @@ def test_openpcdet_sweeps_stack_the_loaders_points(exported):
     for info in infos:
         frame = load(info["token"])
         listed = frame.meta["lidar_sweeps"]
-        n = len(info["sweeps"])
-        assert n == min(len(listed), OPENPCDET_MAX_SWEEPS - 1) > 0  # the real sweeps, no keyframe padding
+        n = min(len(listed), OPENPCDET_MAX_SWEEPS - 1)
+        assert len(info["sweeps"]) == OPENPCDET_MAX_SWEEPS - 1 and n > 0  # padded as OpenPCDet's converter pads
+        assert all(s["sample_data_token"] == info["sweeps"][n - 1]["sample_data_token"] for s in info["sweeps"][n:])
+        padding = info["sweeps"][n:]
+        info = {**info, "sweeps": info["sweeps"][:n]}  # the real sweeps, in order
         for sweep, real in zip(info["sweeps"], listed):  # the loader's transforms and lags
             assert sweep["sample_data_token"] == real.record.token and world / sweep["lidar_path"] == real.record.path
             np.testing.assert_allclose(sweep["transform_matrix"], real.sweep2lidar, atol=1e-12)
@@ -148,7 +151,17 @@ def test_openpcdet_sweeps_stack_the_loaders_points(exported):
         assert_same_points(openpcdet_points(world, info, n + 1, rng), load(info["token"], n + 1), drop)
         with pytest.raises(ValueError):  # it cannot draw more sweeps than are listed
             openpcdet_points(world, info, n + 2, rng)
-    assert summary["openpcdet_max_sweeps"] == 1 + min(len(i["sweeps"]) for i in infos) == 3
+        assert all(np.array_equal(p["transform_matrix"], info["sweeps"][-1]["transform_matrix"]) for p in padding)
+    assert summary["openpcdet_padded_frames"] == len(infos)  # two sweeps per keyframe here: every frame is padded
+
+
+def test_openpcdet_pads_a_frame_without_sweeps_with_its_keyframe():
+    from hqov3d.data.training_sensors import openpcdet_sweeps
+
+    sweeps = openpcdet_sweeps([], [], "samples/LIDAR_TOP/k.bin", "tok")
+    assert len(sweeps) == OPENPCDET_MAX_SWEEPS - 1
+    assert all(s == {"lidar_path": "samples/LIDAR_TOP/k.bin", "sample_data_token": "tok", "transform_matrix": None,
+                     "time_lag": 0.0} for s in sweeps)
 
 
 def test_mmdet3d_sweeps_stack_the_loaders_points(exported):
