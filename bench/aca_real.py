@@ -30,6 +30,7 @@ import numpy as np
 from hqov3d.classes import resolve_classes
 from hqov3d.config import build, parse_overrides
 from hqov3d.data import DatasetSpec
+from hqov3d.data.records import read_record
 from hqov3d.denoiser.config import DenoiserConfig
 from hqov3d.denoiser.train import train_denoiser
 from hqov3d.evaluation.groundtruth import frame_ground_truth
@@ -73,12 +74,13 @@ def predicted_iou_rho(ds, folder: Path, classes) -> float | None:
     for fid in ds.frame_ids():
         gt, names, _ = frame_ground_truth(ds, fid, cmap, 0, camera_view=False)
         names = np.array(names, dtype=object)
-        for p in json.loads((folder / "frames" / f"{fid}.json").read_text()).get("proposals", []):
-            g = gt[names == p["name"]]
-            if "iou_pred" not in p["provenance"]:
+        rec = read_record(folder, fid)
+        for p in rec.proposals if rec is not None else []:
+            g = gt[names == p.name]
+            if "iou_pred" not in p.provenance:
                 continue
-            pred.append(p["provenance"]["iou_pred"])
-            true.append(float(iou_3d_paired(np.repeat([p["box"]], len(g), 0), g).max()) if len(g) else 0.0)
+            pred.append(p.provenance["iou_pred"])
+            true.append(float(iou_3d_paired(np.repeat([p.box], len(g), 0), g).max()) if len(g) else 0.0)
     return float(spearmanr(pred, true).correlation) if len(pred) > 3 and np.ptp(pred) > 0 else None
 
 

@@ -21,6 +21,7 @@ from real_data import METHODS, REAL_SETS, run_real  # bench/ is on the path when
 
 from hqov3d.classes import resolve_classes
 from hqov3d.data import DatasetSpec
+from hqov3d.data.records import read_record
 from hqov3d.evaluation.groundtruth import frame_ground_truth
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.selector.confidence import ConfidenceConfig, box_evidence_probability
@@ -39,13 +40,14 @@ def proposal_rows(shared: Path, work: Path) -> list[dict]:
             for fid in ds.frame_ids():
                 gt, names, _ = frame_ground_truth(ds, fid, cmap, 0, camera_view=False)
                 names = np.array(names, dtype=object)
-                for p in json.loads((folder / "frames" / f"{fid}.json").read_text()).get("proposals", []):
-                    g = gt[names == p["name"]]
-                    prov = p["provenance"]
-                    rows.append({"set": name, "method": method, "cls": p["name"], "novel": p["name"] in novel,
-                                 "iou": float(bev_iou(np.array([p["box"]]), g).max()) if len(g) else 0.0,
+                rec = read_record(folder, fid)
+                for p in rec.proposals if rec is not None else []:
+                    g = gt[names == p.name]
+                    prov = p.provenance
+                    rows.append({"set": name, "method": method, "cls": p.name, "novel": p.name in novel,
+                                 "iou": float(bev_iou(p.box[None], g).max()) if len(g) else 0.0,
                                  "s_iou": prov.get("s_iou", 0.0), "s_pts": prov.get("s_pts", 0.0),
-                                 "points_in_box": prov.get("points_in_box", 0), "score": p["score"]})
+                                 "points_in_box": prov.get("points_in_box", 0), "score": p.score})
     return rows
 
 
