@@ -10,6 +10,7 @@ import numpy as np
 from hqov3d.data.point_layout import (
     MAX_POINT_RANGE_M,
     beyond_range,
+    check_channels,
     finite_rows,
     implausible,
     layout_hint,
@@ -77,6 +78,7 @@ def read_point_file(
     num_channels: int,
     frame: str | None = None,
     nonfinite: str = "error",
+    channels: tuple[str, ...] | None = None,
 ) -> np.ndarray:
     """Read a raw float32 point file (nuScenes ``.pcd.bin``, KITTI ``velodyne/*.bin``).
 
@@ -85,6 +87,9 @@ def read_point_file(
         num_channels: float32 values per point (5 for nuScenes, 4 for KITTI).
         frame: frame id for error messages.
         nonfinite: ``"error"`` to reject NaN/inf points, ``"drop"`` to drop them with a logged warning.
+        channels: the ``num_channels`` names the loader expects (nuScenes: x, y, z, intensity, ring); they say
+            which columns the value checks may judge (see :mod:`hqov3d.data.point_layout`). None: x, y, z,
+            intensity, then columns of unknown meaning (not judged).
 
     Returns:
         (N, num_channels) float32 array.
@@ -95,6 +100,7 @@ def read_point_file(
             points or points beyond ``MAX_POINT_RANGE_M`` (with ``nonfinite="error"``).
     """
     path = Path(path)
+    channels = check_channels(channels, num_channels)
     if not path.is_file():
         raise DataError("point file does not exist", path, frame)
     size = path.stat().st_size
@@ -110,7 +116,7 @@ def read_point_file(
                         f"({num_channels} float32 channels){hint}", path, frame)
     flat = np.fromfile(path, dtype=np.float32)
     points = flat.reshape(-1, num_channels)
-    wrong = implausible(points)
+    wrong = implausible(points, channels)
     if wrong:
         raise DataError(f"read as {num_channels} float32 features per point, the values are implausible "
                         f"({'; '.join(wrong)}): wrong feature count? {layout_hint(flat, num_channels)}", path, frame)

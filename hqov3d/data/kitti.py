@@ -242,7 +242,7 @@ class KittiDataset(Dataset):
         if frame_id not in self._ids:
             raise DataError(f"no frame {frame_id!r}", self.root)
         calib = self.calib(frame_id)
-        points = read_point_file(self.point_file(frame_id), 4, frame_id, self.nonfinite)
+        points = read_point_file(self.point_file(frame_id), 4, frame_id, self.nonfinite, KITTI_CHANNELS)
         image_path = self._image_path(frame_id)
         cameras: dict[str, Camera] = {}
         meta: dict = {}

@@ -76,8 +76,13 @@ def _legacy(out: Path) -> Manifest | None:
         return None
     if not (out / "frames").is_dir() or "fingerprint" not in summary:
         return None
-    frames = sorted(p.stem for p in (out / "frames").glob("*.json"))
-    return Manifest("?", str(summary["fingerprint"]), frames=frames)
+    frames = []
+    for path in (out / "frames").glob("*.json"):
+        try:
+            frames.append(str(json.loads(path.read_text())["frame_id"]))
+        except (OSError, ValueError, KeyError, TypeError):
+            frames.append(path.stem)
+    return Manifest("?", str(summary["fingerprint"]), frames=sorted(frames))
 
 
 def clear_own_files(out: Path, patterns: tuple[str, ...] = RUN_FILES) -> int:

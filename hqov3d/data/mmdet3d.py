@@ -2,9 +2,11 @@
 
 Three layouts are read, each loaded through the restricted unpickler (numpy arrays and builtins only):
 
-* **v2** (mmdet3d >= 1.1, ``{'metainfo', 'data_list'}``): ``instances[i]['bbox_3d']`` is
-  ``[x, y, z_center, l, w, h, yaw]`` in the LiDAR frame, labels index ``metainfo['categories']`` (-1: none of
-  them, named ``other`` here), calibration per camera as ``cam2img`` and ``lidar2cam``.
+* **v2** (mmdet3d >= 1.1, ``{'metainfo', 'data_list'}``) of nuScenes-like data (``metainfo['dataset']``: see
+  :func:`hqov3d.data.mmdet3d_layouts.check_v2_dataset`; KITTI and Waymo v2 infos, whose ``bbox_3d`` is in the
+  rectified camera frame, are refused): ``instances[i]['bbox_3d']`` is ``[x, y, z_center, l, w, h, yaw]`` in the
+  LiDAR frame, labels index ``metainfo['categories']`` (-1: none of them, named ``other`` here), calibration per
+  camera as ``cam2img`` and ``lidar2cam``.
 * **legacy** (mmdet3d < 1.1, ``{'infos', 'metadata'}``): ``gt_boxes`` with names in ``gt_names`` and
   calibration as ``cams[...]['sensor2lidar_rotation/translation']``. Before mmdet3d 1.0 the boxes were
   ``[x, y, z_center, w, l, h, -yaw - pi/2]`` (convention ``mmdet3d-v0``); from 1.0 ``[x, y, z, l, w, h, yaw]``
@@ -13,6 +15,10 @@ Three layouts are read, each loaded through the restricted unpickler (numpy arra
   (:mod:`hqov3d.data.legacy_boxes`; its names are importable from here too).
 * **OpenPCDet** (a plain list of dicts): ``gt_boxes`` ``[x, y, z, l, w, h, yaw, (vx, vy)]``, pose as
   ``ref_from_car`` / ``car_from_global``; no camera calibration.
+
+Previous sweeps (``sweeps > 1``) are read as each layout lists them (:mod:`hqov3d.data.mmdet3d_layouts`): the first
+``sweeps - 1`` listed. ``Frame.meta['ann_indices']`` holds the positions in the entry's annotations of the boxes
+kept (a bad box is dropped with a warning); :meth:`Mmdet3dInfoDataset.info_entry` gives an entry as the file holds it.
 
 Sensor paths are resolved against ``data_root`` (default: the info file's folder and its parent) trying the
 recorded path, its ``samples/...`` tail and ``samples/<channel>/<file name>``.
@@ -25,10 +31,17 @@ from pathlib import Path
 import numpy as np
 
 from hqov3d.classes import NUSCENES_CLASSES
-from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary, drop_bad_boxes
+from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary, bad_box_rows, drop_bad_boxes
 from hqov3d.data.frame import Frame
 from hqov3d.data.io import image_size_of, load_pickle_safely, read_point_file, resolve_data_path
 from hqov3d.data.legacy_boxes import BOX_CONVENTIONS, convert_legacy_boxes, detect_legacy_convention
+from hqov3d.data.mmdet3d_layouts import (
+    SWEEP_FIELDS,
+    SWEEP_FOLDERS,
+    check_v2_dataset,
+    listed_sweeps,
+    parse_sweeps,
+)
 from hqov3d.errors import DataError
 from hqov3d.geometry.camera import Camera
 from hqov3d.geometry.transforms import invert_rigid, pose_matrix
@@ -59,6 +72,7 @@ class Mmdet3dInfoDataset(Dataset):
         if sweeps < 1:
             raise ValueError(f"sweeps must be >= 1, got {sweeps}")
         self.sweeps = sweeps
+        self._has_sweeps: bool | None = None  # whether any entry lists sweeps (looked up on the first merge)
         self.nonfinite = nonfinite
         self.roots = [Path(data_root)] if data_root is not None else [info_path.parent, info_path.parent.parent]
         raw = load_pickle_safely(info_path)
@@ -67,6 +81,7 @@ class Mmdet3dInfoDataset(Dataset):
         if isinstance(raw, dict) and "data_list" in raw:
             self.layout = "v2"
             self.entries = list(raw["data_list"])
+            check_v2_dataset(raw, info_path)
             cats = raw.get("metainfo", {}).get("categories", {})
             self.categories = {int(v): str(k) for k, v in cats.items()}
             # the file's own label map is its vocabulary (a KITTI info file names Car, Pedestrian, ...)
@@ -115,7 +130,8 @@ class Mmdet3dInfoDataset(Dataset):
     def frame_ids(self) -> list[str]:
         return list(self._index)
 
-    def _entry(self, frame_id: str) -> dict:
+    def info_entry(self, frame_id: str) -> dict:
+        """The frame's entry as the info file holds it (not a copy: do not change it)."""
         if frame_id not in self._index:
             raise DataError(f"no frame {frame_id!r} in this info file", self.root)
         return self.entries[self._index[frame_id]]
@@ -127,7 +143,7 @@ class Mmdet3dInfoDataset(Dataset):
         return list(entry.get("images", entry.get("cams", {})).keys())
 
     def point_file(self, frame_id: str) -> Path:
-        entry = self._entry(frame_id)
+        entry = self.info_entry(frame_id)
         if self.layout == "v2":
             recorded = entry["lidar_points"]["lidar_path"]
         else:
@@ -136,7 +152,15 @@ class Mmdet3dInfoDataset(Dataset):
 
     # ---------------------------------------------------------------------------------------------- gt
     def annotations(self, frame_id: str) -> Annotations:
-        entry = self._entry(frame_id)
+        return drop_bad_boxes(self._raw_annotations(frame_id), self.root, frame_id)  # a bad box drops only itself
+
+    def annotation_indices(self, frame_id: str) -> np.ndarray:
+        """Positions in the entry's annotations (``instances`` / ``gt_boxes`` rows) of the boxes
+        :meth:`annotations` keeps, in its order."""
+        return np.flatnonzero(~bad_box_rows(self._raw_annotations(frame_id).boxes))
+
+    def _raw_annotations(self, frame_id: str) -> Annotations:
+        entry = self.info_entry(frame_id)
         try:
             if self.layout == "v2":
                 inst = entry.get("instances", [])
@@ -151,7 +175,7 @@ class Mmdet3dInfoDataset(Dataset):
                 ann = Annotations(boxes, names, None if num is None else np.asarray(num, dtype=np.int64))
         except (KeyError, ValueError, TypeError) as exc:
             raise DataError(f"malformed annotations: {type(exc).__name__}: {exc}", self.root, frame_id) from exc
-        return drop_bad_boxes(ann, self.root, frame_id)  # one bad box drops only itself, logged
+        return ann
 
     # ---------------------------------------------------------------------------------------------- frames
     def _lidar2global(self, entry: dict) -> np.ndarray | None:
@@ -169,7 +193,7 @@ class Mmdet3dInfoDataset(Dataset):
 
     def lidar2global(self, frame_id: str) -> np.ndarray | None:
         try:
-            return self._lidar2global(self._entry(frame_id))
+            return self._lidar2global(self.info_entry(frame_id))
         except (KeyError, ValueError) as exc:
             raise DataError(f"bad pose: {exc}", self.root, frame_id) from exc
 
@@ -207,27 +231,29 @@ class Mmdet3dInfoDataset(Dataset):
         return cams
 
     def _read_sweeps(self, entry: dict, frame_id: str, key_points: np.ndarray) -> np.ndarray:
-        sweeps = entry.get("sweeps", [])[: self.sweeps - 1]
-        if self.sweeps > 1 and not sweeps:
-            raise DataError(f"{self.sweeps} sweeps requested but the info file records none", self.root, frame_id)
-        key_time = float(entry["timestamp"])
+        """The keyframe and the first ``sweeps - 1`` listed sweeps in its LiDAR frame, with a time-lag channel."""
+        if self._has_sweeps is None:
+            self._has_sweeps = any(listed_sweeps(self.layout, e) for e in self.entries)
+        if not self._has_sweeps:
+            raise DataError(f"{self.sweeps} sweeps requested but the info file records none (no "
+                            f"'{SWEEP_FIELDS[self.layout][0]}' in any entry)", self.root, frame_id)
         stacked = [np.concatenate([key_points, np.zeros((len(key_points), 1), np.float32)], axis=1)]
-        for sweep in sweeps:
-            path = resolve_data_path(sweep["data_path"], self.roots, ("sweeps/LIDAR_TOP",))
+        for sweep in parse_sweeps(self.layout, entry, self.sweeps - 1, self.root, frame_id):
+            path = resolve_data_path(sweep.recorded, self.roots, SWEEP_FOLDERS)
             try:
                 pts = read_point_file(path, key_points.shape[1], frame_id, self.nonfinite)
             except DataError as exc:
                 log.warning("skipping sweep: %s", exc)
                 continue
-            rot = np.asarray(sweep["sensor2lidar_rotation"], dtype=np.float64)
-            trans = np.asarray(sweep["sensor2lidar_translation"], dtype=np.float64).reshape(3)
-            xyz = pts[:, :3] @ rot.T + trans
-            lag = np.full((len(pts), 1), (key_time - float(sweep["timestamp"])) / 1e6, np.float32)
+            xyz = pts[:, :3].astype(np.float64)
+            if sweep.sweep2lidar is not None:
+                xyz = xyz @ sweep.sweep2lidar[:3, :3].T + sweep.sweep2lidar[:3, 3]
+            lag = np.full((len(pts), 1), sweep.time_lag, np.float32)
             stacked.append(np.concatenate([xyz.astype(np.float32), pts[:, 3:], lag], axis=1))
         return np.concatenate(stacked)
 
     def load_frame(self, frame_id: str) -> Frame:
-        entry = self._entry(frame_id)
+        entry = self.info_entry(frame_id)
         num_feats = int(entry.get("lidar_points", {}).get("num_pts_feats", 5)) if self.layout == "v2" else 5
         path = self.point_file(frame_id)
         points = read_point_file(path, num_feats, frame_id, self.nonfinite)
@@ -236,7 +262,8 @@ class Mmdet3dInfoDataset(Dataset):
         if self.sweeps > 1:
             points = self._read_sweeps(entry, frame_id, points)
             channels = channels + ("time_lag",)
-        ann = self.annotations(frame_id)
+        raw_ann = self._raw_annotations(frame_id)
+        ann = drop_bad_boxes(raw_ann, self.root, frame_id)
         try:
             lidar2global = self._lidar2global(entry)
         except (KeyError, ValueError) as exc:
@@ -244,9 +271,8 @@ class Mmdet3dInfoDataset(Dataset):
         timestamp = entry.get("timestamp")
         if timestamp is not None and self.layout == "legacy":
             timestamp = float(timestamp) / 1e6  # legacy mmdet3d infos store microseconds, OpenPCDet's seconds
-        meta = {"lidar_path": str(path), "layout": self.layout, "box_convention": self.convention}
-        if self.layout == "v2":
-            meta["cam_instances"] = entry.get("cam_instances", {})
+        meta = {"lidar_path": str(path), "layout": self.layout, "box_convention": self.convention,
+                "ann_indices": np.flatnonzero(~bad_box_rows(raw_ann.boxes))}
         return Frame(
             frame_id=frame_id, points=points, point_channels=channels,
             cameras=self._cameras(entry, frame_id), gt_boxes=ann.boxes, gt_names=ann.names,
@@ -261,3 +287,4 @@ class Mmdet3dInfoDataset(Dataset):
         if self.without_cameras:
             out.details["images"] = f"{self.without_cameras} of {len(self.entries)} frames have no camera entries"
         return out
+

@@ -217,7 +217,7 @@ class NuScenesDataset(Dataset):
 
     def _points(self, sample: dict, frame_id: str) -> tuple[np.ndarray, tuple[str, ...]]:
         sd = self.nusc.get("sample_data", sample["data"][LIDAR_CHANNEL])
-        points = read_point_file(self.root / sd["filename"], 5, frame_id, self.nonfinite)
+        points = read_point_file(self.root / sd["filename"], 5, frame_id, self.nonfinite, POINT_CHANNELS)
         if self.sweeps == 1:
             return points, POINT_CHANNELS
         stacked = [np.concatenate([points, np.zeros((len(points), 1), np.float32)], axis=1)]
@@ -225,7 +225,7 @@ class NuScenesDataset(Dataset):
             if len(stacked) >= self.sweeps:
                 break
             try:
-                pts = read_point_file(sweep.record.path, 5, frame_id, self.nonfinite)
+                pts = read_point_file(sweep.record.path, 5, frame_id, self.nonfinite, POINT_CHANNELS)
             except DataError as exc:
                 log.warning("skipping sweep: %s", exc)
                 continue

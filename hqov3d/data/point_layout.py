@@ -2,16 +2,21 @@
 
 A raw ``.bin`` point file has no header: read with the wrong number of float32 features per point (a KITTI
 ``x, y, z, reflectance`` scan as nuScenes' five, or the reverse) it still parses whenever the size divides, and
-every "point" is then a mix of coordinates and attributes. The checks here catch that from the values:
+every "point" is then a mix of coordinates and attributes. The checks here catch that from the values, knowing
+the channel names the loader expects (``channels``; the first three are always x, y, z):
 
-* an intensity column (the 4th) holds no negative values, a ring column (the 5th) small whole numbers; read
-  with the wrong feature count, those columns get coordinates (negative for roughly half the points);
+* an ``intensity`` / ``reflectance`` column holds no negative values, a ``ring`` column (a laser index) small
+  whole numbers; read with the wrong feature count, those columns get coordinates (negative for roughly half the
+  points). Any other column (a time lag, Waymo's elongation, an unnamed one) is a free float. Without names the
+  4th column is taken for intensity (KITTI, nuScenes, Waymo and merged sweeps all put it there), later ones free;
 * no real point lies beyond ``MAX_POINT_RANGE_M`` on any axis; a file of another number type (float64, int16)
   read as float32 puts many points there;
 * a scan is stored in firing order, so consecutive points are near each other: only the right feature count
   keeps them so. That ranks the feature counts that fit, for the error message.
 
-A file that starts like an image, an archive or text is refused before any of this.
+A file that starts with an image's, an archive's or a NumPy file's full header, or is text, is refused before any
+of this. Headers are matched in full (PNG's 8 bytes, gzip's ``1f 8b 08`` and a valid flags byte...): a short
+signature such as gzip's 2 bytes is also the start of ~1 in 65,536 real scans (x[0] = 8.346465 is ``1f 8b 05 41``).
 """
 from __future__ import annotations
 
@@ -29,9 +34,13 @@ MAX_RING = 1023
 CANDIDATE_FEATURES = range(3, 9)
 LAYOUT_NAMES = {3: "x, y, z", 4: "x, y, z, intensity (KITTI layout)",
                 5: "x, y, z, intensity, ring (nuScenes layout)"}
-_MAGIC = ((b"\x89PNG\r\n\x1a\n", "a PNG image"), (b"\xff\xd8\xff", "a JPEG image"), (b"GIF8", "a GIF image"),
-          (b"\x93NUMPY", "a NumPy .npy file"), (b"PK\x03\x04", "a zip archive (.npz?)"),
-          (b"\x1f\x8b", "a gzip file"), (b"ply\n", "a PLY file"), (b"ply\r\n", "a PLY file"),
+#: Channels checked for sign, and the laser-index channel checked for whole numbers.
+INTENSITY_CHANNELS = frozenset({"intensity", "reflectance"})
+RING_CHANNEL = "ring"
+#: Full headers only (see the module docstring); gzip's is checked by ``_is_gzip``.
+_MAGIC = ((b"\x89PNG\r\n\x1a\n", "a PNG image"), (b"GIF87a", "a GIF image"),
+          (b"GIF89a", "a GIF image"), (b"\x93NUMPY", "a NumPy .npy file"), (b"PK\x03\x04", "a zip archive (.npz?)"),
+          (b"ply\n", "a PLY file"), (b"ply\r\n", "a PLY file"),
           (b"# .PCD", "an ASCII-header PCD file"), (b"VERSION", "an ASCII-header PCD file"))
 _TEXT = frozenset(range(32, 127)) | {9, 10, 13}
 
@@ -43,10 +52,36 @@ def sniff_not_points(path: Path) -> str | None:
     for magic, what in _MAGIC:
         if head.startswith(magic):
             return what
+    if _is_gzip(head):
+        return "a gzip file"
+    if head[:3] == b"\xff\xd8\xff" and len(head) > 3 and 0xC4 <= head[3] <= 0xFE:
+        return "a JPEG image"  # start of image, then a marker (as float32: |x| > 1000 m, never a real point)
     if len(head) >= 16 and all(b in _TEXT for b in head):
         preview = head[:40].decode("ascii").splitlines()[0] if head[:40].strip() else ""
         return f"a text file (it starts with {preview!r})"
     return None
+
+
+def _is_gzip(head: bytes) -> bool:
+    """RFC 1952: ID1 ID2 = 1f 8b, compression method 8 (deflate), reserved flag bits 5-7 clear."""
+    return len(head) >= 10 and head[:3] == b"\x1f\x8b\x08" and head[3] <= 0x1F
+
+
+def guessed_channels(num: int) -> tuple[str, ...]:
+    """Channel names assumed for ``num`` features when the caller names none: x, y, z, intensity, then unknown."""
+    return ("x", "y", "z", "intensity", *(f"c{i}" for i in range(4, num)))[:num]
+
+
+def check_channels(channels, num: int) -> tuple[str, ...]:
+    """``channels`` as a tuple (``guessed_channels`` if None), checked against the feature count.
+
+    Raises:
+        ValueError: not ``num`` names, or the first three are not x, y, z.
+    """
+    names = guessed_channels(num) if channels is None else tuple(str(c) for c in channels)
+    if len(names) != num or names[:3] != ("x", "y", "z")[:num]:
+        raise ValueError(f"channels must be {num} names starting with x, y, z; got {names}")
+    return names
 
 
 def finite_rows(points: np.ndarray) -> np.ndarray:
@@ -70,8 +105,10 @@ def beyond_range(points: np.ndarray) -> np.ndarray:
                 | (np.abs(points[:, 2]) > MAX_POINT_RANGE_M))
 
 
-def implausible(points: np.ndarray) -> list[str]:
-    """Why (N, C) points do not look like a LiDAR scan in the x, y, z[, intensity[, ring]] layout; [] if they do."""
+def implausible(points: np.ndarray, channels=None) -> list[str]:
+    """Why (N, C) points do not look like a LiDAR scan with these C ``channels`` (names; default
+    ``guessed_channels``); [] if they do. Only x, y, z, intensity/reflectance and ring are checked."""
+    names = check_channels(channels, points.shape[1])
     finite = finite_rows(points)
     good = points if finite.all() else points[finite]
     if len(good) == 0:
@@ -80,16 +117,23 @@ def implausible(points: np.ndarray) -> list[str]:
     far = float(beyond_range(good).mean())
     if far > MAX_IMPLAUSIBLE_SHARE:
         out.append(f"{far:.0%} of the points lie beyond {MAX_POINT_RANGE_M:g} m")
-    if points.shape[1] >= 4:
-        negative = float((good[:, 3] < 0).mean())
-        if negative > MAX_IMPLAUSIBLE_SHARE:
-            out.append(f"intensity (feature 4) is negative for {negative:.0%} of the points")
-    if points.shape[1] >= 5:
-        ring = good[:, 4]
-        odd = float(((ring != np.round(ring)) | (ring < 0) | (ring > MAX_RING)).mean())
-        if odd > MAX_IMPLAUSIBLE_SHARE:
-            out.append(f"ring (feature 5) is not a whole number in 0-{MAX_RING} for {odd:.0%} of the points")
+    for j, name in enumerate(names):
+        if name in INTENSITY_CHANNELS:
+            negative = float((good[:, j] < 0).mean())
+            if negative > MAX_IMPLAUSIBLE_SHARE:
+                out.append(f"{name} (feature {j + 1}) is negative for {negative:.0%} of the points")
+        elif name == RING_CHANNEL and not _ring_like(good[:, j]):
+            odd = float(_not_ring(good[:, j]).mean())
+            out.append(f"ring (feature {j + 1}) is not a whole number in 0-{MAX_RING} for {odd:.0%} of the points")
     return out
+
+
+def _not_ring(values: np.ndarray) -> np.ndarray:
+    return (values != np.round(values)) | (values < 0) | (values > MAX_RING)
+
+
+def _ring_like(values: np.ndarray) -> bool:
+    return float(_not_ring(values).mean()) <= MAX_IMPLAUSIBLE_SHARE if len(values) else True
 
 
 def scan_order_ratio(points: np.ndarray, rows: int = 20000) -> float:
@@ -123,5 +167,11 @@ def layout_hint(flat: np.ndarray, exclude: int) -> str:
     if not fits:
         return (f"no float32 feature count from {CANDIDATE_FEATURES.start} to {CANDIDATE_FEATURES.stop - 1} gives "
                 "plausible points (another number type, or not a point file?)")
-    return "it reads plausibly as " + " or ".join(
-        f"{c} features per point ({LAYOUT_NAMES.get(c, f'x, y, z and {c - 3} more')})" for c in fits)
+    return "it reads plausibly as " + " or ".join(f"{c} features per point ({_layout_name(flat, c)})" for c in fits)
+
+
+def _layout_name(flat: np.ndarray, c: int) -> str:
+    """How ``c`` features per point read: nuScenes' layout only where the 5th feature looks like a ring index."""
+    if c == 5 and not _ring_like(flat[4::5][np.isfinite(flat[4::5])]):
+        return "x, y, z, intensity and 1 more"
+    return LAYOUT_NAMES.get(c, f"x, y, z, intensity and {c - 4} more")

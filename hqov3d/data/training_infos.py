@@ -12,8 +12,8 @@ them in the layout a downstream detector (TransFusion / CenterPoint in mmdetecti
 * **OpenPCDet nuScenes** (a list of frame dicts, as ``nuscenes_utils.fill_trainval_infos`` writes):
   ``gt_boxes`` (N, 9) ``[x, y, z, l, w, h, yaw, vx, vy]`` (velocities 0: hqov3d boxes are static),
   ``gt_names``, ``num_lidar_pts``, ``num_radar_pts``, ``ref_from_car``, ``car_from_global``, ``timestamp`` in
-  seconds, plus ``is_pseudo`` and ``gt_scores``. ``sweeps``: the real previous sweeps, unpadded
-  (:func:`hqov3d.data.training_sensors.openpcdet_sweeps`).
+  seconds, plus ``is_pseudo`` and ``gt_scores``. ``sweeps``: the real previous sweeps (at most 9), padded to 9 as
+  OpenPCDet's converter pads a scene's first frames (:func:`hqov3d.data.training_sensors.openpcdet_sweeps`).
 * **KITTI**: ``label_2/<frame>.txt`` with 15 fields per object and a 16th score column, DontCare lines last (the
   KITTI converters of OpenPCDet and mmdetection3d index objects on that assumption).
 
@@ -33,6 +33,8 @@ from hqov3d.geometry.boxes import as_boxes
 from hqov3d.geometry.transforms import invert_rigid
 
 EXPORT_FORMATS = ("mmdet3d", "openpcdet", "kitti")
+#: ``metainfo['version']`` of an hqov3d mmdet3d export (how ``export`` tells its own earlier output).
+EXPORT_VERSION = "hqov3d-export"
 #: mmdetection3d's ``NuScenesDataset.METAINFO['classes']``: its label indices are positions in this tuple, whatever
 #: a file's own ``metainfo`` says.
 MMDET3D_NUSCENES_CLASSES = ("car", "truck", "trailer", "bus", "construction_vehicle", "bicycle", "motorcycle",

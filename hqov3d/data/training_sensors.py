@@ -20,10 +20,10 @@ per-camera instances, laid out as the consumers' own converters write them.
   for a box cut by the image plane the converter takes its in-front corners only.
 * **OpenPCDet** (``pcdet/datasets/nuscenes/nuscenes_utils.py`` ``fill_trainval_infos``): ``sweeps`` lists the real
   previous sweeps, at most ``max_sweeps - 1`` = 9, each ``{lidar_path, sample_data_token, transform_matrix (sweep
-  LiDAR -> keyframe LiDAR), global_from_car, car_from_current, time_lag (s)}``. The converter pads a frame with fewer
-  (repeating its last sweep, or the keyframe itself at a scene's start); this export does not, so
-  ``get_lidar_with_sweeps`` (which draws ``MAX_SWEEPS - 1`` sweeps without replacement) needs ``MAX_SWEEPS - 1`` <=
-  the fewest sweeps a frame lists (the export's summary says how many).
+  LiDAR -> keyframe LiDAR), global_from_car, car_from_current, time_lag (s)}``, padded to 9 as the converter pads
+  a frame with fewer (repeating its last sweep, or the keyframe itself, ``transform_matrix`` None, at a scene's
+  start): ``get_lidar_with_sweeps`` draws ``MAX_SWEEPS - 1`` of them without replacement, so every frame must list
+  that many. The export's summary counts the padded frames.
 """
 from __future__ import annotations
 

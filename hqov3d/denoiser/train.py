@@ -84,7 +84,7 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
     data_fp = data_fingerprint(specs)
     if (out / "checkpoint.json").is_file() and not restart:
         meta = read_checkpoint_json(out)
-        if meta["fingerprint"] != fingerprint(cfg):
+        if resume_key(config_of(meta)) != resume_key(cfg):
             diff = architecture_differences(cfg, config_of(meta)) or ["training settings differ"]
             raise DataError("holds a checkpoint of another configuration (" + "; ".join(diff) +
                             "); use another --out or --restart", out)
@@ -176,6 +176,13 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
     return {"out": str(out), "epochs": tc.epochs, "history": history, "frames": len(frames), "world_size": world}
 
 
+def resume_key(cfg: DenoiserConfig) -> str:
+    """What a resumed run must share with the checkpoint: everything but the epoch count (a run may go on for more
+    epochs; there is no learning-rate schedule to stretch), the device and the loader's worker count."""
+    return fingerprint(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, epochs=1, device="cpu",
+                                                                          num_workers=0)))
+
+
 def data_fingerprint(specs: list[DatasetSpec]) -> str:
     """What a checkpoint was trained on (datasets by absolute path, split and loader options): resuming needs the
     same."""
@@ -187,11 +194,12 @@ def data_fingerprint(specs: list[DatasetSpec]) -> str:
 def box_counts(seen: dict[int, list[str]], frames: int, classes: list[str], world: int,
                device: torch.device) -> dict[str, int]:
     """Training boxes per class over the frames any process has seen (each frame counted once)."""
-    table = torch.zeros((frames, max(len(classes), 1)), dtype=torch.float64, device=device)
     col = {c: k for k, c in enumerate(classes)}
-    for i, names in seen.items():
-        for n in names:
-            table[i, col[n]] += 1
+    rows = np.array([i for i, names in seen.items() for _ in names], dtype=np.int64)
+    cols = np.array([col[n] for names in seen.values() for n in names], dtype=np.int64)
+    counts = np.zeros((frames, max(len(classes), 1)))
+    np.add.at(counts, (rows, cols), 1.0)  # on the CPU: one transfer, not a kernel launch per box
+    table = torch.as_tensor(counts, device=device)
     if world > 1:
         import torch.distributed as dist
 

@@ -7,12 +7,16 @@ failed are left out of the export (a detector would learn their unlabelled novel
 counted in the summary. Novel-class ground truth of the dataset is never written.
 
 Formats (see :mod:`hqov3d.data.training_infos`): ``mmdet3d`` (a v2 info ``.pkl``; where the dataset is itself a v2 info
-file its entries are kept and only ``instances`` / ``cam_instances`` change; otherwise sensor paths are written as
-mmdetection3d's converter writes them, file names that its nuScenes configs' ``data_prefix`` completes),
+file its entries are kept and only ``instances`` / ``cam_instances`` change: base-class ground truth keeps its
+velocity and the file's per-camera items, pseudo-labels get velocity 0 and per-camera items of their own; otherwise
+sensor paths are written as mmdetection3d's converter writes them, file names that its nuScenes configs'
+``data_prefix`` completes),
 ``openpcdet`` (nuScenes info ``.pkl``) for nuScenes-like data, and ``kitti`` (:mod:`hqov3d.pipeline.export_kitti`;
 ``ImageSets/train.txt`` lists the exported frames) for KITTI object and tracking and Argoverse data. Entries built from
 frames (:mod:`hqov3d.pipeline.export_infos`) carry the real sensor records, previous LiDAR sweeps and per-camera
-instances where the loader has them (:mod:`hqov3d.data.training_sensors`).
+instances where the loader has them (:mod:`hqov3d.data.training_sensors`). Each frame's entry is built as soon as it
+is loaded, so only the entries, not the frames, are held until the file is written. An info export refuses to replace
+an existing file unless ``overwrite`` is set and the file is an earlier hqov3d export.
 """
 from __future__ import annotations
 
@@ -28,16 +32,19 @@ import numpy as np
 from hqov3d.classes import BASE_CLASSES, resolve_present, to_nuscenes_name
 from hqov3d.config import fingerprint
 from hqov3d.data import DatasetSpec
+from hqov3d.data.io import load_pickle_safely
 from hqov3d.data.manifest import MANIFEST, Manifest, check_apart, prepare_output
 from hqov3d.data.records import FrameRecord, read_record, read_run_summary
 from hqov3d.data.training_infos import (
     EXPORT_FORMATS,
+    EXPORT_VERSION,
     MMDET3D_NUSCENES_CLASSES,
     FrameLabels,
     mmdet3d_instances,
     write_mmdet3d_infos,
     write_openpcdet_infos,
 )
+from hqov3d.data.training_sensors import mmdet3d_cam_instances
 from hqov3d.errors import DataError
 from hqov3d.files import write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
@@ -144,9 +151,13 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
     if fmt == "kitti":  # only once the inputs are known to be good
         prepare_output(out, Manifest("export", fingerprint([fmt, list(base_classes), score_threshold, run.get(
             "fingerprint")]), {k: str(v) for k, v in inputs.items() if v}), overwrite, KITTI_EXPORT_FILES)
+    else:
+        check_info_target(out, overwrite)
     v2_source = isinstance(dataset, Mmdet3dInfoDataset) and dataset.layout == "v2"
     roots = dataset.roots if isinstance(dataset, Mmdet3dInfoDataset) else [dataset.root]
-    entries, infos, missing, counts = [], [], [], {"base": 0, "pseudo": 0}
+    cats = _categories({v: k for k, v in dataset.categories.items()} if v2_source else None)
+    data_list, infos, missing, counts = [], [], [], {"base": 0, "pseudo": 0}
+    unknown: set[str] = set()
     dropped_total: dict[str, int] = {}
     for index, fid in enumerate(tqdm(dataset.frame_ids(), desc=f"export ({fmt})", unit="frame",
                                      disable=not progress)):
@@ -161,35 +172,36 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
             missing.append(fid)
             continue
         labels, dropped = frame_labels(frame, record, base, score_threshold)
+        if fmt == "kitti" and not frame.cameras:
+            log.warning("leaving frame %s out of the export: it has no camera for KITTI's image frame", fid)
+            missing.append(fid)
+            continue
         for k, v in dropped.items():
             dropped_total[k] = dropped_total.get(k, 0) + int(v)
         counts["base"] += int((~labels.pseudo).sum())
         counts["pseudo"] += int(labels.pseudo.sum())
         if fmt == "kitti":
-            if not frame.cameras:
-                log.warning("leaving frame %s out of the export: it has no camera for KITTI's image frame", fid)
-                missing.append(fid)
-                continue
             write_kitti_frame(out, dataset, frame, labels, base)
         elif fmt == "openpcdet":
             infos.append(openpcdet_frame_info(dataset.point_file(fid), roots, frame, labels))
-        else:
-            entries.append((index, fid, frame, labels))
+        else:  # built now: the frame (points, images) is not kept
+            labels = _labelled(labels, cats)
+            unknown.update(set(labels.names) - set(cats))
+            data_list.append(v2_source_entry(dataset, frame, labels, cats, base) if v2_source else mmdet3d_frame_entry(
+                dataset.point_file(fid), roots, index, frame, mmdet3d_instances(labels, cats),
+                gt_attributes(frame, base, labels)))
     if fmt == "mmdet3d":
-        cats = _categories({v: k for k, v in dataset.categories.items()} if v2_source else None)
-        unknown = sorted({n for *_, labels in entries for n in _labelled(labels, cats).names} - set(cats))
         if unknown:
             log.warning("classes %s are not in the label map %s: written with label -1, which mmdetection3d "
-                        "ignores", unknown, sorted(cats, key=cats.get))
-        data_list = [_mmdet3d_entry(dataset, v2_source, roots, i, fid, frame, labels, cats, base)
-                     for i, fid, frame, labels in entries]
-        write_mmdet3d_infos(out, data_list, cats, {"version": "hqov3d-export", "pseudo_labels": {
+                        "ignores", sorted(unknown), sorted(cats, key=cats.get))
+        write_mmdet3d_infos(out, data_list, cats, {"version": EXPORT_VERSION, "pseudo_labels": {
             "method": run.get("method"), "score_threshold": score_threshold, "base_classes": base.names,
             "source": str(predictions.resolve())}})
     elif fmt == "openpcdet":
         write_openpcdet_infos(out, infos)
     else:  # the frame list KITTI tools train on (OpenPCDet reads ImageSets/train.txt)
-        exported = [f for f in dataset.frame_ids() if f not in set(missing)]
+        left_out = set(missing)
+        exported = [f for f in dataset.frame_ids() if f not in left_out]
         write_atomic(out / "ImageSets" / "train.txt", "".join(f + "\n" for f in exported))
     summary = {"format": fmt, "out": str(out), "frames": len(dataset.frame_ids()) - len(missing),
                "frames_left_out": len(missing), "left_out_examples": missing[:5], "labels": counts,
@@ -205,19 +217,44 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
     return summary
 
 
-def _mmdet3d_entry(dataset, v2_source: bool, roots, index: int, fid: str, frame, labels: FrameLabels,
-                   cats: dict[str, int], base: BaseClasses) -> dict:
-    instances = mmdet3d_instances(_labelled(labels, cats), cats)
-    if v2_source:
-        entry = copy.deepcopy(dataset._entry(fid))
-        gt_vel = [inst.get("velocity", [0.0, 0.0]) for inst in entry.get("instances", [])
-                  if base(dataset.categories.get(int(inst["bbox_label_3d"]), "other"))]
-        for inst, vel in zip(instances, gt_vel):  # base instances come first, in the file's order
-            inst["velocity"] = [float(v) for v in vel]
-        entry["instances"] = instances
-        entry["cam_instances"] = {cam: [c for c in items if base(
-            dataset.categories.get(int(c.get("bbox_label_3d", -1)), "other"))]
-            for cam, items in entry.get("cam_instances", {}).items()}
-        return entry
-    return mmdet3d_frame_entry(dataset.point_file(fid), roots, index, frame, instances,
-                               gt_attributes(frame, base, labels))
+def check_info_target(out: Path, overwrite: bool) -> None:
+    """Refuse to replace an existing file at ``out`` unless ``overwrite`` is set and it is an earlier hqov3d export
+    (its ``<out>.summary.json`` lies beside it, or its ``metainfo['version']`` is ``EXPORT_VERSION``)."""
+    if not out.exists() and not out.is_symlink():
+        return
+    if not out.is_file():
+        raise DataError("exists and is not a file: an info export is one .pkl file; choose another --out", out)
+    ours = out.with_name(out.name + ".summary.json").is_file()
+    if not ours:
+        try:
+            raw = load_pickle_safely(out)
+        except DataError:
+            raw = None
+        ours = isinstance(raw, dict) and isinstance(raw.get("metainfo"), dict) \
+            and raw["metainfo"].get("version") == EXPORT_VERSION
+    if not ours:
+        raise DataError("exists and is not an hqov3d export (no .summary.json beside it, no metainfo version "
+                        f"{EXPORT_VERSION!r}): refusing to replace it; choose another --out", out)
+    if not overwrite:
+        raise DataError("exists (an earlier hqov3d export): pass --overwrite to replace it", out)
+
+
+def v2_source_entry(dataset, frame, labels: FrameLabels, cats: dict[str, int], base: BaseClasses) -> dict:
+    """A v2 source's own entry with the export's ``instances`` (``labels`` named as ``cats`` knows them): base-class
+    ground truth keeps the file's velocity (matched by its position in the file: ``frame.meta['ann_indices']``, so a
+    dropped bad box shifts nothing) and per-camera items; pseudo-labels get velocity 0 and their own
+    ``cam_instances`` items (:func:`hqov3d.data.training_sensors.mmdet3d_cam_instances`)."""
+    entry = copy.deepcopy(dataset.info_entry(frame.frame_id))
+    source = entry.get("instances", [])
+    gt_rows = [int(i) for i, name in zip(frame.meta["ann_indices"], frame.gt_names) if base(name)]
+    velocity = np.zeros((len(labels.boxes), 2))  # pseudo-labels: hqov3d boxes are static
+    for row, i in enumerate(gt_rows):  # base instances come first, in the frame's order
+        velocity[row] = np.asarray(source[i].get("velocity", (0.0, 0.0)), dtype=np.float64).reshape(-1)[:2]
+    instances = mmdet3d_instances(labels, cats, velocity)
+    entry["instances"] = instances
+    pseudo = mmdet3d_cam_instances([i for i in instances if i["is_pseudo"]], frame.cameras)
+    given = entry.get("cam_instances") or {}
+    entry["cam_instances"] = {cam: [{**c, "is_pseudo": False, "score": 1.0} for c in given.get(cam, []) if base(
+        dataset.categories.get(int(c.get("bbox_label_3d", -1)), "other"))] + pseudo.get(cam, [])
+        for cam in list(given) + [c for c in frame.cameras if c not in given]}
+    return entry

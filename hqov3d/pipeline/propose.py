@@ -183,6 +183,13 @@ def _baseline(det, cam, proj, points, prior, cfg: ProposeConfig, timings, base):
                         res.score), None
 
 
+def _resolved_seeker(cfg: ProposeConfig) -> ProposeConfig:
+    """``cfg`` with the seeker's file paths absolute (what the fingerprint compares)."""
+    paths = {k: str(Path(v).resolve()) for k in ("detections", "model_dir", "sam_dir")
+             if (v := getattr(cfg.seeker, k))}
+    return dataclasses.replace(cfg, seeker=dataclasses.replace(cfg.seeker, **paths)) if paths else cfg
+
+
 @dataclass
 class ProposeJob(FrameJob):
     """``propose`` on one frame, in whichever process runs it."""
@@ -256,7 +263,7 @@ def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, workers:
     cfg = dataclasses.replace(cfg, priors={**cfg.priors, **{c: tuple(float(v) for v in cfg.prior(c, cmap.members[c]))
                                                              for c in cmap.classes}})
     frame_ids = dataset.frame_ids()[:limit] if limit else dataset.frame_ids()
-    fp = fingerprint({"spec": spec, "cfg": cfg})
+    fp = fingerprint({"spec": resolved(spec), "cfg": _resolved_seeker(cfg)})  # ./data and /abs/data are one run
     if cfg.seeker.seeker == "file" and cfg.seeker.detections:
         from hqov3d.seeker.detections_file import load_detections
 

@@ -216,9 +216,13 @@ def run_frames(job: FrameJob, frame_ids: list[str], workers: int = 1, backend: s
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                  initializer=_init_pool_worker, initargs=(job, os.getpid())) as pool:
             futures = {pool.submit(process_frame, job, f): f for f in todo}
-            for fut in as_completed(futures):
-                records[futures[fut]] = fut.result()
-                bar.update()
+            try:
+                for fut in as_completed(futures):
+                    records[futures[fut]] = fut.result()
+                    bar.update()
+            except BaseException:  # a full disk, Ctrl-C: stop now, not after every queued frame has failed too
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
     else:
         _PROCESS.fingerprint = None  # a fresh worker (and dataset object) for every local run
         for f in todo:

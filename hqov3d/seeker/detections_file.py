@@ -28,8 +28,9 @@ from hqov3d.seeker.types import Detection2D
 
 log = logging.getLogger(__name__)
 
-#: Most detection records one frame may have (real detectors give tens to hundreds); more is a broken file.
-MAX_DETECTIONS_PER_FRAME = 10000
+#: Most detections kept for one camera image of a frame (real detectors give tens to hundreds); beyond it only the
+#: best-scoring are kept (ties in file order), with a warning.
+MAX_DETECTIONS_PER_CAMERA = 10000
 
 
 def _records(path: Path) -> list[tuple[int, object]]:
@@ -157,33 +158,58 @@ def check_rle(mask: object) -> str | None:
 
 
 def load_detections(path: Path, skip_invalid: bool = False) -> dict[str, list[dict]]:
-    """Read and validate a detections file; records grouped by frame id.
+    """Read and validate a detections file; records grouped by frame id (in file order).
+
+    Beyond ``MAX_DETECTIONS_PER_CAMERA`` records for one (frame, camera) only the best-scoring are kept (ties in
+    file order), with one warning per image naming it and the number dropped.
 
     Raises:
-        DataError: unreadable file or invalid records (the first 20 problems listed), a frame with more than
-            ``MAX_DETECTIONS_PER_FRAME`` records (each one past it is a bad record), unless ``skip_invalid``,
+        DataError: unreadable file or invalid records (the first 20 problems listed), unless ``skip_invalid``,
             which logs and drops them.
     """
-    grouped: dict[str, list[dict]] = defaultdict(list)
+    valid: list[dict] = []
     problems, bad = [], 0
     for line_no, raw in _records(path):
         rec, problem = validate_record(raw)
-        if not problem and len(grouped[rec["frame"]]) >= MAX_DETECTIONS_PER_FRAME:
-            problem = f"frame {rec['frame']} has more than {MAX_DETECTIONS_PER_FRAME} detections (the limit per frame)"
         if problem:
             bad += 1
             if len(problems) < 20:  # an absurd file could hold millions: keep the first few messages only
                 problems.append(f"record {line_no}: {problem}")
             continue
-        grouped[rec["frame"]].append(rec)
+        valid.append(rec)
     if bad:
         if not skip_invalid:
             shown = "; ".join(problems) + (f"; ... {bad - len(problems)} more" if bad > len(problems) else "")
             raise DataError(f"{bad} invalid detection records: {shown}", path)
         log.warning("%s: skipped %d invalid detection records (first: %s)", path, bad, problems[0])
+    keep = _capped(path, valid)
+    grouped: dict[str, list[dict]] = defaultdict(list)
+    for i, rec in enumerate(valid):
+        if keep is None or keep[i]:
+            grouped[rec["frame"]].append(rec)
     if not grouped:
         log.warning("%s: no detections", path)
     return dict(grouped)
+
+
+def _capped(path: Path, records: list[dict]) -> np.ndarray | None:
+    """Which records to keep under ``MAX_DETECTIONS_PER_CAMERA`` (None: all), warning once per capped image."""
+    by_image: dict[tuple[str, str], list[int]] = defaultdict(list)
+    for i, rec in enumerate(records):
+        by_image[rec["frame"], rec["camera"]].append(i)
+    keep = None
+    for (frame, camera), idx in by_image.items():
+        if len(idx) <= MAX_DETECTIONS_PER_CAMERA:
+            continue
+        if keep is None:
+            keep = np.ones(len(records), dtype=bool)
+        scores = np.array([records[i]["score"] for i in idx])
+        order = np.argsort(-scores, kind="stable")
+        keep[np.asarray(idx)[order[MAX_DETECTIONS_PER_CAMERA:]]] = False
+        log.warning("%s: frame %s camera %s: %d detections, more than the limit of %d per camera; keeping the %d "
+                    "best-scoring, dropping %d", path, frame, camera, len(idx), MAX_DETECTIONS_PER_CAMERA,
+                    MAX_DETECTIONS_PER_CAMERA, len(idx) - MAX_DETECTIONS_PER_CAMERA)
+    return keep
 
 
 def decode_rle(mask: dict, box: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:

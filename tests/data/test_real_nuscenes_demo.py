@@ -27,7 +27,7 @@ def test_demo_frame_cameras_reproduce_mmdet3d_2d_boxes(nuscenes_demo_info):
                                    "CAM_BACK_RIGHT"]
     assert all(c.image_size == (1600, 900) and c.image_path.is_file() for c in frame.cameras.values())
     best = []
-    for name, instances in frame.meta["cam_instances"].items():
+    for name, instances in ds.info_entry(frame.frame_id)["cam_instances"].items():
         boxes2d, visible = frame.cameras[name].project_boxes(frame.gt_boxes)
         ref = np.array([i["bbox"] for i in instances]).reshape(-1, 4)
         if len(ref):

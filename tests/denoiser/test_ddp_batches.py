@@ -19,11 +19,9 @@ from hqov3d.denoiser.train_step import train_step
 from tests.conftest import small_denoiser_config, small_denoiser_toml
 
 
-@pytest.mark.parametrize("world", [1, 2, 3])
-@pytest.mark.parametrize("batch", [1, 2, 3, 4])
+@pytest.mark.parametrize(("world", "batch"),  # train_denoiser refuses a global batch smaller than the process count
+                         [(w, b) for w in (1, 2, 3) for b in (1, 2, 3, 4) if b >= w])
 def test_rank_steps_take_every_frame_exactly_once(world, batch):
-    if batch < world:
-        return  # train_denoiser refuses a global batch smaller than the process count
     for n in range(1, 8):
         order = np.random.default_rng(n).permutation(n)
         shards = [rank_steps(order, batch, r, world) for r in range(world)]

@@ -74,14 +74,18 @@ def test_resume_continues_the_loss_curve_and_is_deterministic(synth_world, train
     spec = DatasetSpec(str(synth_world), split="synth_train")
     copy = tmp_path / "resume"
     train_denoiser(spec, small_denoiser_config(epochs=1), copy, progress=False)
-    cfg3 = small_denoiser_config(epochs=3)
     with pytest.raises(DataError, match="another configuration"):
-        train_denoiser(spec, cfg3, copy, progress=False)  # epochs differ from the checkpoint's 1
+        train_denoiser(spec, small_denoiser_config(epochs=2, lr=5e-4), copy, progress=False)  # another lr
+    longer = train_denoiser(spec, small_denoiser_config(epochs=2), copy, progress=False)  # 1 more epoch
     straight = train_denoiser(spec, small_denoiser_config(epochs=2), tmp_path / "straight", progress=False)
     assert [h["loss"] for h in straight["history"]] == pytest.approx([h["loss"] for h in first["history"]], rel=1e-6)
+    assert [h["loss"] for h in longer["history"]] == pytest.approx([h["loss"] for h in first["history"]], rel=1e-6)
     w1 = load_file(str(out / "model.safetensors"))
     w2 = load_file(str(tmp_path / "straight" / "model.safetensors"))
     assert all(torch.equal(w1[k], w2[k]) for k in w1), "same seed, same weights"
+    w3 = load_file(str(copy / "model.safetensors"))
+    assert all(torch.equal(w1[k], w3[k]) for k in w1), "resumed for one more epoch = trained straight"
+    cfg3 = small_denoiser_config(epochs=3)
     restarted = train_denoiser(spec, cfg3, copy, progress=False, restart=True)
     assert len(restarted["history"]) == 3
 

@@ -79,7 +79,10 @@ def test_mmdet3d_export_matches_the_demo_structure(nuscenes_demo_info, demo_run,
     assert pseudo and all(labels[i["bbox_label_3d"]] in NOVEL_CLASSES for i in pseudo)
     assert all(labels.get(i["bbox_label_3d"]) in BASE_CLASSES for i in m["instances"] if not i["is_pseudo"])
     for items in m["cam_instances"].values():  # per-camera GT of novel classes must not leak either
-        assert all(labels.get(c["bbox_label_3d"]) in BASE_CLASSES for c in items)
+        assert all(labels.get(c["bbox_label_3d"]) in (NOVEL_CLASSES if c["is_pseudo"] else BASE_CLASSES)
+                   for c in items)
+        assert {frozenset(c) for c in items} <= {frozenset(d["cam_instances"]["CAM_FRONT"][0]) | {"is_pseudo", "score"}}
+    assert any(c["is_pseudo"] for items in m["cam_instances"].values() for c in items)
     assert all(i["bbox_3d_isvalid"] == (i["num_lidar_pts"] > 0) for i in pseudo)
     assert mine["metainfo"]["pseudo_labels"]["score_threshold"] == 0.3
 

@@ -209,28 +209,55 @@ def _camera_box_corners(bbox_3d: np.ndarray) -> np.ndarray:
     return np.einsum("mij,mjk->mik", local, rot_t) + bbox_3d[:, None, :3]
 
 
+def _lidar_box_corners(boxes: np.ndarray) -> np.ndarray:
+    """(M, 8, 3) corners of LiDAR boxes ``[x, y, z_center, l, w, h, yaw]`` (yaw about z, from x towards y)."""
+    signs = np.array([[i, j, k] for i in (-0.5, 0.5) for j in (-0.5, 0.5) for k in (-0.5, 0.5)])
+    local = signs[None] * boxes[:, None, 3:6]
+    c, s = np.cos(boxes[:, 6])[:, None], np.sin(boxes[:, 6])[:, None]
+    x, y = c * local[..., 0] - s * local[..., 1], s * local[..., 0] + c * local[..., 1]
+    return np.stack([x, y, local[..., 2]], axis=-1) + boxes[:, None, :3]
+
+
 def test_mmdet3d_cam_instances_project_to_the_boxes_pixels(exported):
     _, out, load = exported
     infos, _ = out["mmdet3d"]
-    seen = {"pseudo": 0, "base": 0}
+    seen = {"pseudo": 0, "base": 0, "extent": 0}
     for entry in infos["data_list"]:
         frame = load(entry["token"])
         boxes = np.array([i["bbox_3d"] for i in entry["instances"]]).reshape(-1, 7)
         labelled = np.array([i["bbox_label_3d"] >= 0 for i in entry["instances"]], dtype=bool)
         for name, items in entry["cam_instances"].items():
             cam = frame.cameras[name]
-            box2d, visible = cam.project_boxes(boxes)
-            centres = cam.project_points(boxes[:, :3])
-            shown = np.flatnonzero(visible & labelled & (centres.depth > 0))
-            assert len(items) == len(shown)
-            for j, item in zip(shown, items):
+            # the image record's own calibration, projected here by hand: K (R p + t), no project_boxes/points
+            intr, lidar2cam = np.array(entry["images"][name]["cam2img"]), np.array(entry["images"][name]["lidar2cam"])
+            corners = _lidar_box_corners(boxes) @ lidar2cam[:3, :3].T + lidar2cam[:3, 3]
+            centres = boxes[:, :3] @ lidar2cam[:3, :3].T + lidar2cam[:3, 3]
+            front = (corners[..., 2] > 0).all(axis=1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                uvw = corners @ intr.T
+                uv = uvw[..., :2] / uvw[..., 2:]
+            inside = front & ((uv >= 0) & (uv <= np.array(cam.image_size))).all(axis=(1, 2))
+            extent = np.concatenate([uv.min(axis=1), uv.max(axis=1)], axis=1)
+            rows = [int(np.argmin(np.linalg.norm(centres - item["bbox_3d"][:3], axis=1))) for item in items]
+            assert rows == sorted(set(rows))  # each instance once, in the instances' order
+            assert set(np.flatnonzero(inside & labelled).tolist()) <= set(rows)  # every box wholly in the image
+            for j, item in zip(rows, items):
                 inst = entry["instances"][j]
+                assert labelled[j] and centres[j, 2] > 0
                 assert item["bbox_label"] == item["bbox_label_3d"] == inst["bbox_label_3d"]
                 assert item["is_pseudo"] == inst["is_pseudo"]
                 seen["pseudo" if item["is_pseudo"] else "base"] += 1
-                np.testing.assert_allclose(item["bbox"], box2d[j], atol=1e-9)
-                np.testing.assert_allclose(item["center_2d"], centres.uv[j], atol=1e-6)
-                assert item["depth"] == pytest.approx(centres.depth[j]) and 0 <= item["attr_label"] <= 8
+                np.testing.assert_allclose(item["bbox_3d"][:3], centres[j], atol=1e-9)
+                if inside[j]:  # the corners' extent
+                    np.testing.assert_allclose(item["bbox"], extent[j], atol=1e-6)
+                    seen["extent"] += 1
+                elif front[j]:  # cut by the image border: inside the corners' extent clipped to the image
+                    clipped = np.clip(extent[j], 0, np.tile(cam.image_size, 2))
+                    bbox = np.array(item["bbox"])
+                    assert (bbox[:2] >= clipped[:2] - 1e-6).all() and (bbox[2:] <= clipped[2:] + 1e-6).all()
+                centre_uv = intr @ centres[j]
+                np.testing.assert_allclose(item["center_2d"], centre_uv[:2] / centre_uv[2], atol=1e-6)
+                assert item["depth"] == pytest.approx(centres[j, 2]) and 0 <= item["attr_label"] <= 8
             if not items:
                 continue
             cam3d = np.array([i["bbox_3d"] for i in items])
@@ -244,7 +271,7 @@ def test_mmdet3d_cam_instances_project_to_the_boxes_pixels(exported):
             extent = np.concatenate([uv.min(axis=1), uv.max(axis=1)], axis=1)[inside]
             # a camera box has a yaw only: the cameras' 0.3 degree tilt moves a near box's corners by a few pixels
             assert (iou_2d_paired(extent, np.array([i["bbox"] for i in items])[ok][inside]) > 0.9).all()
-    assert seen["base"] > 0 and seen["pseudo"] > 0
+    assert seen["base"] > 0 and seen["pseudo"] > 0 and seen["extent"] > 0
 
 
 def test_cam_instances_match_mmdet3d_converter_on_the_real_frame(nuscenes_demo_info):

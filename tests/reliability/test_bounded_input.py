@@ -113,7 +113,7 @@ def test_kitti_scan_read_as_five_features_says_four_fit(tmp_path):
     before = digest(root)
     with pytest.raises(DataError, match=r"read as 5 float32 features per point, the values are implausible .*ring .*"
                                         r"it reads plausibly as 4 features per point \(x, y, z, intensity") as err:
-        read_point_file(velo(root), 5, FRAME)
+        read_point_file(velo(root), 5, FRAME, channels=("x", "y", "z", "intensity", "ring"))  # nuScenes'
     assert str(velo(root)) in str(err.value) and f"frame {FRAME}" in str(err.value)
     # the same scan where an info file (nuScenes layout: 5 features) points to it
     info = load_pickle_safely(need(NUSCENES_DEMO_INFO))
@@ -281,16 +281,18 @@ def test_valid_mask_still_decodes(tmp_path):
     assert not dets[1].mask.any()
 
 
-def test_absurd_detection_count_per_frame(tmp_path, monkeypatch, caplog):
-    monkeypatch.setattr(detections_file, "MAX_DETECTIONS_PER_FRAME", 50)  # the same check, a smaller file
-    path = _write_dets(tmp_path / "dets.jsonl", [_rec(score=0.5)] * 52 + [_rec(frame="f1")])
-    before = digest(path)
-    with pytest.raises(DataError, match=r"2 invalid detection records: record 51: frame f0 has more than 50 "
-                                        r"detections \(the limit per frame\); record 52") as err:
-        load_detections(path)
-    assert str(path) in str(err.value)
-    with caplog.at_level(logging.WARNING):
-        kept = load_detections(path, skip_invalid=True)
-    assert len(kept["f0"]) == 50 and len(kept["f1"]) == 1
-    assert "skipped 2 invalid detection records (first: record 51: frame f0" in caplog.text
-    assert digest(path) == before
+def test_detection_count_is_capped_per_camera_by_score(tmp_path, monkeypatch, caplog):
+    monkeypatch.setattr(detections_file, "MAX_DETECTIONS_PER_CAMERA", 50)  # the same cap, a smaller file
+    scores = [0.1] * 10 + [0.5] * 42 + [0.9] * 3  # 55 in CAM_FRONT of f0: 5 of the 0.1s go, the last in the file
+    recs = [dict(_rec(score=s), box=[100, 100, 200 + i, 180]) for i, s in enumerate(scores)]
+    side = [dict(_rec(score=0.2), camera="CAM_BACK")] * 50 + [_rec(frame="f1")]  # at the cap / another frame
+    path = _write_dets(tmp_path / "dets.jsonl", recs + side)
+    for skip in (False, True):
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            kept = load_detections(path, skip_invalid=skip)
+        front = [r["box"][2] - 200 for r in kept["f0"] if r["camera"] == "CAM_FRONT"]
+        assert front == [*range(5), *range(10, 55)] and len(kept["f0"]) == 100 and len(kept["f1"]) == 1
+        warned = [r.getMessage() for r in caplog.records]
+        assert len(warned) == 1 and str(path) in warned[0], warned
+        assert "frame f0 camera CAM_FRONT: 55 detections" in warned[0] and "dropping 5" in warned[0]

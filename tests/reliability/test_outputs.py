@@ -188,3 +188,11 @@ def test_workers_die_with_their_parent(synth_world, tmp_path):
     written = sorted((out / "frames").glob("*.json")) if (out / "frames").is_dir() else []
     time.sleep(2)
     assert (sorted((out / "frames").glob("*.json")) if (out / "frames").is_dir() else []) == written  # nobody writes
+
+
+def test_the_same_data_by_another_path_resumes(kitti, tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    assert _propose(kitti, run).exit_code == 0
+    monkeypatch.chdir(kitti.parent)
+    res = _propose(kitti.relative_to(kitti.parent), run)  # ./kitti instead of /abs/kitti
+    assert res.exit_code == 0 and json.loads((run / "summary.json").read_text())["processed"] == 0, res.output
