@@ -2,10 +2,6 @@
 frames, and weights that match one process."""
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 import torch
@@ -17,6 +13,7 @@ from hqov3d.denoiser.model import AcaDenoiser
 from hqov3d.denoiser.train import rank_steps
 from hqov3d.denoiser.train_step import train_step
 from tests.conftest import small_denoiser_config, small_denoiser_toml
+from tests.denoiser.torchrun import train_with_ddp_and_alone
 
 
 @pytest.mark.parametrize(("world", "batch"),  # train_denoiser refuses a global batch smaller than the process count
@@ -123,17 +120,8 @@ def test_torchrun_batch_of_three_matches_one_process(odd_world, tmp_path):
     split trains to weights up to 1.1e-3 apart (0.9% of the weights' change from their initial values). So the
     weights are compared as their change from the initial weights: within 3% of one process' change (a dropped or
     misweighted frame: 34-46%)."""
-    cfg = tmp_path / "small.toml"
-    cfg.write_text(small_denoiser_toml(box_points=8))
-    train = ["-m", "hqov3d.cli", "train-denoiser", str(odd_world), "--split", "synth_train", "--config", str(cfg),
-             "--set", "train.batch_frames=3"]
-    ddp = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-                          *train, "--out", str(tmp_path / "ddp")], capture_output=True, text=True, timeout=600)
-    assert ddp.returncode == 0, ddp.stderr[-3000:]
-    one = subprocess.run([sys.executable, *train, "--out", str(tmp_path / "one")], capture_output=True, text=True,
-                         timeout=600)
-    assert one.returncode == 0, one.stderr[-3000:]
-    metas = [json.loads((tmp_path / d / "checkpoint.json").read_text()) for d in ("ddp", "one")]
+    metas = train_with_ddp_and_alone(odd_world, small_denoiser_toml(box_points=8), tmp_path,
+                                     "--set", "train.batch_frames=3")
     assert metas[1]["trained_on"]["frames"] == 7
     for a, b in zip(metas[0]["history"], metas[1]["history"], strict=True):
         assert a["steps"] == b["steps"] == 3  # 7 frames, 3 per global step

@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from collections import Counter
 
 import numpy as np
@@ -22,6 +20,7 @@ from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.refine import RefineConfig, run_refine
 from hqov3d.seeker import SeekerConfig
 from tests.conftest import small_denoiser_config, small_denoiser_toml
+from tests.denoiser.torchrun import train_with_ddp_and_alone
 
 
 @pytest.fixture(scope="module")
@@ -185,16 +184,7 @@ def test_torchrun_ddp_on_cpu_matches_one_process(synth_world, tmp_path):
     """Two gloo processes under torchrun train without code changes (proposal pairs included: rank 0 proposes),
     write one checkpoint, and follow the loss curve, weights and box counts of one process with the same seed and
     global batch."""
-    cfg = tmp_path / "small.toml"
-    cfg.write_text(small_denoiser_toml(proposal_pairs=2))
-    train = ["-m", "hqov3d.cli", "train-denoiser", str(synth_world), "--split", "synth_train", "--config", str(cfg)]
-    ddp = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-                          *train, "--out", str(tmp_path / "ddp")], capture_output=True, text=True, timeout=600)
-    assert ddp.returncode == 0, ddp.stderr[-3000:]
-    one = subprocess.run([sys.executable, *train, "--out", str(tmp_path / "one")], capture_output=True, text=True,
-                         timeout=600)
-    assert one.returncode == 0, one.stderr[-3000:]
-    metas = [json.loads((tmp_path / d / "checkpoint.json").read_text()) for d in ("ddp", "one")]
+    metas = train_with_ddp_and_alone(synth_world, small_denoiser_toml(proposal_pairs=2), tmp_path)
     assert [m["epoch"] for m in metas] == [2, 2]
     assert metas[0]["history"][0]["steps"] == metas[1]["history"][0]["steps"] == 2  # 4 frames, 2 per global step
     for a, b in zip(metas[0]["history"], metas[1]["history"]):
