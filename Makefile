@@ -35,7 +35,7 @@ demo: $(STAMP)
 	  $(BIN)/hqov3d evaluate $(DEMO)/$$run --data $(DEMO)/synth --split synth_val --out $(DEMO)/eval/$$run || exit 1; done
 	$(BIN)/hqov3d show $(DEMO)/synth --split synth_val --frame 0 --predictions $(DEMO)/imcv+aca --out $(DEMO)/pictures/imcv+aca
 	$(BIN)/hqov3d export $(DEMO)/imcv+aca --data $(DEMO)/synth --split synth_val --to mmdet3d \
-	  --out $(DEMO)/export/nuscenes_infos_pseudo.pkl
+	  --out $(DEMO)/export/nuscenes_infos_pseudo.pkl --overwrite
 	@echo "Novel classes on the held-out synthetic scenes (same GT2D boxes for every row):"
 	@$(BIN)/hqov3d compare "Find n' (baseline)=$(DEMO)/eval/baseline" "HQ-OV3D* (IMCV)=$(DEMO)/eval/imcv" \
 	  "HQ-OV3D (IMCV + ACA)=$(DEMO)/eval/imcv+aca"
