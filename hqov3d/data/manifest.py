@@ -120,7 +120,8 @@ def prepare_output(out: str | Path, manifest: Manifest, overwrite: bool = False,
         same = old.command in (manifest.command, "?") and old.fingerprint == manifest.fingerprint
         covered = set(old.frames) <= set(manifest.frames)
         if not (same and covered):
-            why = (f"a {old.command} run of another configuration (fingerprint {old.fingerprint[:8]}, this run's "
+            who = f"a {old.command} run" if old.command != "?" else "a run of an earlier hqov3d version or"
+            why = (f"{who} of another configuration (fingerprint {old.fingerprint[:8]}, this run's "
                    f"{manifest.fingerprint[:8]})" if not same else
                    f"{len(set(old.frames) - set(manifest.frames))} frames this run does not cover (a --limit or "
                    "--split of fewer frames)")
