@@ -92,7 +92,7 @@ def validate_record(rec: object) -> tuple[dict | None, str | None]:
         problem = check_rle(mask)
         if problem:
             return None, problem
-    return {"frame": str(frame), "camera": rec["camera"], "box": box, "score": score, "label": rec["label"],
+    return {"frame": str(frame), "camera": rec["camera"], "box2d": box, "score": score, "label": rec["label"],
             "mask": mask}, None
 
 
@@ -267,7 +267,7 @@ class FileSeeker:
                     self._warned.add(rec["camera"])
                 continue
             w, h = cam.image_size
-            box = np.clip(rec["box"], 0, [w, h, w, h])
+            box = np.clip(rec["box2d"], 0, [w, h, w, h])
             if min(box[2] - box[0], box[3] - box[1]) < self.min_box_pixels:
                 dropped += 1
                 continue

@@ -291,7 +291,7 @@ def test_detection_count_is_capped_per_camera_by_score(tmp_path, monkeypatch, ca
         caplog.clear()
         with caplog.at_level(logging.WARNING):
             kept = load_detections(path, skip_invalid=skip)
-        front = [r["box"][2] - 200 for r in kept["f0"] if r["camera"] == "CAM_FRONT"]
+        front = [r["box2d"][2] - 200 for r in kept["f0"] if r["camera"] == "CAM_FRONT"]
         assert front == [*range(5), *range(10, 55)] and len(kept["f0"]) == 100 and len(kept["f1"]) == 1
         warned = [r.getMessage() for r in caplog.records]
         assert len(warned) == 1 and str(path) in warned[0], warned

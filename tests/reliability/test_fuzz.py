@@ -38,7 +38,7 @@ def _write(lines: list[str]) -> Path:
 
 
 def _valid(rec: dict) -> bool:
-    box = rec["box"]
+    box = rec["box2d"]
     return (box.shape == (4,) and np.all(np.isfinite(box)) and box[2] > box[0] and box[3] > box[1]
             and 0.0 <= rec["score"] <= 1.0 and isinstance(rec["label"], str) and isinstance(rec["camera"], str))
 
