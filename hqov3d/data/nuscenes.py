@@ -186,9 +186,9 @@ class NuScenesDataset(Dataset):
     def lidar2global(self, frame_id: str) -> np.ndarray:
         return self._sensor2global(self.nusc.get("sample_data", self._sample(frame_id)["data"][LIDAR_CHANNEL]))
 
-    def _good_annotations(self, anns: list[dict], frame_id: str, warn: bool = True) -> list[dict]:
+    def _good_annotations(self, anns: list[dict], frame_id: str) -> list[dict]:
         """``anns`` without those with a non-finite value, a size that is not positive or a zero rotation
-        quaternion, each dropped one logged with its token (``warn``); the other annotations of the sample stay."""
+        quaternion, each dropped one logged with its token; the other annotations of the sample stay."""
         path = self.root / self.version / "sample_annotation.json"
         try:
             raw = np.array([[*a["translation"], *a["size"], *a["rotation"]] for a in anns],
@@ -197,13 +197,17 @@ class NuScenesDataset(Dataset):
             raise DataError(f"malformed annotations: {type(exc).__name__}: {exc}", path, frame_id) from exc
         with np.errstate(invalid="ignore"):
             bad = bad_box_rows(raw) | ~(np.linalg.norm(raw[:, 6:], axis=1) > 1e-6)
-        for i in np.flatnonzero(bad).tolist() if warn else ():
+        for i in np.flatnonzero(bad).tolist():
             log.warning("%s: frame %s: dropping annotation %s (%s): a non-finite value, a size that is not positive "
                         "or a zero rotation: translation, size (w, l, h), rotation = %s", path, frame_id,
                         anns[i]["token"], anns[i]["category_name"], raw[i].tolist())
         return [a for a, b in zip(anns, bad) if not b]
 
     def annotations(self, frame_id: str) -> Annotations:
+        return self._annotations(frame_id)[0]
+
+    def _annotations(self, frame_id: str) -> tuple[Annotations, list[dict]]:
+        """The sample's boxes (LiDAR frame) and the annotation records they came from (bad ones dropped, logged)."""
         from nuscenes.eval.detection.utils import category_to_detection_name
 
         sample = self._sample(frame_id)
@@ -213,7 +217,7 @@ class NuScenesDataset(Dataset):
                                     invert_rigid(self._sensor2global(sd)))
         names = tuple(category_to_detection_name(a["category_name"]) or a["category_name"] for a in anns)
         num = np.array([a["num_lidar_pts"] for a in anns], dtype=np.int64)
-        return Annotations(boxes, names, num)
+        return Annotations(boxes, names, num), anns
 
     def _points(self, sample: dict, frame_id: str) -> tuple[np.ndarray, tuple[str, ...]]:
         sd = self.nusc.get("sample_data", sample["data"][LIDAR_CHANNEL])
@@ -256,12 +260,11 @@ class NuScenesDataset(Dataset):
         sd = self.nusc.get("sample_data", sample["data"][LIDAR_CHANNEL])
         lidar2global = self._sensor2global(sd)
         points, channels = self._points(sample, frame_id)
-        ann = self.annotations(frame_id)
+        ann, records = self._annotations(frame_id)
         # the tokens of the boxes kept, in gt_boxes' order (oracle masks look a GT box's mask up by them)
-        ann_tokens = [a["token"] for a in self._good_annotations(
-            [self.nusc.get("sample_annotation", t) for t in sample["anns"]], frame_id, warn=False)]
+        ann_tokens = [a["token"] for a in records]
         scene = self.nusc.get("scene", sample["scene_token"])
-        attributes = [self.nusc.get("sample_annotation", t)["attribute_tokens"] for t in ann_tokens]
+        attributes = [a["attribute_tokens"] for a in records]
         return Frame(
             frame_id=frame_id, points=points, point_channels=channels,
             cameras=self._cameras(sample, lidar2global, frame_id),
