@@ -42,6 +42,11 @@ KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist", "Truck")
 DENOISERS = {"HQ-OV3D": [], "no-super": ["model.super_category=false"], "direct": ['model.mode="direct"']}
 
 
+def beside(run: Path) -> Path:
+    """Where a run's evaluation goes: next to it (evaluate never writes inside its input)."""
+    return run.with_name(run.name + "-eval")
+
+
 def scores(ds, folder, classes, out, split) -> dict:
     rep = evaluate(ds, folder, list(classes), out, split=split, pictures=False)
     det, q = rep["detection"], rep["quality"]["subsets"]["all"]
@@ -133,20 +138,20 @@ def main() -> None:
                 folder = work / f"d{di}-{len(folders)}"
                 summary = run_propose(spec, cfg, folder, progress=False)
                 folders[row] = folder
-                rows[row] = scores(ds, folder, classes, folder / "eval", split)
+                rows[row] = scores(ds, folder, classes, beside(folder), split)
                 if not overrides:
                     speed.setdefault(dname, {})[method] = summary["mean_ms_per_frame"]
             for name, label in (("HQ-OV3D", "HQ-OV3D (IMCV + ACA)"), ("no-super", "ACA without super category"),
                                 ("direct", "direct-regression refiner")):
                 out = work / f"d{di}-ref-{name}"
                 summary = run_refine(folders["HQ-OV3D* (IMCV)"], spec, ckpts[name], out, progress=False)
-                rows[label] = scores(ds, out, classes, out / "eval", split)
+                rows[label] = scores(ds, out, classes, beside(out), split)
                 if name == "HQ-OV3D":
                     speed[dname]["refine"] = {"boxes_per_second": summary["boxes_per_second"],
                                               **summary["mean_ms_per_frame"]}
             out = work / f"d{di}-ref-baseline"
             run_refine(folders["Find n' (baseline)"], spec, ckpts["HQ-OV3D"], out, progress=False)
-            rows["Find n' + ACA"] = scores(ds, out, classes, out / "eval", split)
+            rows["Find n' + ACA"] = scores(ds, out, classes, beside(out), split)
             main_rows[dname] = rows
             imcv_folders[dname] = folders["HQ-OV3D* (IMCV)"]
             print(f"evaluated {dname}", flush=True)
@@ -159,7 +164,7 @@ def main() -> None:
             out = work / f"sweep-{w}"
             run_refine(imcv_folders["synthetic (held-out scenes)"], spec, ckpts["HQ-OV3D"], out,
                        RefineConfig(iou_weight=w), progress=False)
-            sweep[f"{w:.1f}"] = scores(ds, out, classes, out / "eval", split)
+            sweep[f"{w:.1f}"] = scores(ds, out, classes, beside(out), split)
         res["tables"]["confidence_sweep"] = sweep
 
         t_sweep = {}
@@ -167,7 +172,7 @@ def main() -> None:
             out = work / f"tstart-{t0}"
             run_refine(imcv_folders["synthetic (held-out scenes)"], spec, ckpts["HQ-OV3D"], out,
                        RefineConfig(t_start=t0, steps=steps), progress=False)
-            t_sweep[f"{t0}/{steps}"] = scores(ds, out, classes, out / "eval", split)
+            t_sweep[f"{t0}/{steps}"] = scores(ds, out, classes, beside(out), split)
         res["tables"]["t_start_sweep"] = t_sweep
         speed["refine_batch_boxes_per_second"] = refine_batch_speed(spec, ckpts["HQ-OV3D"])
         scaling = {}
@@ -187,7 +192,7 @@ def main() -> None:
             for method, label in (("baseline", "Find n'"), ("imcv", "HQ-OV3D (IMCV)")):
                 out = work / f"t2-{di}-{method}"
                 run_propose(spec, ProposeConfig(classes=NUSCENES_CLASSES, method=method), out, progress=False)
-                table2[dname][label] = scores(ds, out, NUSCENES_CLASSES, out / "eval", split)
+                table2[dname][label] = scores(ds, out, NUSCENES_CLASSES, beside(out), split)
         res["tables"]["all_ten_novel"] = table2
 
         sweeps_world = work / "sweeps"
