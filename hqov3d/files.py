@@ -50,3 +50,13 @@ def safe_name(frame_id: str) -> str:
     if len(name.encode()) > _MAX_NAME:
         name = f"{name[:_MAX_NAME - 41]}~{hashlib.sha1(frame_id.encode()).hexdigest()}"
     return name or "%"  # a bare % is no other id's name
+
+
+def remove_temporaries(folder: str | Path, recursive: bool = True) -> int:
+    """Delete the temporaries a killed :func:`write_atomic` left in ``folder`` (and below it); only files named with
+    :data:`TEMP_PREFIX` are touched. Returns how many."""
+    folder = Path(folder)
+    stale = list((folder.rglob if recursive else folder.glob)(f"{TEMP_PREFIX}*.tmp"))
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return len(stale)

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from hqov3d.errors import DataError
-from hqov3d.files import TEMP_PREFIX, write_atomic
+from hqov3d.files import remove_temporaries, write_atomic
 
 log = logging.getLogger(__name__)
 MANIFEST = "manifest.json"
@@ -31,9 +31,12 @@ class Manifest:
 
     command: str
     fingerprint: str
-    inputs: dict[str, str] = field(default_factory=dict)
+    inputs: dict[str, str] = field(default_factory=dict)  # what -> path; inputs not given (None) are left out
     frames: list[str] = field(default_factory=list)
     tool: str = "hqov3d"
+
+    def __post_init__(self) -> None:
+        self.inputs = {k: str(v) for k, v in self.inputs.items() if v}
 
 
 def check_apart(out: str | Path, inputs: dict[str, str | Path | None], command: str, folder: bool = True) -> None:
@@ -93,9 +96,7 @@ def clear_own_files(out: Path, patterns: tuple[str, ...] = RUN_FILES) -> int:
             if path.is_file():
                 path.unlink()
                 removed += 1
-    for path in out.rglob(f"{TEMP_PREFIX}*.tmp"):
-        path.unlink()
-        removed += 1
+    removed += remove_temporaries(out)
     tops = {pattern.split("/")[0] for pattern in patterns if "/" in pattern}
     for folder in sorted((p for top in tops for p in [out / top, *(out / top).rglob("*")] if p.is_dir()),
                          key=lambda p: -len(p.parts)):

@@ -118,9 +118,12 @@ class FrameRecord:
                    skipped=list(data.get("skipped") or []), timings_ms=dict(data.get("timings_ms") or {}),
                    error=data.get("error"), traceback=data.get("traceback"))
 
-    def write(self, out: str | Path) -> None:
-        """Write atomically to ``out/frames/<frame id>.json`` (a killed run leaves no partial file)."""
-        write_atomic(record_path(out, self.frame_id), json.dumps(self.to_json()))
+    def write(self, out: str | Path) -> dict:
+        """Write atomically to ``out/frames/<frame id>.json`` (a killed run leaves no partial file); returns what was
+        written (:meth:`to_json`)."""
+        data = self.to_json()
+        write_atomic(record_path(out, self.frame_id), json.dumps(data))
+        return data
 
 
 def record_path(out: str | Path, frame_id: str) -> Path:

@@ -24,7 +24,7 @@ from safetensors.torch import load_file, save_file
 from hqov3d.config import build, fingerprint
 from hqov3d.denoiser.config import DenoiserConfig
 from hqov3d.errors import DataError
-from hqov3d.files import TEMP_PREFIX, write_atomic
+from hqov3d.files import remove_temporaries, write_atomic
 
 #: Config sections that define the network or its inputs: a checkpoint only loads under the same values.
 ARCHITECTURE = ("bev", "model")
@@ -58,8 +58,7 @@ def recover(folder: Path, writer: bool = False) -> None:
     folder = Path(folder)
     pending = [folder / (name + ".next") for name in TENSOR_FILES if (folder / (name + ".next")).is_file()]
     if writer:
-        for tmp in folder.glob(f"{TEMP_PREFIX}*.tmp"):  # an atomic write of checkpoint.json cut short
-            tmp.unlink(missing_ok=True)
+        remove_temporaries(folder, recursive=False)  # an atomic write of checkpoint.json cut short
     if not pending:
         return
     try:

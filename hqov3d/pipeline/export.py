@@ -150,7 +150,7 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
     base = BaseClasses(base_classes, dataset, run.get("config", {}).get("classes"))
     if fmt == "kitti":  # only once the inputs are known to be good
         prepare_output(out, Manifest("export", fingerprint([fmt, list(base_classes), score_threshold, run.get(
-            "fingerprint")]), {k: str(v) for k, v in inputs.items() if v}), overwrite, KITTI_EXPORT_FILES)
+            "fingerprint")]), inputs), overwrite, KITTI_EXPORT_FILES)
     else:
         check_info_target(out, overwrite)
     v2_source = isinstance(dataset, Mmdet3dInfoDataset) and dataset.layout == "v2"

@@ -271,7 +271,7 @@ def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, workers:
         if unknown:
             log.warning("%s: %d frames of the detections file are not in %s (e.g. %s)", cfg.seeker.detections,
                         len(unknown), spec.path, sorted(unknown)[:3])
-    prepare_output(out, Manifest("propose", fp, {k: str(v) for k, v in inputs.items() if v}, list(frame_ids)),
+    prepare_output(out, Manifest("propose", fp, inputs, list(frame_ids)),
                    overwrite)
     job = ProposeJob(resolved(spec) if backend == "ray" else spec, cfg, fp, str(out.resolve() if backend == "ray"
                                                                                 else out))

@@ -26,7 +26,7 @@ from hqov3d.files import write_atomic
 from hqov3d.pipeline.outputs import write_outputs
 from hqov3d.pipeline.runner import BACKENDS, FrameJob, run_frames
 
-FUSE_WITH = ("proposal", "2d")
+FUSE_WITH = ("proposal", "2d")  # as the Refiner takes them; checked here too, before torch is imported
 
 
 @dataclass
@@ -70,29 +70,28 @@ class RefineJob(FrameJob):
         return 1.0 if self.cfg.device.startswith("cuda") else 0.0
 
     def build(self) -> RefineWorker:
-        return RefineWorker(self)
+        return RefineWorker(self.spec, self.checkpoint, self.cfg, self.proposals)
 
 
 class RefineWorker:
     """One process's dataset and refiner (the network loads once per process)."""
 
-    def __init__(self, job: RefineJob) -> None:
+    def __init__(self, spec: DatasetSpec, checkpoint: str | Path, cfg: RefineConfig, proposals: str | Path) -> None:
         from hqov3d.denoiser.refiner import Refiner
 
-        c = job.cfg
-        self.job, self.dataset = job, job.spec.open()
-        self.refiner = Refiner(job.checkpoint, c.device, c.t_start, c.steps, c.iou_weight, c.gate, c.fuse_with)
+        self.spec, self.proposals, self.dataset = spec, Path(proposals), spec.open()
+        self.refiner = Refiner(checkpoint, cfg.device, cfg.t_start, cfg.steps, cfg.iou_weight, cfg.gate, cfg.fuse_with)
         self.known = set(self.dataset.frame_ids())
 
     def process(self, record: FrameRecord) -> Frame:
         fid = record.frame_id
-        source = read_record(self.job.proposals, fid)
+        source = read_record(self.proposals, fid)
         if source is None:
-            raise DataError("no readable record of this frame in the proposals", self.job.proposals, fid)
+            raise DataError("no readable record of this frame in the proposals", self.proposals, fid)
         if not source.ok:
-            raise DataError(f"proposals of this frame failed: {source.error}", self.job.proposals, fid)
+            raise DataError(f"proposals of this frame failed: {source.error}", self.proposals, fid)
         if fid not in self.known:
-            raise DataError(f"the frame is not in {self.job.spec.path} (other data or split?)", self.job.proposals, fid)
+            raise DataError(f"the frame is not in {self.spec.path} (other data or split?)", self.proposals, fid)
         t0 = time.perf_counter()
         frame = self.dataset.load_frame(fid)
         t1 = time.perf_counter()
@@ -120,7 +119,6 @@ def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path,
     ``backend="ray"`` refines frames as Ray tasks (a local instance of ``workers`` CPUs when ``ray_address`` is
     None), ``workers`` > 1 locally in worker processes; the files written are the same.
     """
-    from hqov3d.denoiser.refiner import Refiner
     from hqov3d.pipeline.ray_backend import resolved
 
     if backend not in BACKENDS:
@@ -131,21 +129,22 @@ def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path,
     check_apart(out, inputs, "refine")
     src_summary = read_run_summary(proposals, "a propose output folder")
     source = read_records(proposals)
-    refiner = Refiner(checkpoint, cfg.device, cfg.t_start, cfg.steps, cfg.iou_weight, cfg.gate, cfg.fuse_with)
+    worker = RefineWorker(spec, checkpoint, cfg, proposals)  # the local run's, and the settings it resolves
+    refiner = worker.refiner
     settings = {"checkpoint": refiner.meta["fingerprint"], "t_start": refiner.t_start, "steps": refiner.steps,
                 "iou_weight": refiner.iou_weight, "gate": refiner.gate, "fuse_with": refiner.fuse_with,
                 "proposals": src_summary.get("fingerprint")}
-    del refiner
     method = f"{src_summary.get('method', '?')}+aca"
     frame_ids = [f for f in source if source[f].ok] + [f for f in source if not source[f].ok]
     frame_ids = frame_ids[:limit] if limit else frame_ids
-    prepare_output(out, Manifest("refine", fingerprint(settings), {k: str(v) for k, v in inputs.items() if v},
+    prepare_output(out, Manifest("refine", fingerprint(settings), inputs,
                                  list(frame_ids)), overwrite)
     remote = backend == "ray"
     job = RefineJob(resolved(spec) if remote else spec, str(Path(checkpoint).resolve() if remote else checkpoint),
                     cfg, str(proposals.resolve() if remote else proposals), fingerprint(settings), method,
                     str(out.resolve() if remote else out))
-    records, processed, wall = run_frames(job, frame_ids, workers, backend, ray_address, progress, desc="refine")
+    records, processed, wall = run_frames(job, frame_ids, workers, backend, ray_address, progress, desc="refine",
+                                          local_worker=worker)
     boxes_done = sum(len(records[f].proposals) for f in processed if records[f].ok)
     summary = write_outputs(out, frame_ids, records, method)
     summary.update(dataset=dataclasses.asdict(spec), fingerprint=job.fingerprint, settings=settings,

@@ -23,7 +23,7 @@ from typing import Protocol
 from hqov3d.data.frame import Frame
 from hqov3d.data.records import FrameRecord, read_record
 from hqov3d.errors import DataError
-from hqov3d.files import TEMP_PREFIX
+from hqov3d.files import remove_temporaries
 from hqov3d.pipeline.outputs import write_native_labels
 
 log = logging.getLogger(__name__)
@@ -94,10 +94,13 @@ class _Built:
 _PROCESS = _Built()  # this process's worker: built once per job, reused by every frame it processes
 
 
+def _key(job: FrameJob) -> str:
+    return f"{job.fingerprint}:{job.out}"
+
+
 def _worker(job: FrameJob) -> FrameWorker:
-    key = f"{job.fingerprint}:{job.out}"
-    if _PROCESS.fingerprint != key:
-        _PROCESS.worker, _PROCESS.fingerprint = job.build(), key
+    if _PROCESS.fingerprint != _key(job):
+        _PROCESS.worker, _PROCESS.fingerprint = job.build(), _key(job)
     return _PROCESS.worker
 
 
@@ -110,12 +113,12 @@ def process_frame(job: FrameJob, frame_id: str) -> FrameRecord:
     except Exception as exc:
         mark_failed(record, exc)
     try:
-        record.write(job.out)
+        written = record.write(job.out)
     except OSError as exc:  # a full disk, lost permissions: stop the run, which resumes here once fixed
         raise DataError(f"cannot write the frame's record ({exc.strerror or exc}); the run stops and resumes from "
                         "this frame once the problem is fixed", job.out, frame_id) from exc
     # what every later step sees is what the file holds (rounded): a fresh run and a resumed one agree exactly
-    return FrameRecord.from_json(record.to_json())
+    return FrameRecord.from_json(written)
 
 
 def mark_failed(record: FrameRecord, exc: Exception) -> None:
@@ -133,13 +136,11 @@ def mark_failed(record: FrameRecord, exc: Exception) -> None:
 def remove_stale_temporaries(out: Path) -> int:
     """Delete the temporary files of the tool's own atomic writes that a killed run left behind (one writer per
     folder; :data:`hqov3d.files.TEMP_PREFIX` marks them, so no other file is touched)."""
-    stale = [p for sub in ("frames", "kitti", "argoverse/*/per_sweep_annotations_amodal")
-             for p in out.glob(f"{sub}/{TEMP_PREFIX}*.tmp")] + list(out.glob(f"{TEMP_PREFIX}*.tmp"))
-    for path in stale:
-        path.unlink(missing_ok=True)
+    folders = [out, out / "frames", out / "kitti", *out.glob("argoverse/*/per_sweep_annotations_amodal")]
+    stale = sum(remove_temporaries(folder, recursive=False) for folder in folders)  # not in a nested run's folders
     if stale:
-        log.info("removed %d temporary files of an interrupted run in %s", len(stale), out)
-    return len(stale)
+        log.info("removed %d temporary files of an interrupted run in %s", stale, out)
+    return stale
 
 
 def _init_pool_worker(job: FrameJob, parent: int) -> None:
@@ -177,13 +178,14 @@ def _die_with_parent(parent: int) -> None:
 
 
 def run_frames(job: FrameJob, frame_ids: list[str], workers: int = 1, backend: str = "local",
-               ray_address: str | None = None, progress: bool = True, desc: str = "frames") -> tuple[
-                   dict[str, FrameRecord], list[str], float]:
+               ray_address: str | None = None, progress: bool = True, desc: str = "frames",
+               local_worker: FrameWorker | None = None) -> tuple[dict[str, FrameRecord], list[str], float]:
     """Run ``job`` over ``frame_ids`` (resuming); returns (records by frame id, the frames processed now, seconds).
 
     ``backend="local"`` runs ``workers`` processes on this machine (this process when 1); ``"ray"`` runs frames as
     Ray tasks on the cluster at ``ray_address`` (a local Ray instance of ``workers`` CPUs when None), see
-    :mod:`hqov3d.pipeline.ray_backend`. Both write the same files.
+    :mod:`hqov3d.pipeline.ray_backend`. Both write the same files. ``local_worker``: ``job``'s worker, already built
+    by the caller in this process (a local run then does not build it again).
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
@@ -224,7 +226,8 @@ def run_frames(job: FrameJob, frame_ids: list[str], workers: int = 1, backend: s
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
     else:
-        _PROCESS.fingerprint = None  # a fresh worker (and dataset object) for every local run
+        # a fresh worker (and dataset object) for every local run, or the caller's
+        _PROCESS.fingerprint, _PROCESS.worker = (None, None) if local_worker is None else (_key(job), local_worker)
         for f in todo:
             records[f] = process_frame(job, f)
             bar.update()

@@ -115,7 +115,7 @@ def test_a_full_disk_stops_the_run_cleanly_and_it_resumes(tmp_path, monkeypatch)
         calls["n"] += 1
         if calls["n"] == 3:
             raise OSError(errno.ENOSPC, "No space left on device")
-        real_write(self, out)
+        return real_write(self, out)
 
     monkeypatch.setattr(FrameRecord, "write", write)
     with pytest.raises(DataError, match="No space left on device.*resumes"):
