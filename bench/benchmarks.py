@@ -1,14 +1,17 @@
 """Regenerate BENCHMARKS.md and bench/results/benchmarks.json: paper-shaped quality tables, ablations, the
 confidence-weight sweep, IMCV with all ten classes novel, and speed.
 
-    .venv/bin/python bench/benchmarks.py [--shared ../shared] [--scenes 48] [--epochs 80] [--only real]
+    .venv/bin/python bench/benchmarks.py [--shared ../shared] [--scenes 48] [--epochs 80] [--only real|generators]
 
-(``--only real`` also refits and checks the proposal confidence, ``bench/confidence.py``.)
+(``--only real`` also refits and checks the proposal confidence, ``bench/confidence.py``; ``--only generators`` reruns
+the "Box generators side by side" tables of ``bench/generators.py``, two minutes.)
 
 Everything uses GT2D boxes, the same boxes for every row. Datasets: held-out synthetic scenes (a world of
 ``--scenes`` scenes x 3 keyframes, seed 3; the denoiser trains on the base classes of its ``synth_train`` scenes
 only), the real nuScenes keyframe and the real KITTI frames (the denoiser never saw real data); and the "Real data"
-tables of ``bench/real_data.py`` (baseline vs IMCV on every real set in ../shared). Runs ~30 minutes on 2 cores;
+tables of ``bench/real_data.py`` (baseline vs IMCV on every real set in ../shared) and the generator tables of
+``bench/generators.py`` (the official Find n', its ray variant, IMCV with and without the continuous fit). Runs ~30
+minutes on 2 cores;
 ``--only real`` reruns just the real-data tables (a minute or two) and keeps the rest of the last run's JSON. Metrics:
 nuScenes AP / mAP / NDS through nuscenes-devkit (``hqov3d evaluate``) and pseudo-label quality.
 """
@@ -26,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 from confidence import analyse, proposal_rows, render_confidence  # bench/ is on the path as a script's folder
+from generators import render_generators, run_generators
 from real_data import render_real, run_real
 
 from hqov3d.classes import NOVEL_CLASSES, NUSCENES_CLASSES
@@ -79,7 +83,8 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=80)
     ap.add_argument("--json", type=Path, default=Path("bench/results/benchmarks.json"))
     ap.add_argument("--markdown", type=Path, default=Path("BENCHMARKS.md"))
-    ap.add_argument("--only", choices=("real",), help="rerun only these tables; the rest comes from --json")
+    ap.add_argument("--only", choices=("real", "generators"),
+                    help="rerun only these tables; the rest comes from --json")
     args = ap.parse_args()
     started = time.time()
     if args.only == "real":
@@ -92,6 +97,16 @@ def main() -> None:
         args.json.write_text(json.dumps(res, indent=1))
         args.markdown.write_text(render(res))
         print("\n".join(render_real(res["tables"]["real"])))
+        return
+    if args.only == "generators":
+        res = json.loads(args.json.read_text())
+        with tempfile.TemporaryDirectory() as tmp:
+            res["tables"]["generators"] = run_generators(args.shared, Path(tmp))
+        res["generators_run"] = {"date": time.strftime("%Y-%m-%d"), "minutes": (time.time() - started) / 60,
+                                 "git": _git()}
+        args.json.write_text(json.dumps(res, indent=1))
+        args.markdown.write_text(render(res))
+        print("\n".join(render_generators(res["tables"]["generators"])))
         return
     res: dict = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
                  f"Python {platform.python_version()}", "command": "python bench/benchmarks.py", "tables": {}}
@@ -216,6 +231,7 @@ def main() -> None:
         speed["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         res["speed"] = speed
         res["tables"]["real"] = run_real(args.shared, work / "real")
+        res["tables"]["generators"] = run_generators(args.shared, work / "generators")
         res["tables"]["confidence"] = analyse(proposal_rows(args.shared, work / "real"))
     res["total_minutes"] = (time.time() - started) / 60
     res["git"] = _git()
@@ -324,6 +340,12 @@ def render(res: dict) -> str:
             L += [f"(The real-data tables below were regenerated on {run['date']} at commit {run['git']} with "
                   f"`python bench/benchmarks.py --only real`, {run['minutes']:.1f} minutes.)", ""]
         L += render_real(res["tables"]["real"])
+    if "generators" in res["tables"]:
+        run = res.get("generators_run")
+        if run:
+            L += [f"(The generator tables below were regenerated on {run['date']} at commit {run['git']} with "
+                  f"`python bench/benchmarks.py --only generators`, {run['minutes']:.1f} minutes.)", ""]
+        L += render_generators(res["tables"]["generators"])
     if "confidence" in res["tables"]:
         L += render_confidence(res["tables"]["confidence"])
     aca = Path(__file__).parent / "results" / "aca_real.json"

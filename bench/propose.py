@@ -1,4 +1,4 @@
-"""IMCV vs the Find n' Propagate-style baseline on the same GT2D boxes: box quality and per-stage speed.
+"""IMCV vs the official Find n' Propagate box seeker (the baseline) on the same GT2D boxes: box quality and speed.
 
     .venv/bin/python bench/propose.py [--shared ../shared] [--synth-scenes 8] [--out bench/results/propose.json]
 

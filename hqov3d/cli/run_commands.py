@@ -45,7 +45,10 @@ def propose(
     out: Annotated[Path, typer.Option("--out", help="Output folder (resumable).")],
     classes: Annotated[Optional[str], typer.Option(help="Comma-separated classes (default: the paper's novel "
                                                         "classes truck,bus,motorcycle,traffic_cone).")] = None,
-    method: Annotated[Optional[str], typer.Option(help="imcv (HQ-OV3D) or baseline (Find n' Propagate).")] = None,
+    method: Annotated[Optional[str], typer.Option(help="imcv (HQ-OV3D), baseline (the official Find n' Propagate "
+                                                       "box seeker) or baseline-ray (the earlier variant: ray through "
+                                                       "the box centre, ground removed, BEV NMS across cameras).")
+                      ] = None,
     seeker: Annotated[Optional[str], typer.Option(help="gt2d, file, grounding-dino or owlv2.")] = None,
     masks: Annotated[Optional[str], typer.Option(help="box, sam or oracle (synthetic instance masks).")] = None,
     detections: Annotated[Optional[Path], typer.Option(help="Detections file for --seeker file.")] = None,

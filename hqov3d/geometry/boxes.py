@@ -128,7 +128,12 @@ def box_corners(boxes: np.ndarray) -> np.ndarray:
     """
     boxes = as_boxes(boxes)
     local = _UNIT_CORNERS[None] * boxes[:, None, 3:6]
-    return np.einsum("nij,nkj->nki", yaw_rotation(boxes[:, 6]), local) + boxes[:, None, :3]
+    c, s = np.cos(boxes[:, 6:7]), np.sin(boxes[:, 6:7])  # the yaw rotation, written out: the hot paths call this
+    out = np.empty_like(local)
+    out[..., 0] = c * local[..., 0] - s * local[..., 1] + boxes[:, 0:1]
+    out[..., 1] = s * local[..., 0] + c * local[..., 1] + boxes[:, 1:2]
+    out[..., 2] = local[..., 2] + boxes[:, 2:3]
+    return out
 
 
 def bev_corners(boxes: np.ndarray) -> np.ndarray:

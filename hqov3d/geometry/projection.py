@@ -127,21 +127,33 @@ def clip_boxes_to_near_plane(corners_cam: np.ndarray, near: float = NEAR_PLANE) 
 
 
 def _convex_extent_on_line(
-    along: np.ndarray, across: np.ndarray, valid: np.ndarray, line: float
+    along: np.ndarray, across: np.ndarray, valid: np.ndarray, line: float, edges: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Extent of ``conv(points)`` on the line ``along == line``, per row.
 
     Every point of a convex hull's intersection with a line lies on a segment between two of the points that
-    straddle it, so the extent is the min/max over straddling pairs of the interpolated ``across`` value.
+    straddle it, so the extent is the min/max over straddling pairs of the interpolated ``across`` value. The
+    points of a box's 8 projected corners need only its 12 ``edges``: the hull's boundary is the projection of the
+    box's silhouette, which is made of box edges, and the extent's ends lie on the boundary.
 
     Args:
         along, across: (M, K) coordinates of K points per row.
         valid: (M, K) which points exist.
         line: position of the line on the ``along`` axis.
+        edges: (E, 2) the index pairs to interpolate between (default: every pair).
 
     Returns:
         lo, hi: (M,) extent on the ``across`` axis (lo > hi where the line misses the hull).
     """
+    if edges is not None:
+        i, j = edges[:, 0], edges[:, 1]
+        a_i, a_j, c_i, c_j = along[:, i], along[:, j], across[:, i], across[:, j]
+        pair_ok = valid[:, i] & valid[:, j] & ((a_i - line) * (a_j - line) <= 0)
+        denom = a_j - a_i
+        safe = np.abs(denom) > 1e-12
+        with np.errstate(divide="ignore", invalid="ignore"):
+            value = np.where(safe, c_i + (line - a_i) / np.where(safe, denom, 1.0) * (c_j - c_i), c_i)
+        return np.where(pair_ok, value, np.inf).min(axis=1), np.where(pair_ok, value, -np.inf).max(axis=1)
     a_i, a_j = along[:, :, None], along[:, None, :]
     c_i, c_j = across[:, :, None], across[:, None, :]
     pair_ok = valid[:, :, None] & valid[:, None, :] & ((a_i - line) * (a_j - line) <= 0)
@@ -185,7 +197,8 @@ def project_boxes(
     out = np.zeros((m, 4))
     if m == 0:
         return out, np.zeros(0, dtype=bool)
-    corners = transform_points(box_corners(boxes).reshape(-1, 3), lidar2cam).reshape(m, 8, 3)
+    lidar2cam = np.asarray(lidar2cam, dtype=np.float64)
+    corners = box_corners(boxes) @ lidar2cam[:3, :3].T + lidar2cam[:3, 3]
     # Fast path: a box wholly in front of the near plane whose corners all land in the image projects to the
     # extent of its corners; only the others need the clipping below.
     front = (corners[..., 2] >= near).all(axis=1)
@@ -199,7 +212,7 @@ def project_boxes(
     border = np.flatnonzero(front)[~in_img]
     if len(border):
         out[border], visible_easy[border] = _extent_in_image(
-            corners[border], np.ones((len(border), 8), bool), intrinsics, width, height)
+            corners[border], np.ones((len(border), 8), bool), intrinsics, width, height, BOX_EDGES)
     # Boxes crossing the near plane: their clipped solid has up to 20 vertices.
     cut = np.flatnonzero(~front)
     if len(cut):
@@ -208,10 +221,11 @@ def project_boxes(
     return out, visible_easy
 
 
-def _extent_in_image(verts: np.ndarray, valid: np.ndarray, intrinsics: np.ndarray, width: float, height: float
-                     ) -> tuple[np.ndarray, np.ndarray]:
+def _extent_in_image(verts: np.ndarray, valid: np.ndarray, intrinsics: np.ndarray, width: float, height: float,
+                     edges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Extent of ``conv(projected vertices) & image`` for (M, K, 3) camera-frame vertices in front of the camera,
-    with (M, K) validity; returns (M, 4) extents and (M,) whether the intersection has area."""
+    with (M, K) validity (``edges``: see :func:`_convex_extent_on_line`); returns (M, 4) extents and (M,) whether
+    the intersection has area."""
     m = verts.shape[0]
     out = np.zeros((m, 4))
     uv = _pixels(verts, intrinsics)
@@ -228,7 +242,12 @@ def _extent_in_image(verts: np.ndarray, valid: np.ndarray, intrinsics: np.ndarra
         (u, v, 0.0, height, True), (u, v, width, height, True),
         (v, u, 0.0, width, False), (v, u, height, width, False),
     ):
-        lo, hi = _convex_extent_on_line(along, across, valid, line)
+        # Only polygons with vertices on both sides of (or on) the line can meet it.
+        rows = np.flatnonzero((valid & (along <= line)).any(axis=1) & (valid & (along >= line)).any(axis=1))
+        if len(rows) == 0:
+            continue
+        lo, hi = np.full(m, np.inf), np.full(m, -np.inf)
+        lo[rows], hi[rows] = _convex_extent_on_line(along[rows], across[rows], valid[rows], line, edges)
         lo, hi = np.maximum(lo, 0.0), np.minimum(hi, limit)
         hit = lo <= hi
         if is_u:

@@ -1,5 +1,6 @@
 """Object Localizer (paper, IMCV): LiDAR points inside each 2D mask, per-point geometry scores, DBSCAN, and the
-greedy cluster merge of Algorithm 1 (restarted from the next seed while the placed box projects badly)."""
+greedy cluster merge of Algorithm 1 from each of the best few seed clusters (the best-placed box wins)."""
+from hqov3d.localizer.dbscan import cluster_labels, eps_components
 from hqov3d.localizer.fit import fit_box
 from hqov3d.localizer.ground import GroundConfig, GroundModel
 from hqov3d.localizer.localizer import (
@@ -18,5 +19,5 @@ from hqov3d.localizer.localizer import (
 )
 
 __all__ = ["Clusters", "GroundConfig", "GroundModel", "Localization", "Localized", "LocalizerConfig", "Placement",
-           "cluster_candidates", "fit_box", "fits_prior", "fitted_placement", "geometry_scores", "localize",
-           "merge_clusters", "size_limit"]
+           "cluster_candidates", "cluster_labels", "eps_components", "fit_box", "fits_prior", "fitted_placement",
+           "geometry_scores", "localize", "merge_clusters", "size_limit"]

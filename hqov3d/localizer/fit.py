@@ -14,6 +14,16 @@ _COARSE = np.deg2rad(np.arange(0.0, 90.0, 1.0))
 _FINE = np.deg2rad(np.arange(-1.0, 1.0001, 0.05))
 
 
+def _directions(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(2A,) coefficients of x and y giving, per heading, the coordinate along it (first A) and across it (last A):
+    ``u = x cos + y sin``, ``v = x (-sin) + y cos``."""
+    cos, sin = np.cos(angles), np.sin(angles)
+    return np.concatenate([cos, -sin]), np.concatenate([sin, cos])
+
+
+_COARSE_DIRS = _directions(_COARSE)
+
+
 def _hull_points(xy: np.ndarray) -> np.ndarray:
     if len(xy) <= 8:
         return xy
@@ -25,15 +35,15 @@ def _hull_points(xy: np.ndarray) -> np.ndarray:
         return xy
 
 
-def _best_heading(hull: np.ndarray, angles: np.ndarray):
-    """Index of the heading with the smallest-area rectangle, and the (H, A) coordinates and extents per heading.
-    Among equal areas (collinear or single points: zero) the smallest perimeter wins, so a line of points gets the
-    box along it."""
-    cos, sin = np.cos(angles), np.sin(angles)
-    u = hull[:, 0:1] * cos + hull[:, 1:2] * sin
-    v = -hull[:, 0:1] * sin + hull[:, 1:2] * cos
-    du, dv = u.max(0) - u.min(0), v.max(0) - v.min(0)
-    return int(np.argmin(du * dv + 1e-6 * (du + dv))), u, v, du, dv
+def _best_heading(hull: np.ndarray, dirs: tuple[np.ndarray, np.ndarray]):
+    """Index of the heading (``dirs``: :func:`_directions` of A headings) with the smallest-area rectangle, and the
+    (H, 2A) coordinates along / across each heading and the (2A,) extents. Among equal areas (collinear or single
+    points: zero) the smallest perimeter wins, so a line of points gets the box along it."""
+    uv = hull[:, 0:1] * dirs[0] + hull[:, 1:2] * dirs[1]
+    ext = uv.max(0) - uv.min(0)
+    a = len(ext) // 2
+    du, dv = ext[:a], ext[a:]
+    return int(np.argmin(du * dv + 1e-6 * (du + dv))), uv, ext
 
 
 def fit_box(points: np.ndarray, min_size: float = 0.1) -> np.ndarray:
@@ -42,15 +52,18 @@ def fit_box(points: np.ndarray, min_size: float = 0.1) -> np.ndarray:
     if pts.ndim != 2 or pts.shape[0] == 0 or pts.shape[1] < 3:
         raise ValueError(f"fit_box needs (P >= 1, >=3) points, got {pts.shape}")
     hull = _hull_points(pts[:, :2])
-    coarse = _COARSE[_best_heading(hull, _COARSE)[0]]
-    angles = coarse + _FINE
-    k, u, v, du, dv = _best_heading(hull, angles)
-    cos, sin = np.cos(angles), np.sin(angles)
-    cu, cv = (u[:, k].max() + u[:, k].min()) / 2, (v[:, k].max() + v[:, k].min()) / 2
-    cx, cy = cu * cos[k] - cv * sin[k], cu * sin[k] + cv * cos[k]
-    length, width, yaw = du[k], dv[k], angles[k]
+    angles = _COARSE[_best_heading(hull, _COARSE_DIRS)[0]] + _FINE
+    dirs = _directions(angles)
+    k, uv, ext = _best_heading(hull, dirs)
+    a = len(angles)
+    uk, vk = uv[:, k], uv[:, a + k]
+    cos, sin = dirs[0][k], dirs[1][k]
+    cu, cv = (uk.max() + uk.min()) / 2, (vk.max() + vk.min()) / 2
+    cx, cy = cu * cos - cv * sin, cu * sin + cv * cos
+    length, width, yaw = ext[k], ext[a + k], angles[k]
     if width > length:
         length, width, yaw = width, length, yaw + np.pi / 2
-    z0, z1 = pts[:, 2].min(), pts[:, 2].max()
+    z = pts[:, 2]
+    z0, z1 = z.min(), z.max()
     return np.array([cx, cy, (z0 + z1) / 2, max(length, min_size), max(width, min_size), max(z1 - z0, min_size),
                      (yaw + np.pi) % (2 * np.pi) - np.pi])

@@ -5,7 +5,9 @@
    offsets from the 2D box centre divided by its half width / height and ``r'`` the LiDAR range min-max normalised
    over the candidates; ``Normalized`` rescales to [0, 1].
 3. DBSCAN (eps 0.5 m, min_samples 1) on the candidates' xyz; cluster score ``S_geo`` = share of the total geometry
-   score (eq. 3).
+   score (eq. 3). With min_samples 1 every point is a core point, so DBSCAN's clusters are the connected components
+   of the graph joining points within eps: :func:`eps_components` finds them on a voxel grid, numbered as sklearn
+   numbers them (by first point), ~10x faster than sklearn on dense frames; min_samples > 1 runs sklearn's DBSCAN.
 4. Greedy merge in descending ``S_geo`` (Algorithm 1): a cluster joins when the refitted box's projection overlaps
    the 2D box better (``S_IoU`` rises) and the box stays within ``size_tolerance`` x the class prior
    (``thresh_dim = 1.2 x dim_prior``; the two horizontal sizes are compared longest-to-longest), and (our addition)
@@ -14,20 +16,23 @@
    merged: on every dataset we measured (BENCHMARKS.md) the paper's unconstrained merge gave worse boxes than no
    merge at all. ``merge_gap = inf`` is the paper's rule; ``merge = False`` turns merging off.
 Only the ``max_clusters`` best clusters are tried: the tail is single background points with no weight.
-The best-scored cluster is sometimes an occluder in front of the object; when the selected box then projects
-badly onto the 2D box (below the selector's ``min_iou``), the merge restarts from the next cluster, up to
-``seed_attempts`` seeds (an extension of Algorithm 1; ``seed_attempts = 1`` is the paper's).
+The best-scored cluster is not always the object: an occluder in front of it, the background behind a thin or
+truncated object (a motorcycle at the image edge, whose box mask holds more wall than motorcycle), a parked car
+behind a pedestrian. So the merge runs from each of the ``seed_attempts`` best clusters and the box the placement
+(the selector) rates best wins (an extension of Algorithm 1; ``seed_attempts = 1`` is the paper's). ``stop_iou``
+stops at the first seed whose box projects onto the 2D box at least that well instead (0.3 was this project's
+earlier rule: on the synthetic novel classes it kept a background box for 15 of 19 motorcycles; BENCHMARKS.md).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Callable
 
 import numpy as np
-import sklearn
-from sklearn.cluster import DBSCAN
 
 from hqov3d.geometry.camera import Camera
+from hqov3d.localizer.dbscan import cluster_labels
 from hqov3d.localizer.fit import fit_box
 
 
@@ -40,6 +45,7 @@ class LocalizerConfig:
     size_tolerance: float = 1.2
     max_clusters: int = 50
     seed_attempts: int = 3
+    stop_iou: float = float("inf")  # stop at the first seed whose box projects at least this well (inf: try all)
     merge: bool = True
     merge_gap: float = 1.0  # False: keep the best cluster alone (the "without cluster merging" ablation)
 
@@ -116,10 +122,30 @@ class Clusters:
     order: np.ndarray
 
     def members(self, k: int) -> np.ndarray:
-        """Indices (into ``points``) of cluster ``k``."""
-        return np.flatnonzero(self.labels == k)
+        """Indices (into ``points``) of cluster ``k``, ascending."""
+        rows, start = self._grouped
+        return rows[start[k]:start[k + 1]]
+
+    def bounds(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(3,) lowest and highest coordinates of cluster ``k``'s points."""
+        cache = self.__dict__.setdefault("_bounds", {})
+        if k not in cache:
+            pts = self.points[self.members(k)]
+            cache[k] = pts.min(0), pts.max(0)
+        return cache[k]
+
+    @cached_property
+    def _grouped(self) -> tuple[np.ndarray, np.ndarray]:
+        """Point indices grouped by cluster (ascending within each, as ``flatnonzero(labels == k)``) and where each
+        cluster's group starts."""
+        rows = np.argsort(self.labels, kind="stable")
+        start = np.zeros(len(self.s_geo) + 1, dtype=np.int64)
+        np.cumsum(np.bincount(self.labels, minlength=len(self.s_geo)), out=start[1:])
+        return rows, start
 
 
+#: Cell offsets (di, dj, dk) > 0 in lexicographic order within two cells: with cells of eps / sqrt(3) a point's
+#: eps-ball reaches no further; each unordered pair of cells is visited once.
 def cluster_candidates(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, cfg: LocalizerConfig,
                        indices: np.ndarray | None = None) -> Clusters | None:
     """Steps 2-3: geometry scores, DBSCAN and ``S_geo`` for (N, 3) points with pixels (N, 2) in one 2D box;
@@ -128,17 +154,29 @@ def cluster_candidates(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, cf
     if len(points) == 0:
         return None
     s = geometry_scores(uv, np.linalg.norm(points, axis=1), box2d)
-    # Inputs are finite and parameters fixed: skip sklearn's per-call validation (most of its cost on the small
-    # point sets of one mask), and use brute-force neighbours where that is cheaper than building a tree.
-    with sklearn.config_context(skip_parameter_validation=True, assume_finite=True):
-        labels = DBSCAN(eps=cfg.dbscan_eps, min_samples=cfg.dbscan_min_samples,
-                        algorithm="brute" if len(points) <= 400 else "kd_tree").fit_predict(points)
+    labels = cluster_labels(points, cfg.dbscan_eps, cfg.dbscan_min_samples)
     keep = labels >= 0  # min_samples > 1 marks noise as -1
     if not keep.any():
         return None
-    points, s, labels, indices = points[keep], s[keep], labels[keep], indices[keep]
+    if not keep.all():
+        points, s, labels, indices = points[keep], s[keep], labels[keep], indices[keep]
     s_geo = np.bincount(labels, weights=s, minlength=int(labels.max()) + 1) / max(float(s.sum()), 1e-12)
     return Clusters(points, indices, labels, s_geo, np.argsort(-s_geo, kind="stable")[: cfg.max_clusters])
+
+
+def _within_gap(pts: np.ndarray, merged: np.ndarray, lo: np.ndarray, hi: np.ndarray, pts_lo: np.ndarray,
+                pts_hi: np.ndarray, gap: float) -> bool:
+    """Whether the closest pair of ``pts`` (P, 3) and ``merged`` (M, 3) is at most ``gap`` apart, exactly as
+    ``sqrt(min |p - m|^2) <= gap``. Bounding boxes farther apart than the gap (by a margin far above rounding) answer
+    at once; otherwise the squared distances are taken in row blocks, so memory stays bounded on dense clusters."""
+    box_gap = np.maximum(np.maximum(pts_lo - hi, lo - pts_hi), 0.0)
+    if float(np.sqrt((box_gap * box_gap).sum())) > gap * (1 + 1e-9) + 1e-12:
+        return False
+    block = max(1, (1 << 18) // max(len(merged), 1))
+    best = np.inf
+    for i in range(0, len(pts), block):
+        best = min(best, ((pts[i:i + block, None, :] - merged[None, :, :]) ** 2).sum(-1).min())
+    return not np.sqrt(best) > gap
 
 
 def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Camera, prior: np.ndarray,
@@ -154,23 +192,24 @@ def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Cam
     limit = size_limit(prior, cfg.size_tolerance)
     if cfg.merge:
         diagonal = float(np.hypot(limit[0], limit[1])) * 1.0001
-        lo, hi = merged.min(0), merged.max(0)
+        height = limit[2] * 1.0001
+        lo, hi = clusters.bounds(first)
+        gap_test = bool(np.isfinite(cfg.merge_gap))
         for k in order:
             if k == first:
                 continue
-            new_rows = clusters.members(k)
-            pts = clusters.points[new_rows]
-            new_lo, new_hi = np.minimum(lo, pts.min(0)), np.maximum(hi, pts.max(0))
+            pts_lo, pts_hi = clusters.bounds(k)
+            new_lo, new_hi = np.minimum(lo, pts_lo), np.maximum(hi, pts_hi)
             ext = new_hi - new_lo
             # A rectangle's diagonal bounds its extent along any axis: a cheap early no before refitting.
-            if max(ext[0], ext[1]) > diagonal or ext[2] > limit[2] * 1.0001:
+            if max(ext[0], ext[1]) > diagonal or ext[2] > height:
                 continue
-            if np.isfinite(cfg.merge_gap):
-                # Fragments of one object lie close together (the rings of a distant car, split by the beam
-                # spacing); a wall or a car behind it does not, even when its points fall inside the same 2D box.
-                gap = np.sqrt(((pts[:, None, :] - merged[None, :, :]) ** 2).sum(-1).min())
-                if gap > cfg.merge_gap:
-                    continue
+            new_rows = clusters.members(k)
+            pts = clusters.points[new_rows]
+            # Fragments of one object lie close together (the rings of a distant car, split by the beam spacing); a
+            # wall or a car behind it does not, even when its points fall inside the same 2D box.
+            if gap_test and not _within_gap(pts, merged, lo, hi, pts_lo, pts_hi, cfg.merge_gap):
+                continue
             trial = np.concatenate([merged, pts])
             trial_box = fit_box(trial)
             if not fits_prior(trial_box, limit):
@@ -208,11 +247,11 @@ class Localization:
 
 
 def localize(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, camera: Camera, prior: np.ndarray,
-             cfg: LocalizerConfig, place: Placement = fitted_placement, min_iou: float = 0.0,
+             cfg: LocalizerConfig, place: Placement = fitted_placement,
              indices: np.ndarray | None = None) -> Localization | None:
-    """Localize one detection (steps 2-4 of the module docstring), restarting the merge from the next-best cluster
-    while the placed box projects onto the 2D box with IoU below ``min_iou`` (up to ``cfg.seed_attempts`` seeds);
-    the best-ranked attempt wins.
+    """Localize one detection (steps 2-4 of the module docstring): the merge from each of the ``cfg.seed_attempts``
+    best clusters (or until one projects with IoU >= ``cfg.stop_iou``); the best-ranked attempt wins, ties to the
+    earlier seed.
 
     Args:
         points: (N, 3) non-ground LiDAR points projecting into the detection's mask.
@@ -222,7 +261,6 @@ def localize(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, camera: Came
         prior: (3,) class size prior (l, w, h).
         cfg: settings.
         place: turns a merged cluster into a box (see :data:`Placement`).
-        min_iou: an attempt placing its box at least this well ends the restarts.
         indices: (N,) the points' indices in the caller's array (default ``arange(N)``).
 
     Returns:
@@ -237,6 +275,6 @@ def localize(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, camera: Came
         box, rank, s_iou, details = place(loc)
         if best is None or rank > best.rank:
             best = Localization(loc, box, rank, s_iou, details, seed)
-        if s_iou >= min_iou:
+        if s_iou >= cfg.stop_iou:
             break
     return best

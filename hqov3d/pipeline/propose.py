@@ -1,7 +1,7 @@
-"""``hqov3d propose``: per frame, seeker -> ground removal -> localizer + selector (IMCV) or the Find n'
-Propagate-style baseline -> one box per object across cameras -> proposals with provenance and a calibrated
-confidence. This module only wires the components together; :mod:`hqov3d.pipeline.runner` runs it over a dataset
-and :mod:`hqov3d.pipeline.outputs` says what it writes."""
+"""``hqov3d propose``: per frame, seeker -> ground removal -> localizer + selector (IMCV) or Find n' Propagate
+(:mod:`hqov3d.baseline`) -> one box per object across cameras (IMCV, ``baseline-ray``; the official Find n' keeps one
+per 2D box) -> proposals with provenance and a calibrated confidence. This module only wires the components together;
+:mod:`hqov3d.pipeline.runner` runs it over a dataset and :mod:`hqov3d.pipeline.outputs` says what it writes."""
 from __future__ import annotations
 
 import dataclasses
@@ -13,17 +13,18 @@ from pathlib import Path
 
 import numpy as np
 
-from hqov3d.baseline import BaselineConfig, find_and_propagate
+from hqov3d.baseline import BaselineConfig
 from hqov3d.classes import NOVEL_CLASSES, checked_priors, resolve_classes, size_prior
 from hqov3d.config import fingerprint
 from hqov3d.data import DatasetSpec
 from hqov3d.data.frame import Frame
 from hqov3d.data.manifest import Manifest, check_apart, prepare_output
-from hqov3d.data.records import FrameRecord, Proposal
+from hqov3d.data.records import FrameRecord
 from hqov3d.errors import DataError
 from hqov3d.files import write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
-from hqov3d.localizer import GroundConfig, GroundModel, LocalizerConfig, fitted_placement, localize, size_limit
+from hqov3d.localizer import GroundConfig, GroundModel, LocalizerConfig, size_limit
+from hqov3d.pipeline.detections import imcv_detection, official_detection, official_inputs, ray_detection, timer
 from hqov3d.pipeline.outputs import write_outputs
 from hqov3d.pipeline.runner import BACKENDS, FrameJob, run_frames
 from hqov3d.seeker import (
@@ -34,11 +35,11 @@ from hqov3d.seeker import (
     make_mask_source,
     make_seeker,
 )
-from hqov3d.selector import SelectorConfig, ViewProposal, best_of_groups, fuse_views, select
+from hqov3d.selector import SelectorConfig, ViewProposal, best_of_groups, fuse_views
 from hqov3d.selector.confidence import ConfidenceConfig, proposal_confidence
 
 log = logging.getLogger(__name__)
-METHODS = ("imcv", "baseline")
+METHODS = ("imcv", "baseline", "baseline-ray")
 
 
 @dataclass
@@ -47,10 +48,13 @@ class ProposeConfig:
 
     Attributes:
         classes: classes to propose boxes for; each needs a size prior.
-        method: ``imcv`` (HQ-OV3D's generator) or ``baseline`` (Find n' Propagate-style).
+        method: ``imcv`` (HQ-OV3D's generator), ``baseline`` (the official Find n' Propagate box seeker) or
+            ``baseline-ray`` (this project's earlier variant of it); see :mod:`hqov3d.baseline`.
+        baseline: both baselines' settings (:class:`~hqov3d.baseline.BaselineConfig`).
         priors: class -> (l, w, h) in metres, overriding the built-in priors (the paper's Appendix table and the
             native classes' in :data:`hqov3d.classes.PRIORS`); a run fills in every class's effective prior.
-        nms_iou: proposals of one class overlapping more than this in BEV are one object (seen by two cameras).
+        nms_iou: proposals of one class overlapping more than this in BEV are one object (seen by two cameras);
+            ``imcv`` and ``baseline-ray`` only (the official Find n' merges nothing across cameras).
         confidence: how each proposal's score is made (:mod:`hqov3d.selector.confidence`): by default the 2D score
             times a calibrated probability that the box is right, from the generator's own evidence.
     """
@@ -81,11 +85,6 @@ class ProposeConfig:
         return size_prior(cls, self.priors, members)
 
 
-def _timer():
-    start = time.perf_counter()
-    return lambda: (time.perf_counter() - start) * 1e3
-
-
 def propose_frame(frame: Frame, detections: list[Detection2D], cfg: ProposeConfig) -> dict:
     """Run one method on one frame's detections.
 
@@ -94,93 +93,53 @@ def propose_frame(frame: Frame, detections: list[Detection2D], cfg: ProposeConfi
         box, with the reason), ``timings_ms`` per stage and ``detections`` (count).
     """
     timings = {"ground": 0.0, "localizer": 0.0, "selector": 0.0, "baseline": 0.0, "nms": 0.0}
-    t = _timer()
+    t = timer()
     ground = GroundModel.fit(frame.xyz, cfg.ground)
     points = frame.xyz[~ground.is_ground(frame.xyz)].astype(np.float64)
     timings["ground"] = t()
     projected: dict = {}
     found: list[ViewProposal] = []
     skipped = []
-    for det in detections:
+    official = official_inputs(frame, detections, cfg) if cfg.method == "baseline" else None
+    for i, det in enumerate(detections):
         cam = frame.cameras[det.camera]
-        if det.camera not in projected:
+        if det.camera not in projected and cfg.method != "baseline":  # the official Find n' projects every point
             projected[det.camera] = cam.project_points(points)
-        proj = projected[det.camera]
+        proj = projected.get(det.camera)
         prior = cfg.prior(det.class_name)
         base = {"camera": det.camera, "box2d": [round(float(v), 2) for v in det.box], "score_2d": det.score,
                 "label": det.label}
         if det.gt_index >= 0:
             base["gt_index"] = det.gt_index
         if cfg.method == "imcv":
-            item, reason = _imcv(det, cam, proj, points, prior, ground, cfg, timings, base)
+            item, reason = imcv_detection(det, cam, proj, points, prior, ground, cfg, timings, base)
+        elif cfg.method == "baseline":
+            item, reason = official_detection(i, det, cam, prior, official, cfg, timings, base)
         else:
-            item, reason = _baseline(det, cam, proj, points, prior, cfg, timings, base)
+            item, reason = ray_detection(det, cam, proj, points, prior, cfg, timings, base)
         if item is None:
             skipped.append({**base, "reason": reason})
         else:
             found.append(item)
-    t = _timer()
+    t = timer()
     if cfg.method == "imcv":
         classes = {f.proposal.name for f in found}
         priors = {c: cfg.prior(c) for c in classes}
         limits = {c: size_limit(priors[c], cfg.localizer.size_tolerance) for c in classes}
         kept = fuse_views(found, points, ground, cfg.nms_iou, cfg.localizer.merge_gap, limits, priors, cfg.selector)
-    else:
+    elif cfg.method == "baseline-ray":
         kept = best_of_groups(found, cfg.nms_iou)
-    if kept:  # the evidence every confidence is built from
+    else:  # one box per 2D box, nothing merged across cameras
+        kept = [f.proposal for f in found]
+        for prop in kept:
+            prop.provenance["views"] = 1
+    if kept:  # the evidence every confidence is built from (non-ground points for every method, as calibrated)
         inside = count_points_in_boxes(points, np.array([p.box for p in kept]))
         for prop, n in zip(kept, inside):
             prop.provenance.update(points_in_box=int(n), range_m=float(np.hypot(prop.box[0], prop.box[1])))
             prop.score = proposal_confidence(prop.score, prop.provenance, cfg.method, cfg.confidence)
     timings["nms"] = t()
     return {"proposals": kept, "skipped": skipped, "timings_ms": timings, "detections": len(detections)}
-
-
-def _imcv(det, cam, proj, points, prior, ground, cfg: ProposeConfig, timings, base):
-    t = _timer()
-    inside = np.flatnonzero(proj.in_image)
-    inside = inside[det.contains(proj.uv[inside])]
-    select_ms = [0.0]
-
-    def place(loc):
-        if not cfg.selector.enabled:
-            return fitted_placement(loc)
-        t_sel = _timer()
-        sel = select(loc.points, loc.box, [(det.box, cam)], prior, ground, cfg.selector)
-        select_ms[0] += t_sel()
-        return sel.box, sel.s_total, sel.s_iou, {"s_pts": sel.s_pts, "s_iou": sel.s_iou, "s_total": sel.s_total,
-                                                  "candidates": sel.candidates}
-
-    best = localize(points[inside], proj.uv[inside], det.box, cam, prior, cfg.localizer, place, cfg.selector.min_iou,
-                    indices=inside)
-    total = t()
-    timings["localizer"] += total - select_ms[0]
-    timings["selector"] += select_ms[0]
-    if best is None:
-        return None, "no LiDAR points in the mask"
-    if best.s_iou < cfg.selector.min_iou:
-        return None, f"no cluster's box projects onto the 2D box with IoU >= {cfg.selector.min_iou}"
-    loc = best.localized
-    prov = {**base, "s_geo": loc.s_geo, "s_iou_fit": loc.s_iou, "points_in_mask": loc.candidates,
-            "clusters": loc.clusters, "merged_clusters": loc.merged, "cluster_points": int(len(loc.points)),
-            "seed": best.seed, **best.details}
-    prop = Proposal(np.asarray(best.box, dtype=np.float64), det.class_name, float(det.score), prov)
-    return ViewProposal(prop, best.rank, loc.indices, [(det.box, cam)]), None
-
-
-def _baseline(det, cam, proj, points, prior, cfg: ProposeConfig, timings, base):
-    t = _timer()
-    in_box = np.flatnonzero(proj.in_image)
-    in_box = in_box[det.in_box(proj.uv[in_box])]  # Find n' Propagate searches the whole box
-    res = find_and_propagate(points[in_box], proj.depth[in_box], det.box, cam, prior, cfg.baseline)
-    timings["baseline"] += t()
-    if res is None:
-        return None, ("no LiDAR points in the box" if len(in_box) == 0
-                      else f"no candidate with projected IoU >= {cfg.baseline.min_iou}")
-    prov = {**base, "s_pts": res.s_pts, "s_iou": res.s_iou, "score_fnp": res.score,
-            "points_in_2d_box": int(len(in_box)), "candidates": res.candidates}
-    return ViewProposal(Proposal(np.asarray(res.box, dtype=np.float64), det.class_name, float(det.score), prov),
-                        res.score), None
 
 
 def _resolved_seeker(cfg: ProposeConfig) -> ProposeConfig:

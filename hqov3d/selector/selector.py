@@ -14,16 +14,21 @@ Score (paper eq. 6): ``S_total = alpha_pts * S_pts + (1 - alpha_pts) * S_IoU`` w
 cluster's points inside the candidate (within ``points_margin``) and ``S_IoU`` the IoU of its projection with the
 2D box. The highest total wins. An object seen by several cameras is selected once from the union of its views'
 clusters, with ``S_IoU`` averaged over the views (each against its own 2D box).
+
+With ``refine`` (default) the lattice's best candidates seed a continuous fit (:mod:`hqov3d.selector.continuous`)
+whose objective adds free space and the fit of the visible faces; :func:`refine_selection` runs it, so a caller
+that selects among several clusters fits only the winner.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from hqov3d.geometry.boxes import box_frame_xy, points_in_boxes, wrap_angle
 from hqov3d.geometry.camera import Camera
 from hqov3d.localizer.ground import GroundModel
+from hqov3d.selector.continuous import ContinuousFitConfig, fit_continuous, subsample
 
 
 @dataclass
@@ -38,15 +43,24 @@ class SelectorConfig:
     points_margin: float = 0.05
     min_iou: float = 0.3  # a winner projecting this badly onto its 2D box is not the detected object
     enabled: bool = True  # False: keep the localizer's fitted box (the "without selector" ablation)
+    max_points: int = 128  # coverage is scored on at most this many of a cluster's points (an even subsample)
+    refine: bool = True  # the continuous fit after the lattice (False: the lattice's best, the paper's selector)
+    fit: ContinuousFitConfig = field(default_factory=ContinuousFitConfig)
 
 
 @dataclass
 class Selection:
+    """The selected box with its scores; ``starts``: (S, 7) the lattice's best candidates, best first (what the
+    continuous fit starts from); ``fit_gain``: how much the fit raised its objective over the lattice's best (None
+    before the fit)."""
+
     box: np.ndarray
     s_pts: float
     s_iou: float
     s_total: float
     candidates: int
+    starts: np.ndarray | None = None
+    fit_gain: float | None = None
 
 
 def candidate_boxes(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, sensor: np.ndarray,
@@ -61,11 +75,13 @@ def candidate_boxes(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, s
     size = np.tile(np.repeat(sizes, len(offsets), axis=0), (len(yaws), 1))
     offset = np.tile(offsets, len(yaws) * len(sizes))
     c, s = np.cos(yaw), np.sin(yaw)
-    # Points and sensor in each candidate's axes: (K, N) and (K,).
-    px, py = box_frame_xy(points[None, :, :2], yaw[:, None])
+    # The points' extent and the sensor in each yaw's axes (Y, N) -> (Y,), repeated to the (K,) candidates.
+    px, py = box_frame_xy(points[None, :, :2], yaws[:, None])
+    per_yaw = len(sizes) * len(offsets)
+    u_lo, u_hi, v_lo, v_hi = (np.repeat(a, per_yaw) for a in (px.min(1), px.max(1), py.min(1), py.max(1)))
     sx, sy = box_frame_xy(np.asarray(sensor, dtype=np.float64)[None, :2], yaw)
     centre = []
-    axes = ((px.min(1), px.max(1), sx, size[:, 0]), (py.min(1), py.max(1), sy, size[:, 1]))
+    axes = ((u_lo, u_hi, sx, size[:, 0]), (v_lo, v_hi, sy, size[:, 1]))
     for lo, hi, sensor_coord, extent in axes:
         mid = (lo + hi) / 2
         longer = extent > hi - lo
@@ -81,21 +97,42 @@ def candidate_boxes(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, s
 
 
 def select(points: np.ndarray, fitted: np.ndarray, views: list[tuple[np.ndarray, Camera]], prior: np.ndarray,
-           ground: GroundModel, cfg: SelectorConfig) -> Selection:
+           ground: GroundModel, cfg: SelectorConfig, refine: bool | None = None) -> Selection:
     """Pick the best candidate for one localized cluster (see module docstring).
 
     Args:
         points: (N, 3) cluster points; fitted: (7,) their fitted box.
         views: one or more (2D box (4,), camera) the object was detected in.
         prior: (3,) class size prior; ground: the frame's ground model.
+        refine: run the continuous fit (default ``cfg.refine``).
     """
     sensor = np.zeros(3)  # the points are LiDAR returns: their visible side faces the LiDAR
     cands = candidate_boxes(points, fitted, prior, sensor, ground, cfg)
-    s_pts = points_in_boxes(points, cands, cfg.points_margin).mean(axis=0)
+    # A dense cluster's coverage from an even subsample of it: the share barely moves, the cost drops
+    scored, weights = subsample(points, cfg.max_points)
+    s_pts = points_in_boxes(scored, cands, cfg.points_margin).T.astype(np.float64) @ weights
     s_iou = np.zeros(len(cands))
     for box2d, camera in views:
         s_iou += camera.projected_iou(cands, box2d)
     s_iou /= len(views)
     total = cfg.alpha_pts * s_pts + (1 - cfg.alpha_pts) * s_iou
-    k = int(np.argmax(total))
-    return Selection(cands[k], float(s_pts[k]), float(s_iou[k]), float(total[k]), len(cands))
+    order = np.argsort(-total, kind="stable")
+    k = int(order[0])
+    sel = Selection(cands[k], float(s_pts[k]), float(s_iou[k]), float(total[k]), len(cands),
+                    starts=cands[order[: cfg.fit.starts]])
+    if cfg.refine if refine is None else refine:
+        sel = refine_selection(points, sel, views, prior, ground, cfg)
+    return sel
+
+
+def refine_selection(points: np.ndarray, sel: Selection, views: list[tuple[np.ndarray, Camera]], prior: np.ndarray,
+                     ground: GroundModel, cfg: SelectorConfig, context: np.ndarray | None = None) -> Selection:
+    """The continuous fit (:mod:`hqov3d.selector.continuous`) from ``sel.starts`` for (N, 3) cluster points and
+    (C, 3) ``context`` points (the other returns in the view); S_total of the result is the selector's
+    ``alpha_pts * S_pts + (1 - alpha_pts) * S_IoU`` of the fitted box."""
+    starts = sel.starts if sel.starts is not None else sel.box[None]
+    fit = fit_continuous(points, starts, views, prior, ground, cfg.alpha_pts, cfg.points_margin, cfg.fit,
+                         context=context)
+    total = cfg.alpha_pts * fit.s_pts + (1 - cfg.alpha_pts) * fit.s_iou
+    return Selection(fit.box, fit.s_pts, fit.s_iou, total, sel.candidates, starts,
+                     fit_gain=fit.objective - fit.start_objective)

@@ -69,11 +69,13 @@ def test_detection_eval_path_matches_the_generic_path(synth_world, tmp_path):
     generic = evaluate(ds, out, ["car", "pedestrian"], tmp_path / "b", split=None, pictures=False)
     assert devkit["detection"]["evaluator"] == "nuscenes-devkit DetectionEval"
     # same boxes, same filters: the same AP, but for a box right at a class range (50 m for cars), which the devkit
-    # measures from the ego origin and the generic path from the LiDAR (about 1 m apart): one car here
+    # measures from the ego origin and the generic path from the LiDAR (about 1 m apart): one car here (49.3 m from
+    # the LiDAR), which moves recall, and so AP, by at most one ground-truth box's share
     assert devkit["detection"]["classes"]["pedestrian"]["ap"] == pytest.approx(
         generic["detection"]["classes"]["pedestrian"]["ap"], abs=1e-6)
+    one_box = 1.0 / generic["quality"]["classes"]["car"]["gt"]
     assert devkit["detection"]["classes"]["car"]["ap"] == pytest.approx(generic["detection"]["classes"]["car"]["ap"],
-                                                                        abs=0.03)
+                                                                        abs=one_box)
     from_json = evaluate(ds, out / "results_nusc.json", ["car", "pedestrian"], tmp_path / "c", pictures=False)
     assert from_json["quality"]["subsets"]["all"]["recall_bev@0.5"] == pytest.approx(
         generic["quality"]["subsets"]["all"]["recall_bev@0.5"])

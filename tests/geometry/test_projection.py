@@ -6,7 +6,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from hqov3d.geometry.boxes import box_corners
+from hqov3d.geometry.boxes import BOX_EDGES, box_corners
 from hqov3d.geometry.iou import iou_2d_paired
 from hqov3d.geometry.projection import NEAR_PLANE, project_boxes, project_points, transform_points
 
@@ -91,6 +91,24 @@ def test_project_boxes_matches_dense_sampling(box):
             and b[3] <= ref[3] + slack, (b, ref, slack)
         if min(ref[2] - ref[0], ref[3] - ref[1]) > 10 * slack:  # well resolved: the boxes agree closely
             assert iou_2d_paired(b, ref) > 0.95
+
+
+@settings(max_examples=200, deadline=None)
+@given(boxes_that_may_be_in_view())
+def test_border_extent_from_the_box_edges_equals_every_corner_pair(box):
+    """A box crossing the image border: its hull meets a border line on the projection of a box edge, so the 12
+    edges give the extent every pair of corners gives."""
+    from hqov3d.geometry import projection
+
+    corners = transform_points(box_corners(box[None])[0], LIDAR2CAM)
+    assume((corners[:, 2] >= NEAR_PLANE).all())  # the edges path is for boxes wholly in front
+    uv = corners[:, :2] / corners[:, 2:3] * K[0, 0] + K[:2, 2]
+    valid = np.ones((1, 8), bool)
+    for along, line in ((uv[:, 0], 0.0), (uv[:, 0], SIZE[0]), (uv[:, 1], 0.0), (uv[:, 1], SIZE[1])):
+        across = uv[:, 1] if along is uv[:, 0] else uv[:, 0]
+        pairs = projection._convex_extent_on_line(along[None], across[None], valid, line)
+        edges = projection._convex_extent_on_line(along[None], across[None], valid, line, BOX_EDGES)
+        np.testing.assert_allclose(edges, pairs, rtol=0, atol=1e-6)
 
 
 def test_partly_behind_and_fully_behind():

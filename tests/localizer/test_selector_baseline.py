@@ -1,9 +1,9 @@
-"""Proposal Selector and the Find n' Propagate-style baseline on a box whose near faces the LiDAR sees."""
+"""Proposal Selector and the `baseline-ray` variant of Find n' Propagate on a box whose near faces the LiDAR sees."""
 from __future__ import annotations
 
 import numpy as np
 
-from hqov3d.baseline import BaselineConfig, find_and_propagate
+from hqov3d.baseline import BaselineConfig, ray_search
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.localizer import GroundModel, fit_box
 from hqov3d.selector import SelectorConfig, candidate_boxes, select
@@ -40,9 +40,9 @@ def test_baseline_finds_the_car_and_drops_inconsistent_boxes():
     pts, _ = _scene()
     cam = CAMERA.project_points(pts)
     box2d = CAMERA.project_boxes(CAR[None])[0][0]
-    res = find_and_propagate(pts, cam.depth, box2d, CAMERA, PRIOR, BaselineConfig())
+    res = ray_search(pts, cam.depth, box2d, CAMERA, PRIOR, BaselineConfig())
     assert res is not None and bev_iou(res.box[None], CAR[None])[0, 0] > 0.3
     np.testing.assert_allclose(res.box[3:6], PRIOR)
-    assert find_and_propagate(np.zeros((0, 3)), np.zeros(0), box2d, CAMERA, PRIOR, BaselineConfig()) is None
+    assert ray_search(np.zeros((0, 3)), np.zeros(0), box2d, CAMERA, PRIOR, BaselineConfig()) is None
     tiny_box = np.array([790.0, 440.0, 792.0, 442.0])
-    assert find_and_propagate(pts, cam.depth, tiny_box, CAMERA, PRIOR, BaselineConfig()) is None
+    assert ray_search(pts, cam.depth, tiny_box, CAMERA, PRIOR, BaselineConfig()) is None

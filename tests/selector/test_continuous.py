@@ -1,0 +1,100 @@
+"""The continuous fit after the selector's lattice: its terms on hand-computed boxes, and the search itself."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hqov3d.geometry.iou import bev_iou
+from hqov3d.localizer import GroundModel, fit_box
+from hqov3d.selector import ContinuousFitConfig, SelectorConfig, select
+from hqov3d.selector.continuous import fit_continuous, fit_terms, ray_lengths_inside, subsample
+from tests.localizer.scenes import CAMERA, road_points, surface_points
+
+# An axis-aligned 4 x 2 x 2 box 10 m ahead of the sensor: x in [8, 12], y in [-1, 1], z in [-2, 0].
+BOX = np.array([[10.0, 0.0, -1.0, 4.0, 2.0, 2.0, 0.0]])
+
+
+def test_a_ray_counts_only_where_the_sensor_saw_through_the_box():
+    pts = np.array([[20.0, 0.0, -1.0],    # behind the box: its ray crosses the whole 4 m
+                    [10.0, 0.0, -1.0],    # ends inside: the return is on the object, no free space claimed
+                    [20.0, 5.0, -1.0],    # misses the box in bird's-eye view
+                    [20.0, 0.0, 3.0]])    # passes above it
+    lengths = ray_lengths_inside(pts, BOX, np.zeros(3))
+    assert lengths.shape == (1, 4)
+    expected = 4.0 * np.sqrt(20.0 ** 2 + 1.0) / 20.0  # the box's 4 m along x, on a ray that drops 1 m in 20
+    np.testing.assert_allclose(lengths[0], [expected, 0.0, 0.0, 0.0], atol=1e-9)
+
+
+def test_edge_term_is_zero_on_the_visible_faces_and_grows_behind_them():
+    on_near_face = np.array([[8.0, 0.3, -1.0], [8.0, -0.6, -1.5]])  # x = 8 is the face the sensor sees
+    deep = np.array([[10.0, 0.0, -1.0]])  # 2 m behind the near face, 1 m from the side faces (not seen: |y| < 1)
+    w = np.full(2, 0.5)
+    s_pts, free, edge = fit_terms(on_near_face, w, BOX, np.zeros(3), 0.0, 0.5)
+    assert s_pts[0] == pytest.approx(1.0) and free[0] == 0.0 and edge[0] == pytest.approx(0.0)
+    s_pts, _, edge = fit_terms(deep, np.ones(1), BOX, np.zeros(3), 0.0, 0.5)
+    assert s_pts[0] == 1.0 and edge[0] == pytest.approx(1.0)  # 2 m, capped at 0.5 m, over the cap
+    _, _, edge = fit_terms(np.array([[8.2, 0.0, -1.0]]), np.ones(1), BOX, np.zeros(3), 0.0, 0.5)
+    assert edge[0] == pytest.approx(0.2 / 0.5)
+
+
+def test_subsample_keeps_the_spread_and_weights_sum_to_one():
+    pts = np.arange(3000, dtype=float)[:, None].repeat(3, 1)
+    kept, w = subsample(pts, 100)
+    assert len(kept) == 100 and w.sum() == pytest.approx(1.0)
+    assert kept[0, 0] == 0 and kept[-1, 0] >= 2900
+    kept, w = subsample(pts[:10], 100)
+    assert len(kept) == 10 and np.allclose(w, 0.1)
+
+
+def _car_scene(yaw=0.31, seed=0):
+    car = np.array([14.0, 4.0, -1.8 + 0.8, 4.4, 1.8, 1.6, yaw])
+    rng = np.random.default_rng(seed)
+    pts = surface_points(car, rng, 300)
+    ground = GroundModel.fit(np.concatenate([road_points(rng, slope=0.0), pts]))
+    return car, pts, ground
+
+
+def test_fit_never_rates_its_box_below_the_lattice_and_stays_in_bounds():
+    car, pts, ground = _car_scene()
+    prior = np.array([4.63, 1.97, 1.74])
+    box2d = CAMERA.project_boxes(car[None])[0][0]
+    lattice = select(pts, fit_box(pts), [(box2d, CAMERA)], prior, ground, SelectorConfig(), refine=False)
+    cfg = ContinuousFitConfig()
+    fit = fit_continuous(pts, lattice.starts, [(box2d, CAMERA)], prior, ground, 0.5, 0.05, cfg)
+    assert fit.objective >= fit.start_objective
+    lo, hi = prior * cfg.size_range[0], prior * cfg.size_range[1]
+    assert np.all(fit.box[3:6] >= lo - 1e-9) and np.all(fit.box[3:6] <= hi + 1e-9)
+    assert np.linalg.norm(fit.box[:2] - lattice.starts[0, :2]) <= cfg.max_shift + 1e-9
+    np.testing.assert_allclose(fit.box[2] - fit.box[5] / 2, ground.ground_z(fit.box[None, :2])[0], atol=1e-9)
+    again = fit_continuous(pts, lattice.starts, [(box2d, CAMERA)], prior, ground, 0.5, 0.05, cfg)
+    np.testing.assert_array_equal(fit.box, again.box)  # seeded: one frame, one box
+
+
+def test_fit_places_cars_better_than_the_lattice():
+    """Eight cars at random yaws, 4.4 x 1.8 x 1.6 m against a 4.63 x 1.97 x 1.74 prior: the lattice can only offer
+    the prior's size scaled and its 24 yaws; the fit moves both."""
+    prior = np.array([4.63, 1.97, 1.74])
+    lattice, fitted = [], []
+    for seed in range(8):
+        car, pts, ground = _car_scene(np.random.default_rng(100 + seed).uniform(-np.pi, np.pi), seed)
+        views = [(CAMERA.project_boxes(car[None])[0][0], CAMERA)]
+        a = select(pts, fit_box(pts), views, prior, ground, SelectorConfig(), refine=False)
+        b = select(pts, fit_box(pts), views, prior, ground, SelectorConfig())
+        assert b.fit_gain is not None and b.fit_gain >= 0
+        lattice.append(bev_iou(a.box[None], car[None])[0, 0])
+        fitted.append(bev_iou(b.box[None], car[None])[0, 0])
+    assert np.mean(fitted) > np.mean(lattice) + 0.02 and min(fitted) > 0.8
+
+
+def test_refine_switch_and_config_checks():
+    car, pts, ground = _car_scene()
+    prior = np.array([4.63, 1.97, 1.74])
+    box2d = CAMERA.project_boxes(car[None])[0][0]
+    off = select(pts, fit_box(pts), [(box2d, CAMERA)], prior, ground, SelectorConfig(refine=False))
+    assert off.fit_gain is None
+    with pytest.raises(ValueError, match="size_range"):
+        ContinuousFitConfig(size_range=(1.1, 1.2))
+    with pytest.raises(ValueError, match="population"):
+        ContinuousFitConfig(population=0)
+    with pytest.raises(ValueError, match="start box"):
+        fit_continuous(pts, np.zeros((0, 7)), [(box2d, CAMERA)], prior, ground, 0.5, 0.05, ContinuousFitConfig())
