@@ -1,5 +1,5 @@
-"""IMCV vs the official Find n' Propagate box seeker (the baseline) on every real data set in ../shared, same GT2D boxes,
- per class.
+"""IMCV vs the official Find n' Propagate box seeker (the baseline) on every real data set in ../shared, same GT2D
+boxes, per class.
 
     .venv/bin/python bench/real_data.py [--shared ../shared] [--out bench/results/real_data.json]
 

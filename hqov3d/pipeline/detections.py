@@ -11,9 +11,9 @@ import numpy as np
 from hqov3d.baseline import BaselineResult, frustum_search, nms_2d, ray_search
 from hqov3d.data.frame import Frame
 from hqov3d.data.records import Proposal
-from hqov3d.localizer import fitted_placement, localize
+from hqov3d.localizer import Localization, fitted_placement, localize
 from hqov3d.seeker import Detection2D
-from hqov3d.selector import ViewProposal, refine_selection, select
+from hqov3d.selector import Selection, ViewProposal, fit_problem, refine_selections, select
 
 if TYPE_CHECKING:
     from hqov3d.pipeline.propose import ProposeConfig
@@ -25,20 +25,33 @@ def timer():
     return lambda: (time.perf_counter() - start) * 1e3
 
 
+@dataclass
+class PendingIMCV:
+    """A detection IMCV has localized and placed on the lattice, waiting for the frame's one batched continuous fit
+    (:func:`finish_imcv`)."""
+
+    best: Localization
+    selection: Selection | None
+    det: Detection2D
+    camera: object
+    base: dict
+    context: np.ndarray
+
+
 def imcv_detection(det, cam, proj, points, prior, ground, cfg: ProposeConfig, timings, base):
-    """IMCV for one detection: localizer (every seed placed by the lattice), then the continuous fit on the winner;
-    returns (:class:`ViewProposal` or None, the reason when None)."""
+    """IMCV for one detection up to the continuous fit: the localizer, every seed placed by the lattice (seeds that
+    merge into the same points share one placement); returns (:class:`PendingIMCV` or None, the reason when None)."""
     t = timer()
     inside = np.flatnonzero(proj.in_image)
     inside = inside[det.contains(proj.uv[inside])]
     select_ms = [0.0]
-    selections, lattice = {}, {}  # the lattice's selection per seed; the continuous fit runs on the winner only
+    selections, lattice = {}, {}  # the lattice's selection per seed
 
     def place(loc):
         if not cfg.selector.enabled:
             return fitted_placement(loc)
         t_sel = timer()
-        key = np.sort(loc.indices).tobytes()  # seeds that merge into the same points select the same box
+        key = np.sort(loc.indices).tobytes()
         sel = lattice.get(key)
         if sel is None:
             sel = lattice[key] = select(loc.points, loc.box, [(det.box, cam)], prior, ground, cfg.selector,
@@ -48,26 +61,42 @@ def imcv_detection(det, cam, proj, points, prior, ground, cfg: ProposeConfig, ti
         return sel.box, sel.s_total, sel.s_iou, selection_details(sel)
 
     best = localize(points[inside], proj.uv[inside], det.box, cam, prior, cfg.localizer, place, indices=inside)
-    if best is not None and cfg.selector.enabled and cfg.selector.refine:
-        t_sel = timer()
-        context = points[np.setdiff1d(inside, best.localized.indices, assume_unique=True)]
-        sel = refine_selection(best.localized.points, selections[id(best.localized)], [(det.box, cam)], prior, ground,
-                               cfg.selector, context)
-        best.box, best.rank, best.s_iou, best.details = sel.box, sel.s_total, sel.s_iou, selection_details(sel)
-        select_ms[0] += t_sel()
-    total = t()
-    timings["localizer"] += total - select_ms[0]
+    timings["localizer"] += t() - select_ms[0]
     timings["selector"] += select_ms[0]
     if best is None:
         return None, "no LiDAR points in the mask"
-    if best.s_iou < cfg.selector.min_iou:
-        return None, f"no cluster's box projects onto the 2D box with IoU >= {cfg.selector.min_iou}"
-    loc = best.localized
-    prov = {**base, "s_geo": loc.s_geo, "s_iou_fit": loc.s_iou, "points_in_mask": loc.candidates,
-            "clusters": loc.clusters, "merged_clusters": loc.merged, "cluster_points": int(len(loc.points)),
-            "seed": best.seed, **best.details}
-    prop = Proposal(np.asarray(best.box, dtype=np.float64), det.class_name, float(det.score), prov)
-    return ViewProposal(prop, best.rank, loc.indices, [(det.box, cam)]), None
+    context = points[np.setdiff1d(inside, best.localized.indices, assume_unique=True)]
+    return PendingIMCV(best, selections.get(id(best.localized)), det, cam, base, context), None
+
+
+def finish_imcv(pending: list[PendingIMCV], ground, cfg: ProposeConfig, timings
+                ) -> list[tuple[ViewProposal | None, str | None]]:
+    """The continuous fit of every pending detection of a frame in one search (``selector.refine``), the projected-
+    IoU test, and the proposals with their provenance; one (:class:`ViewProposal` or None, reason) per item."""
+    t = timer()
+    fit = [i for i, p in enumerate(pending) if p.selection is not None and cfg.selector.refine]
+    if fit:
+        problems = [fit_problem(pending[i].best.localized.points, pending[i].selection,
+                                [(pending[i].det.box, pending[i].camera)], cfg.prior(pending[i].det.class_name),
+                                pending[i].context) for i in fit]
+        for i, sel in zip(fit, refine_selections(problems, [pending[i].selection for i in fit], ground,
+                                                 cfg.selector)):
+            best = pending[i].best
+            best.box, best.rank, best.s_iou, best.details = sel.box, sel.s_total, sel.s_iou, selection_details(sel)
+    timings["selector"] += t()
+    out = []
+    for p in pending:
+        best, det = p.best, p.det
+        if best.s_iou < cfg.selector.min_iou:
+            out.append((None, f"no cluster's box projects onto the 2D box with IoU >= {cfg.selector.min_iou}"))
+            continue
+        loc = best.localized
+        prov = {**p.base, "s_geo": loc.s_geo, "s_iou_fit": loc.s_iou, "points_in_mask": loc.candidates,
+                "clusters": loc.clusters, "merged_clusters": loc.merged, "cluster_points": int(len(loc.points)),
+                "seed": best.seed, **best.details}
+        prop = Proposal(np.asarray(best.box, dtype=np.float64), det.class_name, float(det.score), prov)
+        out.append((ViewProposal(prop, best.rank, loc.indices, [(det.box, p.camera)]), None))
+    return out
 
 
 def selection_details(sel) -> dict:

@@ -1,6 +1,7 @@
-"""``hqov3d propose``: per frame, seeker -> ground removal -> localizer + selector (IMCV) or Find n' Propagate
-(:mod:`hqov3d.baseline`) -> one box per object across cameras (IMCV, ``baseline-ray``; the official Find n' keeps one
-per 2D box) -> proposals with provenance and a calibrated confidence. This module only wires the components together;
+"""``hqov3d propose``: per frame, seeker -> ground removal -> localizer + selector lattice per detection, then one
+continuous fit for all of the frame's detections (IMCV), or Find n' Propagate (:mod:`hqov3d.baseline`) -> one box per
+object across cameras (IMCV, ``baseline-ray``; the official Find n' keeps one per 2D box) -> proposals with provenance
+and a calibrated confidence. This module only wires the components together;
 :mod:`hqov3d.pipeline.runner` runs it over a dataset and :mod:`hqov3d.pipeline.outputs` says what it writes."""
 from __future__ import annotations
 
@@ -24,7 +25,14 @@ from hqov3d.errors import DataError
 from hqov3d.files import write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
 from hqov3d.localizer import GroundConfig, GroundModel, LocalizerConfig, size_limit
-from hqov3d.pipeline.detections import imcv_detection, official_detection, official_inputs, ray_detection, timer
+from hqov3d.pipeline.detections import (
+    finish_imcv,
+    imcv_detection,
+    official_detection,
+    official_inputs,
+    ray_detection,
+    timer,
+)
 from hqov3d.pipeline.outputs import write_outputs
 from hqov3d.pipeline.runner import BACKENDS, FrameJob, run_frames
 from hqov3d.seeker import (
@@ -101,6 +109,7 @@ def propose_frame(frame: Frame, detections: list[Detection2D], cfg: ProposeConfi
     found: list[ViewProposal] = []
     skipped = []
     official = official_inputs(frame, detections, cfg) if cfg.method == "baseline" else None
+    outcomes = []  # (provenance base, item, reason) per detection, in order
     for i, det in enumerate(detections):
         cam = frame.cameras[det.camera]
         if det.camera not in projected and cfg.method != "baseline":  # the official Find n' projects every point
@@ -117,6 +126,12 @@ def propose_frame(frame: Frame, detections: list[Detection2D], cfg: ProposeConfi
             item, reason = official_detection(i, det, cam, prior, official, cfg, timings, base)
         else:
             item, reason = ray_detection(det, cam, proj, points, prior, cfg, timings, base)
+        outcomes.append((base, item, reason))
+    if cfg.method == "imcv":  # the continuous fit of every detection of the frame in one search
+        pending = [i for i, (_, item, _) in enumerate(outcomes) if item is not None]
+        for i, (item, reason) in zip(pending, finish_imcv([outcomes[i][1] for i in pending], ground, cfg, timings)):
+            outcomes[i] = (outcomes[i][0], item, reason)
+    for base, item, reason in outcomes:
         if item is None:
             skipped.append({**base, "reason": reason})
         else:

@@ -2,8 +2,17 @@
 point coverage and projected IoU, then a continuous fit (:mod:`hqov3d.selector.continuous`); one box per object
 across cameras (:mod:`hqov3d.selector.views`)."""
 from hqov3d.selector.continuous import ContinuousFitConfig
-from hqov3d.selector.selector import Selection, SelectorConfig, candidate_boxes, refine_selection, select
+from hqov3d.selector.selector import (
+    Selection,
+    SelectorConfig,
+    candidate_boxes,
+    fit_problem,
+    refine_selection,
+    refine_selections,
+    select,
+)
 from hqov3d.selector.views import ViewProposal, best_of_groups, fuse_views, overlap_groups, view_groups
 
 __all__ = ["ContinuousFitConfig", "Selection", "SelectorConfig", "ViewProposal", "best_of_groups", "candidate_boxes",
-           "fuse_views", "overlap_groups", "refine_selection", "select", "view_groups"]
+           "fit_problem", "fuse_views", "overlap_groups", "refine_selection", "refine_selections", "select",
+           "view_groups"]

@@ -30,6 +30,7 @@ import numpy as np
 
 from hqov3d.geometry.boxes import box_frame_xy, wrap_angle
 from hqov3d.geometry.camera import Camera
+from hqov3d.geometry.iou import iou_2d_paired
 from hqov3d.localizer.ground import GroundModel
 
 
@@ -50,7 +51,7 @@ class ContinuousFitConfig:
     w_edge: float = 0.1
     edge_length: float = 3.0  # w_edge x min(1, prior length / this); 0: w_edge for every class
     cap: float = 0.5
-    max_points: int = 128
+    max_points: int = 64
 
     def __post_init__(self) -> None:
         for name in ("starts", "population", "elite", "max_points"):
@@ -75,72 +76,64 @@ def subsample(points: np.ndarray, max_points: int) -> tuple[np.ndarray, np.ndarr
     return points[keep], np.diff(edges) / n
 
 
+def _weighted_mean(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(..., K) from (..., K, N) values and (..., N) weights."""
+    return (values @ weights[..., :, None])[..., 0]
+
+
 def ray_lengths_inside(points: np.ndarray, boxes: np.ndarray, sensor: np.ndarray) -> np.ndarray:
-    """(K, N) length of each (N, 3) point's ray from the (3,) sensor that runs inside each of (K, 7) boxes (slab
-    method in the box's frame; the segment ends at the point)."""
-    u, v = box_frame_xy(points[None, :, :2] - boxes[:, None, :2], boxes[:, 6][:, None])  # (K, N)
-    su, sv = box_frame_xy(np.asarray(sensor, dtype=np.float64)[None, :2] - boxes[:, :2], boxes[:, 6])  # (K,)
-    s = np.stack([su, sv, sensor[2] - boxes[:, 2]], axis=1)[:, None, :]  # (K, 1, 3)
-    p = np.stack([u, v, points[None, :, 2] - boxes[:, None, 2]], axis=2)  # (K, N, 3)
-    half = boxes[:, None, 3:6] / 2
+    """(..., K, N) length of each (..., N, 3) point's ray from the (3,) sensor that runs inside each of (..., K, 7)
+    boxes, counted only where the ray leaves the box before its return (slab method in the box's frame)."""
+    boxes = boxes[..., :, None, :]  # (..., K, 1, 7)
+    u, v = box_frame_xy(points[..., None, :, :2] - boxes[..., :2], boxes[..., 6])  # (..., K, N)
+    su, sv = box_frame_xy(np.asarray(sensor, dtype=np.float64)[:2] - boxes[..., :2], boxes[..., 6])  # (..., K, 1)
+    s = np.stack([su, sv, sensor[2] - boxes[..., 2]], axis=-1)  # (..., K, 1, 3)
+    p = np.stack([u, v, points[..., None, :, 2] - boxes[..., 2]], axis=-1)  # (..., K, N, 3)
+    half = boxes[..., 3:6] / 2
     d = p - s
     with np.errstate(divide="ignore", invalid="ignore"):
         t1, t2 = (-half - s) / d, (half - s) / d
     parallel = d == 0
     inside_slab = np.abs(s) <= half  # a ray parallel to a slab is inside it for every t or none
-    lo = np.where(parallel, np.where(inside_slab, -np.inf, np.inf), np.minimum(t1, t2)).max(axis=2)
-    hi = np.where(parallel, np.where(inside_slab, np.inf, -np.inf), np.maximum(t1, t2)).min(axis=2)
+    lo = np.where(parallel, np.where(inside_slab, -np.inf, np.inf), np.minimum(t1, t2)).max(axis=-1)
+    hi = np.where(parallel, np.where(inside_slab, np.inf, -np.inf), np.maximum(t1, t2)).min(axis=-1)
     t_in, t_out = np.maximum(lo, 0.0), np.minimum(hi, 1.0)
     through = hi < 1.0  # the ray left the box before its return: the sensor saw through it
-    return np.where(through, np.maximum(t_out - t_in, 0.0), 0.0) * np.linalg.norm(d, axis=2)
+    return np.where(through, np.maximum(t_out - t_in, 0.0), 0.0) * np.linalg.norm(d, axis=-1)
 
 
 def fit_terms(points: np.ndarray, weights: np.ndarray, boxes: np.ndarray, sensor: np.ndarray, margin: float,
               cap: float, context: np.ndarray | None = None, context_weights: np.ndarray | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Point coverage, free-space and edge terms of (K, 7) boxes for (N, 3) cluster points with (N,) weights.
+    """Point coverage, free-space and edge terms of (..., K, 7) boxes for (..., N, 3) cluster points with (..., N)
+    weights (leading axes: problems fitted together; padding points have weight 0).
 
     Returns:
-        s_pts: (K,) weighted share of the points inside (within ``margin``);
-        free: (K,) weighted mean over the (C, 3) ``context`` points (the other returns in the detection's view) of
-            the capped length of their sensor rays inside the box, over ``cap`` (zeros without context);
-        edge: (K,) weighted mean of the capped BEV distance to the nearest face the sensor sees, over ``cap``.
+        s_pts: (..., K) weighted share of the points inside (within ``margin``);
+        free: (..., K) weighted mean over the (..., C, 3) ``context`` points (the other returns in the detection's
+            view) of the capped length of their sensor rays through the box, over ``cap`` (zeros without context);
+        edge: (..., K) weighted mean of the capped BEV distance to the nearest face the sensor sees, over ``cap``.
     """
-    u, v = box_frame_xy(points[None, :, :2] - boxes[:, None, :2], boxes[:, 6][:, None])  # (K, N)
-    su, sv = box_frame_xy(np.asarray(sensor, dtype=np.float64)[None, :2] - boxes[:, :2], boxes[:, 6])  # (K,)
-    a, b, hz = boxes[:, 3:4] / 2, boxes[:, 4:5] / 2, boxes[:, 5:6] / 2
-    dz = np.abs(points[None, :, 2] - boxes[:, None, 2])
+    box = boxes[..., :, None, :]  # (..., K, 1, 7)
+    u, v = box_frame_xy(points[..., None, :, :2] - box[..., :2], box[..., 6])  # (..., K, N)
+    su, sv = box_frame_xy(np.asarray(sensor, dtype=np.float64)[:2] - box[..., :2], box[..., 6])  # (..., K, 1)
+    a, b, hz = box[..., 3] / 2, box[..., 4] / 2, box[..., 5] / 2
+    dz = np.abs(points[..., None, :, 2] - box[..., 2])
     inside = (np.abs(u) <= a + margin) & (np.abs(v) <= b + margin) & (dz <= hz + margin)
-    s_pts = inside.astype(np.float64) @ weights
-    if context is None or len(context) == 0:
-        free = np.zeros(len(boxes))
+    s_pts = _weighted_mean(inside.astype(np.float64), weights)
+    if context is None or context.shape[-2] == 0:
+        free = np.zeros(s_pts.shape)
     else:
-        free = np.minimum(ray_lengths_inside(context, boxes, sensor), cap) @ context_weights / cap
+        free = _weighted_mean(np.minimum(ray_lengths_inside(context, boxes, sensor), cap), context_weights) / cap
     # Faces the sensor sees: at most one per axis, the one on the sensor's side when the sensor is beyond it.
     # Distance from each point to the nearest seen face (segment), capped; no face seen (sensor inside): the cap.
     dist = np.full_like(u, cap)
     for coord, across, half, half_across, s_coord in ((u, v, a, b, su), (v, u, b, a, sv)):
-        sign = np.where(s_coord >= 0, 1.0, -1.0)[:, None]
-        seen = (np.abs(s_coord)[:, None] > half)
+        sign = np.where(s_coord >= 0, 1.0, -1.0)
+        seen = np.abs(s_coord) > half
         d = np.hypot(coord - sign * half, np.maximum(np.abs(across) - half_across, 0.0))
         dist = np.where(seen, np.minimum(dist, d), dist)
-    edge = dist @ weights / cap
-    return s_pts, free, edge
-
-
-def objective(points: np.ndarray, weights: np.ndarray, boxes: np.ndarray, views: list[tuple[np.ndarray, Camera]],
-              sensor: np.ndarray, alpha: float, margin: float, cfg: ContinuousFitConfig,
-              context: np.ndarray | None = None, context_weights: np.ndarray | None = None, w_edge: float = 0.0
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``J`` of (K, 7) boxes (module docstring) with its (K,) ``S_pts`` and ``S_IoU`` (the IoU averaged over the
-    views, each against its own 2D box)."""
-    s_pts, free, edge = fit_terms(points, weights, boxes, sensor, margin, cfg.cap, context, context_weights)
-    s_iou = np.zeros(len(boxes))
-    for box2d, camera in views:
-        s_iou += camera.projected_iou(boxes, box2d)
-    s_iou /= len(views)
-    total = alpha * s_pts + (1 - alpha) * s_iou - cfg.w_free * free - w_edge * edge
-    return total, s_pts, s_iou
+    return s_pts, free, _weighted_mean(dist, weights) / cap
 
 
 @dataclass
@@ -155,10 +148,23 @@ class FitResult:
     start_objective: float
 
 
+@dataclass
+class FitProblem:
+    """One object to fit: (N, 3) cluster ``points``, (S, 7) ``starts`` (the lattice's best first), its ``views``
+    ((2D box (4,), camera) pairs), (3,) class ``prior`` (l, w, h) and optional (C, 3) ``context`` (the other returns
+    in its view, the free-space term's evidence)."""
+
+    points: np.ndarray
+    starts: np.ndarray
+    views: list[tuple[np.ndarray, Camera]]
+    prior: np.ndarray
+    context: np.ndarray | None = None
+
+
 def fit_continuous(points: np.ndarray, starts: np.ndarray, views: list[tuple[np.ndarray, Camera]], prior: np.ndarray,
                    ground: GroundModel, alpha: float, margin: float, cfg: ContinuousFitConfig,
                    sensor: np.ndarray | None = None, context: np.ndarray | None = None) -> FitResult:
-    """Search boxes continuously from (S, 7) start boxes (the lattice's best first).
+    """Search boxes continuously from (S, 7) start boxes (the lattice's best first); see :func:`fit_many`.
 
     Args:
         points: (N, 3) cluster points; views: (2D box (4,), camera) pairs; prior: (3,) class size (l, w, h).
@@ -169,57 +175,126 @@ def fit_continuous(points: np.ndarray, starts: np.ndarray, views: list[tuple[np.
     Returns:
         the best box searched (a start included).
     """
-    starts = np.asarray(starts, dtype=np.float64).reshape(-1, 7)
-    if len(starts) == 0:
-        raise ValueError("fit_continuous needs at least one start box")
+    return fit_many([FitProblem(points, starts, views, prior, context)], ground, alpha, margin, cfg, sensor)[0]
+
+
+def _padded(clouds: list[np.ndarray], size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(B, size, 3) points and (B, size) weights: each cloud's even subsample, zero-weight padding after it."""
+    pts, w = np.zeros((len(clouds), size, 3)), np.zeros((len(clouds), size))
+    for i, cloud in enumerate(clouds):
+        kept, weights = cloud
+        pts[i, : len(kept)], w[i, : len(kept)] = kept, weights
+    return pts, w
+
+
+def _bucket(n: int) -> int:
+    """Padded length for n points: the next power of two (at least 8)."""
+    return max(8, 1 << max(int(n) - 1, 0).bit_length())
+
+
+def fit_many(problems: list[FitProblem], ground: GroundModel, alpha: float, margin: float, cfg: ContinuousFitConfig,
+             sensor: np.ndarray | None = None) -> list[FitResult]:
+    """:func:`fit_continuous` for several objects of one frame at once (one vectorised search, so a frame's
+    detections share each numpy call). Problems are grouped by their padded point count (a power of two), so each
+    one's arithmetic, and its box, is the same whichever problems it is fitted with."""
     sensor = np.zeros(3) if sensor is None else np.asarray(sensor, dtype=np.float64)
-    pts, w = subsample(np.asarray(points, dtype=np.float64), cfg.max_points)
-    prior = np.asarray(prior, dtype=np.float64)
-    size_lo, size_hi = prior * cfg.size_range[0], prior * cfg.size_range[1]
-    w_edge = cfg.w_edge * (min(1.0, float(max(prior[:2])) / cfg.edge_length) if cfg.edge_length > 0 else 1.0)
-    ctx, ctx_w = (None, None) if context is None or cfg.w_free == 0 else subsample(
-        np.asarray(context, dtype=np.float64), cfg.max_points)
-    rng = np.random.default_rng(0)
+    clouds = [subsample(np.asarray(p.points, dtype=np.float64).reshape(-1, 3), cfg.max_points) for p in problems]
+    use_context = cfg.w_free != 0
+    contexts = [subsample(np.asarray(p.context, dtype=np.float64).reshape(-1, 3), cfg.max_points)
+                if use_context and p.context is not None else (np.zeros((0, 3)), np.zeros(0)) for p in problems]
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, (cloud, ctx) in enumerate(zip(clouds, contexts)):
+        if len(cloud[0]) == 0:
+            raise ValueError("fit_continuous needs at least one point")
+        if np.asarray(problems[i].starts).size == 0:
+            raise ValueError("fit_continuous needs at least one start box")
+        key = (_bucket(len(cloud[0])), _bucket(len(ctx[0])) if len(ctx[0]) else 0)
+        groups.setdefault(key, []).append(i)
+    out: list[FitResult | None] = [None] * len(problems)
+    for (n_pts, n_ctx), members in groups.items():
+        pts, w = _padded([clouds[i] for i in members], n_pts)
+        ctx = _padded([contexts[i] for i in members], n_ctx) if n_ctx else (None, None)
+        for i, res in zip(members, _search([problems[i] for i in members], pts, w, *ctx, ground, alpha, margin, cfg,
+                                           sensor)):
+            out[i] = res
+    return out  # type: ignore[return-value]
 
-    def evaluate(params: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        boxes = params_to_boxes(params, start)
-        return (boxes, *objective(pts, w, boxes, views, sensor, alpha, margin, cfg, ctx, ctx_w, w_edge))
 
-    start_params = starts[: cfg.starts][:, [0, 1, 3, 4, 5, 6]]
+def _search(problems: list[FitProblem], pts: np.ndarray, w: np.ndarray, ctx: np.ndarray | None,
+            ctx_w: np.ndarray | None, ground: GroundModel, alpha: float, margin: float, cfg: ContinuousFitConfig,
+            sensor: np.ndarray) -> list[FitResult]:
+    """The cross-entropy search for B problems with (B, N, 3) padded points and (B, N) weights."""
+    n_starts = cfg.starts
+    starts = np.stack([_starts(p.starts, n_starts) for p in problems])  # (B, S, 7)
+    prior = np.stack([np.asarray(p.prior, dtype=np.float64) for p in problems])  # (B, 3)
+    size_lo, size_hi = (prior * cfg.size_range[0])[:, None, :], (prior * cfg.size_range[1])[:, None, :]
+    length = prior[:, :2].max(axis=1)
+    w_edge = cfg.w_edge * (np.minimum(1.0, length / cfg.edge_length) if cfg.edge_length > 0 else np.ones(len(prior)))
+    start_params = starts[..., [0, 1, 3, 4, 5, 6]]  # (B, S, 6)
     # The ground under each start holds for the boxes searched around it (within max_shift of it).
-    floor = ground.ground_z(start_params[:, :2])
+    floor = ground.ground_z(start_params[..., :2].reshape(-1, 2)).reshape(len(problems), n_starts)
+    # Each view's camera scores the boxes of every problem it sees in one call.
+    by_camera: dict[int, tuple[Camera, list[tuple[int, np.ndarray]]]] = {}
+    for b, prob in enumerate(problems):
+        for box2d, camera in prob.views:
+            by_camera.setdefault(id(camera), (camera, []))[1].append((b, np.asarray(box2d, dtype=np.float64)))
+    n_views = np.array([len(p.views) for p in problems], dtype=np.float64)
 
-    def params_to_boxes(params: np.ndarray, start: np.ndarray) -> np.ndarray:
-        size = np.clip(params[:, 2:5], size_lo, size_hi)
-        return np.column_stack([params[:, :2], floor[start] + size[:, 2] / 2, size, wrap_angle(params[:, 5])])
+    def evaluate(params: np.ndarray, start: np.ndarray):
+        """(B, K, 6) parameters around starts (K,) -> boxes (B, K, 7), J, S_pts, S_IoU (B, K)."""
+        size = np.clip(params[..., 2:5], size_lo, size_hi)
+        z = floor[:, start] + size[..., 2] / 2
+        boxes = np.concatenate([params[..., :2], z[..., None], size, wrap_angle(params[..., 5:6])], axis=-1)
+        s_pts, free, edge = fit_terms(pts, w, boxes, sensor, margin, cfg.cap, ctx, ctx_w)
+        s_iou = np.zeros(s_pts.shape)
+        for camera, seen in by_camera.values():
+            rows = np.array([b for b, _ in seen])
+            proj, visible = camera.project_boxes(boxes[rows].reshape(-1, 7))
+            box2d = np.repeat(np.stack([b2 for _, b2 in seen]), boxes.shape[1], axis=0)
+            iou = np.where(visible, iou_2d_paired(proj, box2d), 0.0)
+            np.add.at(s_iou, rows, iou.reshape(len(rows), -1))
+        s_iou /= n_views[:, None]
+        total = alpha * s_pts + (1 - alpha) * s_iou - cfg.w_free * free - w_edge[:, None] * edge
+        return boxes, total, s_pts, s_iou
 
-    best_boxes, best_j, best_pts, best_iou = evaluate(start_params, np.arange(len(start_params)))
-    k = int(np.argmax(best_j))
-    best = (best_boxes[k], float(best_pts[k]), float(best_iou[k]), float(best_j[k]))
-    start_j = float(best_j[0])
-    sigma0 = np.array([cfg.sigma_xy, cfg.sigma_xy, *(cfg.sigma_size * prior), cfg.sigma_yaw])
-    mean = start_params.copy()  # (S, 6)
-    sigma = np.tile(sigma0, (len(mean), 1))
-    origin = start_params[:, :2]
+    boxes, j, s_pts, s_iou = evaluate(start_params, np.arange(n_starts))
+    rows = np.arange(len(problems))
+    k = np.argmax(j, axis=1)
+    best = [boxes[rows, k], s_pts[rows, k], s_iou[rows, k], j[rows, k]]
+    start_j = j[:, 0].copy()
+    sigma0 = np.concatenate([np.full((len(problems), 2), cfg.sigma_xy), cfg.sigma_size * prior,
+                             np.full((len(problems), 1), cfg.sigma_yaw)], axis=1)[:, None, :]  # (B, 1, 6)
+    mean = start_params.copy()  # (B, S, 6)
+    sigma = np.broadcast_to(sigma0, mean.shape).copy()
+    origin = start_params[..., :2]
+    rng = np.random.default_rng(0)
+    cand = np.repeat(np.arange(n_starts), cfg.population)
     for _ in range(cfg.iterations):
-        noise = rng.standard_normal((len(mean), cfg.population, 6))
-        pop = mean[:, None, :] + noise * sigma[:, None, :]
-        pop[:, 0, :] = mean  # the current mean is always scored
-        shift = pop[..., :2] - origin[:, None, :]
+        noise = rng.standard_normal((n_starts, cfg.population, 6))  # the same draws for every problem
+        pop = mean[:, :, None, :] + noise[None] * sigma[:, :, None, :]  # (B, S, P, 6)
+        pop[:, :, 0, :] = mean  # the current mean is always scored
+        shift = pop[..., :2] - origin[:, :, None, :]
         norm = np.linalg.norm(shift, axis=-1, keepdims=True)
-        pop[..., :2] = origin[:, None, :] + shift * np.minimum(1.0, cfg.max_shift / np.maximum(norm, 1e-12))
-        pop[..., 2:5] = np.clip(pop[..., 2:5], size_lo, size_hi)
-        flat = pop.reshape(-1, 6)
-        boxes, j, s_pts, s_iou = evaluate(flat, np.repeat(np.arange(len(mean)), cfg.population))
-        k = int(np.argmax(j))
-        if j[k] > best[3]:
-            best = (boxes[k], float(s_pts[k]), float(s_iou[k]), float(j[k]))
-        j = j.reshape(len(mean), cfg.population)
-        top = np.argsort(-j, axis=1, kind="stable")[:, : cfg.elite]
-        elite = np.take_along_axis(pop, top[..., None], axis=1)  # (S, E, 6)
+        pop[..., :2] = origin[:, :, None, :] + shift * np.minimum(1.0, cfg.max_shift / np.maximum(norm, 1e-12))
+        pop[..., 2:5] = np.clip(pop[..., 2:5], size_lo[:, :, None, :], size_hi[:, :, None, :])
+        boxes, j, s_pts, s_iou = evaluate(pop.reshape(len(problems), -1, 6), cand)
+        k = np.argmax(j, axis=1)
+        better = j[rows, k] > best[3]
+        for slot, value in zip(range(4), (boxes[rows, k], s_pts[rows, k], s_iou[rows, k], j[rows, k])):
+            best[slot] = np.where(better[(...,) + (None,) * (value.ndim - 1)], value, best[slot])
+        j = j.reshape(len(problems), n_starts, cfg.population)
+        top = np.argsort(-j, axis=2, kind="stable")[..., : cfg.elite]
+        elite = np.take_along_axis(pop, top[..., None], axis=2)  # (B, S, E, 6)
         # Yaw is circular with period pi for the objective: average the elite around its best member.
-        ref = elite[:, :1, 5]
+        ref = elite[..., :1, 5]
         elite[..., 5] = ref + (elite[..., 5] - ref + np.pi / 2) % np.pi - np.pi / 2
-        mean = elite.mean(axis=1)
-        sigma = np.maximum(elite.std(axis=1), sigma0 * 0.1)
-    return FitResult(*best, start_objective=start_j)
+        mean = elite.mean(axis=2)
+        sigma = np.maximum(elite.std(axis=2), sigma0 * 0.1)
+    return [FitResult(best[0][b], float(best[1][b]), float(best[2][b]), float(best[3][b]), float(start_j[b]))
+            for b in range(len(problems))]
+
+
+def _starts(starts: np.ndarray, n: int) -> np.ndarray:
+    """(n, 7): the first ``n`` of (S, 7) starts, the last repeated where there are fewer."""
+    starts = np.asarray(starts, dtype=np.float64).reshape(-1, 7)
+    return starts[np.minimum(np.arange(n), len(starts) - 1)]

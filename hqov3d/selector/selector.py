@@ -15,9 +15,13 @@ cluster's points inside the candidate (within ``points_margin``) and ``S_IoU`` t
 2D box. The highest total wins. An object seen by several cameras is selected once from the union of its views'
 clusters, with ``S_IoU`` averaged over the views (each against its own 2D box).
 
+``S_pts`` is scored on an even subsample of at most ``max_points`` of the cluster's points (each standing for the
+ones it replaces): on dense near cars the share barely moves and the cost drops.
+
 With ``refine`` (default) the lattice's best candidates seed a continuous fit (:mod:`hqov3d.selector.continuous`)
-whose objective adds free space and the fit of the visible faces; :func:`refine_selection` runs it, so a caller
-that selects among several clusters fits only the winner.
+whose objective adds the fit of the visible faces (and, optionally, free space); :func:`refine_selection` runs it,
+so a caller that selects among several clusters fits only the winner, and :func:`refine_selections` fits a frame's
+objects in one vectorised search.
 """
 from __future__ import annotations
 
@@ -28,7 +32,7 @@ import numpy as np
 from hqov3d.geometry.boxes import box_frame_xy, points_in_boxes, wrap_angle
 from hqov3d.geometry.camera import Camera
 from hqov3d.localizer.ground import GroundModel
-from hqov3d.selector.continuous import ContinuousFitConfig, fit_continuous, subsample
+from hqov3d.selector.continuous import ContinuousFitConfig, FitProblem, fit_many, subsample
 
 
 @dataclass
@@ -43,7 +47,7 @@ class SelectorConfig:
     points_margin: float = 0.05
     min_iou: float = 0.3  # a winner projecting this badly onto its 2D box is not the detected object
     enabled: bool = True  # False: keep the localizer's fitted box (the "without selector" ablation)
-    max_points: int = 128  # coverage is scored on at most this many of a cluster's points (an even subsample)
+    max_points: int = 64  # coverage is scored on at most this many of a cluster's points (an even subsample)
     refine: bool = True  # the continuous fit after the lattice (False: the lattice's best, the paper's selector)
     fit: ContinuousFitConfig = field(default_factory=ContinuousFitConfig)
 
@@ -130,9 +134,27 @@ def refine_selection(points: np.ndarray, sel: Selection, views: list[tuple[np.nd
     """The continuous fit (:mod:`hqov3d.selector.continuous`) from ``sel.starts`` for (N, 3) cluster points and
     (C, 3) ``context`` points (the other returns in the view); S_total of the result is the selector's
     ``alpha_pts * S_pts + (1 - alpha_pts) * S_IoU`` of the fitted box."""
-    starts = sel.starts if sel.starts is not None else sel.box[None]
-    fit = fit_continuous(points, starts, views, prior, ground, cfg.alpha_pts, cfg.points_margin, cfg.fit,
-                         context=context)
-    total = cfg.alpha_pts * fit.s_pts + (1 - cfg.alpha_pts) * fit.s_iou
-    return Selection(fit.box, fit.s_pts, fit.s_iou, total, sel.candidates, starts,
-                     fit_gain=fit.objective - fit.start_objective)
+    return refine_selections([FitProblem(points, _starts_of(sel), views, prior, context)], [sel], ground, cfg)[0]
+
+
+def refine_selections(problems: list[FitProblem], selections: list[Selection], ground: GroundModel,
+                      cfg: SelectorConfig) -> list[Selection]:
+    """:func:`refine_selection` for several objects of one frame in one vectorised search
+    (:func:`hqov3d.selector.continuous.fit_many`); ``problems[i].starts`` come from ``selections[i]``."""
+    fits = fit_many(problems, ground, cfg.alpha_pts, cfg.points_margin, cfg.fit)
+    out = []
+    for fit, sel, prob in zip(fits, selections, problems):
+        total = cfg.alpha_pts * fit.s_pts + (1 - cfg.alpha_pts) * fit.s_iou
+        out.append(Selection(fit.box, fit.s_pts, fit.s_iou, total, sel.candidates, prob.starts,
+                             fit_gain=fit.objective - fit.start_objective))
+    return out
+
+
+def fit_problem(points: np.ndarray, sel: Selection, views: list[tuple[np.ndarray, Camera]], prior: np.ndarray,
+                context: np.ndarray | None = None) -> FitProblem:
+    """What :func:`refine_selections` needs to fit a lattice selection ``sel`` of (N, 3) cluster points."""
+    return FitProblem(points, _starts_of(sel), views, prior, context)
+
+
+def _starts_of(sel: Selection) -> np.ndarray:
+    return sel.starts if sel.starts is not None else sel.box[None]

@@ -84,3 +84,38 @@ def test_merge_joins_an_objects_parts_but_not_the_background():
     assert alone.merged == 1 and len(alone.points) < len(loc.points)
     assert loc.s_iou > alone.s_iou
     assert localize(np.zeros((0, 3)), np.zeros((0, 2)), box2d, CAMERA, prior, LocalizerConfig()) is None
+
+
+def test_every_seed_is_placed_and_the_best_box_wins_over_a_heavier_background():
+    """A motorcycle 12 m ahead whose 2D box also frames a wall 17 m away: the wall's cluster holds more points and
+    more geometry score, so it seeds first, and a motorcycle-sized box on it still projects onto the 2D box with
+    IoU above 0.3. The earlier rule (``stop_iou = 0.3``) kept that box; placing every seed finds the motorcycle."""
+    from hqov3d.localizer.ground import GroundModel
+    from hqov3d.selector import SelectorConfig, select
+
+    rng = np.random.default_rng(5)
+    moto = np.array([12.0, 0.5, -1.8 + 0.7, 2.1, 0.8, 1.4, 1.2])
+    bike = surface_points(moto, rng, 25)
+    box2d = CAMERA.project_boxes(moto[None])[0][0]
+    # the wall's returns fill the 2D box's frustum at 17 m, on a 0.1 m grid (one DBSCAN cluster)
+    yy, zz = np.meshgrid(np.arange(-0.8, 2.2, 0.1), np.arange(-1.6, 1.3, 0.1))
+    wall = np.column_stack([np.full(yy.size, 17.0), yy.ravel(), zz.ravel()])
+    cloud = np.concatenate([bike, wall])
+    ground = GroundModel.fit(np.concatenate([road_points(rng, slope=0.0), cloud]))
+    proj = CAMERA.project_points(cloud)
+    inside = proj.in_image & (proj.uv[:, 0] >= box2d[0]) & (proj.uv[:, 0] <= box2d[2]) & \
+        (proj.uv[:, 1] >= box2d[1]) & (proj.uv[:, 1] <= box2d[3])
+    assert inside[len(bike):].sum() > 3 * inside[: len(bike)].sum()
+    prior = np.array([2.11, 0.77, 1.47])
+    cfg = SelectorConfig(refine=False)
+
+    def place(loc):
+        sel = select(loc.points, loc.box, [(box2d, CAMERA)], prior, ground, cfg)
+        return sel.box, sel.s_total, sel.s_iou, {}
+
+    args = (cloud[inside], proj.uv[inside], box2d, CAMERA, prior)
+    first = localize(*args, LocalizerConfig(stop_iou=0.3), place)
+    every = localize(*args, LocalizerConfig(), place)
+    assert first.seed == 0 and first.box[0] > 15, "the earlier rule stops at the wall"
+    assert every.seed > 0 and every.rank > first.rank
+    assert bev_iou(every.box[None], moto[None])[0, 0] > 0.3

@@ -64,8 +64,12 @@ def test_fit_never_rates_its_box_below_the_lattice_and_stays_in_bounds():
     assert fit.objective >= fit.start_objective
     lo, hi = prior * cfg.size_range[0], prior * cfg.size_range[1]
     assert np.all(fit.box[3:6] >= lo - 1e-9) and np.all(fit.box[3:6] <= hi + 1e-9)
-    assert np.linalg.norm(fit.box[:2] - lattice.starts[0, :2]) <= cfg.max_shift + 1e-9
-    np.testing.assert_allclose(fit.box[2] - fit.box[5] / 2, ground.ground_z(fit.box[None, :2])[0], atol=1e-9)
+    starts = lattice.starts[: cfg.starts]
+    near = np.linalg.norm(fit.box[:2] - starts[:, :2], axis=1) <= cfg.max_shift + 1e-9
+    assert near.any()
+    # the bottom sits at the ground height under the start it was searched around
+    floors = ground.ground_z(starts[:, :2])
+    assert np.isclose(fit.box[2] - fit.box[5] / 2, floors[near], atol=1e-9).any()
     again = fit_continuous(pts, lattice.starts, [(box2d, CAMERA)], prior, ground, 0.5, 0.05, cfg)
     np.testing.assert_array_equal(fit.box, again.box)  # seeded: one frame, one box
 
@@ -98,3 +102,27 @@ def test_refine_switch_and_config_checks():
         ContinuousFitConfig(population=0)
     with pytest.raises(ValueError, match="start box"):
         fit_continuous(pts, np.zeros((0, 7)), [(box2d, CAMERA)], prior, ground, 0.5, 0.05, ContinuousFitConfig())
+
+
+def test_fitting_a_frames_objects_together_gives_each_the_box_it_gets_alone():
+    from hqov3d.selector.continuous import FitProblem, fit_many
+
+    prior = np.array([4.63, 1.97, 1.74])
+    problems, grounds = [], []
+    for seed, n in ((1, 300), (2, 40), (3, 7)):  # clouds padded to different lengths
+        car, pts, ground = _car_scene(0.4 * seed, seed)
+        pts = pts[:n]
+        views = [(CAMERA.project_boxes(car[None])[0][0], CAMERA)]
+        lattice = select(pts, fit_box(pts), views, prior, ground, SelectorConfig(), refine=False)
+        problems.append(FitProblem(pts, lattice.starts, views, prior))
+        grounds.append(ground)
+    ground = grounds[0]  # one frame, one ground model
+    cfg = ContinuousFitConfig()
+    together = fit_many(problems, ground, 0.5, 0.05, cfg)
+    for prob, res in zip(problems, together):
+        alone = fit_continuous(prob.points, prob.starts, prob.views, prob.prior, ground, 0.5, 0.05, cfg)
+        np.testing.assert_array_equal(res.box, alone.box)
+        assert res.objective == alone.objective
+    reordered = fit_many(problems[::-1], ground, 0.5, 0.05, cfg)
+    for a, b in zip(together, reordered[::-1]):
+        np.testing.assert_array_equal(a.box, b.box)
