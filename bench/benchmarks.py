@@ -76,6 +76,24 @@ def refine_batch_speed(spec: DatasetSpec, ckpt: Path, n: int = 2000) -> float:
     return n / (time.perf_counter() - start)
 
 
+def _rerun_only(args: argparse.Namespace, started: float) -> None:
+    """``--only real`` / ``--only generators``: those tables again, into the last run's JSON, and re-render."""
+    res = json.loads(args.json.read_text())
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.only == "real":
+            res["tables"]["real"] = run_real(args.shared, Path(tmp))
+            res["tables"]["confidence"] = analyse(proposal_rows(args.shared, Path(tmp)))
+            shown = render_real(res["tables"]["real"])
+        else:
+            res["tables"]["generators"] = run_generators(args.shared, Path(tmp))
+            shown = render_generators(res["tables"]["generators"])
+    res["real_data_run" if args.only == "real" else "generators_run"] = {
+        "date": time.strftime("%Y-%m-%d"), "minutes": (time.time() - started) / 60, "git": _git()}
+    args.json.write_text(json.dumps(res, indent=1))
+    args.markdown.write_text(render(res))
+    print("\n".join(shown))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--shared", type=Path, default=Path(os.environ.get("HQOV3D_SHARED", "../shared")))
@@ -87,26 +105,8 @@ def main() -> None:
                     help="rerun only these tables; the rest comes from --json")
     args = ap.parse_args()
     started = time.time()
-    if args.only == "real":
-        res = json.loads(args.json.read_text())
-        with tempfile.TemporaryDirectory() as tmp:
-            res["tables"]["real"] = run_real(args.shared, Path(tmp))
-            res["tables"]["confidence"] = analyse(proposal_rows(args.shared, Path(tmp)))
-        res["real_data_run"] = {"date": time.strftime("%Y-%m-%d"), "minutes": (time.time() - started) / 60,
-                                "git": _git()}
-        args.json.write_text(json.dumps(res, indent=1))
-        args.markdown.write_text(render(res))
-        print("\n".join(render_real(res["tables"]["real"])))
-        return
-    if args.only == "generators":
-        res = json.loads(args.json.read_text())
-        with tempfile.TemporaryDirectory() as tmp:
-            res["tables"]["generators"] = run_generators(args.shared, Path(tmp))
-        res["generators_run"] = {"date": time.strftime("%Y-%m-%d"), "minutes": (time.time() - started) / 60,
-                                 "git": _git()}
-        args.json.write_text(json.dumps(res, indent=1))
-        args.markdown.write_text(render(res))
-        print("\n".join(render_generators(res["tables"]["generators"])))
+    if args.only:
+        _rerun_only(args, started)
         return
     res: dict = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
                  f"Python {platform.python_version()}", "command": "python bench/benchmarks.py", "tables": {}}

@@ -38,11 +38,14 @@ NUSCENES_PKL = "nuscenes_demo/n015-2018-07-24-11-22-45+0800.pkl"
 STAGES = ("load", "seeker", "ground", "localizer", "selector", "nms", "total")
 #: cumulative time of these functions (name as cProfile reports it: file suffix, function)
 WATCH = (("localizer/localizer.py", "localize"), ("localizer/localizer.py", "cluster_candidates"),
-         ("localizer/localizer.py", "_components"), ("localizer/localizer.py", "merge_clusters"),
+         ("localizer/dbscan.py", "eps_components"), ("localizer/localizer.py", "merge_clusters"),
          ("localizer/localizer.py", "geometry_scores"), ("localizer/localizer.py", "projected_iou"),
          ("localizer/fit.py", "fit_box"), ("localizer/fit.py", "_hull_points"),
-         ("sklearn/cluster/_dbscan.py", "fit"), ("localizer/ground.py", "fit"), ("selector/selector.py", "select"),
-         ("selector/views.py", "fuse_views"), ("pipeline/propose.py", "_imcv"))
+         ("localizer/ground.py", "fit"), ("selector/selector.py", "select"),
+         ("selector/selector.py", "candidate_boxes"), ("selector/continuous.py", "fit_many"),
+         ("selector/fit_terms.py", "fit_terms"), ("geometry/projection.py", "project_boxes"),
+         ("selector/views.py", "fuse_views"), ("pipeline/detections.py", "imcv_detection"),
+         ("pipeline/detections.py", "finish_imcv"))
 
 
 def cases(data: Path) -> dict[str, tuple[str, tuple[str, ...] | None]]:

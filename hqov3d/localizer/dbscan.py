@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+#: Cell offsets (di, dj, dk) > 0 in lexicographic order within two cells: with cells of eps / sqrt(3) a point's
+#: eps-ball reaches no further; each unordered pair of cells is visited once.
 _HALF_OFFSETS = np.array([(a, b, c) for a in range(-2, 3) for b in range(-2, 3) for c in range(-2, 3)
                           if (a, b, c) > (0, 0, 0)], dtype=np.int64)
 _PAIR_BLOCK = 1 << 18  # point pairs compared at once by the exact test

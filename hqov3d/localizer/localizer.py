@@ -6,8 +6,9 @@
    over the candidates; ``Normalized`` rescales to [0, 1].
 3. DBSCAN (eps 0.5 m, min_samples 1) on the candidates' xyz; cluster score ``S_geo`` = share of the total geometry
    score (eq. 3). With min_samples 1 every point is a core point, so DBSCAN's clusters are the connected components
-   of the graph joining points within eps: :func:`eps_components` finds them on a voxel grid, numbered as sklearn
-   numbers them (by first point), ~10x faster than sklearn on dense frames; min_samples > 1 runs sklearn's DBSCAN.
+   of the graph joining points within eps: :func:`hqov3d.localizer.dbscan.eps_components` finds them on a voxel grid,
+   numbered as sklearn numbers them (by first point), about 9x faster than sklearn on dense KITTI masks;
+   min_samples > 1 runs sklearn's DBSCAN.
 4. Greedy merge in descending ``S_geo`` (Algorithm 1): a cluster joins when the refitted box's projection overlaps
    the 2D box better (``S_IoU`` rises) and the box stays within ``size_tolerance`` x the class prior
    (``thresh_dim = 1.2 x dim_prior``; the two horizontal sizes are compared longest-to-longest), and (our addition)
@@ -48,6 +49,12 @@ class LocalizerConfig:
     stop_iou: float = float("inf")  # stop at the first seed whose box projects at least this well (inf: try all)
     merge: bool = True
     merge_gap: float = 1.0  # False: keep the best cluster alone (the "without cluster merging" ablation)
+
+    def __post_init__(self) -> None:
+        if int(self.seed_attempts) < 1:
+            raise ValueError(f"localizer.seed_attempts must be >= 1, got {self.seed_attempts}")
+        if not self.dbscan_eps > 0:
+            raise ValueError(f"localizer.dbscan_eps must be > 0, got {self.dbscan_eps}")
 
 
 @dataclass
@@ -144,8 +151,6 @@ class Clusters:
         return rows, start
 
 
-#: Cell offsets (di, dj, dk) > 0 in lexicographic order within two cells: with cells of eps / sqrt(3) a point's
-#: eps-ball reaches no further; each unordered pair of cells is visited once.
 def cluster_candidates(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, cfg: LocalizerConfig,
                        indices: np.ndarray | None = None) -> Clusters | None:
     """Steps 2-3: geometry scores, DBSCAN and ``S_geo`` for (N, 3) points with pixels (N, 2) in one 2D box;

@@ -35,7 +35,7 @@ class PendingIMCV:
     det: Detection2D
     camera: object
     base: dict
-    context: np.ndarray
+    context: np.ndarray | None
 
 
 def imcv_detection(det, cam, proj, points, prior, ground, cfg: ProposeConfig, timings, base):
@@ -56,7 +56,7 @@ def imcv_detection(det, cam, proj, points, prior, ground, cfg: ProposeConfig, ti
         if sel is None:
             sel = lattice[key] = select(loc.points, loc.box, [(det.box, cam)], prior, ground, cfg.selector,
                                         refine=False)
-        selections[id(loc)] = sel
+        selections[id(loc)] = (loc, sel)  # the reference keeps the id unique while this detection runs
         select_ms[0] += t_sel()
         return sel.box, sel.s_total, sel.s_iou, selection_details(sel)
 
@@ -65,8 +65,11 @@ def imcv_detection(det, cam, proj, points, prior, ground, cfg: ProposeConfig, ti
     timings["selector"] += select_ms[0]
     if best is None:
         return None, "no LiDAR points in the mask"
-    context = points[np.setdiff1d(inside, best.localized.indices, assume_unique=True)]
-    return PendingIMCV(best, selections.get(id(best.localized)), det, cam, base, context), None
+    context = None  # the other returns in the mask: only the free-space term reads them
+    if cfg.selector.fit.w_free != 0:
+        context = points[np.setdiff1d(inside, best.localized.indices, assume_unique=True)]
+    placed = selections.get(id(best.localized))
+    return PendingIMCV(best, placed[1] if placed else None, det, cam, base, context), None
 
 
 def finish_imcv(pending: list[PendingIMCV], ground, cfg: ProposeConfig, timings
@@ -82,6 +85,10 @@ def finish_imcv(pending: list[PendingIMCV], ground, cfg: ProposeConfig, timings
         for i, sel in zip(fit, refine_selections(problems, [pending[i].selection for i in fit], ground,
                                                  cfg.selector)):
             best = pending[i].best
+            if sel.s_iou < cfg.selector.min_iou <= best.s_iou:
+                # the fit traded projected IoU for coverage below the test the lattice's box passes: keep that box
+                best.details = {**best.details, "fit_rejected": True}
+                continue
             best.box, best.rank, best.s_iou, best.details = sel.box, sel.s_total, sel.s_iou, selection_details(sel)
     timings["selector"] += t()
     out = []

@@ -16,7 +16,7 @@ start. The objective keeps the selector's two terms and adds what the lattice ca
 * ``E``, edge fit: the bird's-eye-view distance from each return to the nearest face the sensor can see (the
   L-shape of a car's near corner, the flank of a bus), capped and scaled the same way. It aligns the yaw with the
   visible surfaces, which point coverage alone cannot do once every point is inside. Its weight shrinks with the
-  prior's length below ``edge_length`` (3 m): a pedestrian's or cyclist's returns are limbs and a frame, not faces
+  prior's longest side below ``edge_length`` (3 m): a pedestrian's or cyclist's returns are limbs and a frame, not faces
   (measured: the full weight cost pedestrians 0.06-0.08 BEV IoU on the nuScenes keyframe and KITTI).
 
 The box with the highest ``J`` among the starts and everything searched wins; a start is one of the candidates, so
@@ -28,10 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hqov3d.geometry.boxes import box_frame_xy, wrap_angle
+from hqov3d.geometry.boxes import wrap_angle
 from hqov3d.geometry.camera import Camera
 from hqov3d.geometry.iou import iou_2d_paired
 from hqov3d.localizer.ground import GroundModel
+from hqov3d.selector.fit_terms import fit_terms
 
 
 @dataclass
@@ -49,16 +50,22 @@ class ContinuousFitConfig:
     sigma_size: float = 0.04
     w_free: float = 0.0
     w_edge: float = 0.1
-    edge_length: float = 3.0  # w_edge x min(1, prior length / this); 0: w_edge for every class
+    edge_length: float = 3.0  # w_edge x min(1, prior's longest side / this); 0: w_edge for every class
     cap: float = 0.5
     max_points: int = 64
 
     def __post_init__(self) -> None:
-        for name in ("starts", "population", "elite", "max_points"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"selector fit {name} must be >= 1, got {getattr(self, name)}")
-        if self.iterations < 0:
-            raise ValueError(f"selector fit iterations must be >= 0, got {self.iterations}")
+        for name, least in (("starts", 1), ("population", 2), ("max_points", 1), ("iterations", 0)):
+            if int(getattr(self, name)) < least:
+                raise ValueError(f"selector fit {name} must be >= {least}, got {getattr(self, name)}")
+        if not 1 <= self.elite <= self.population:
+            raise ValueError(f"selector fit elite must be in [1, population = {self.population}], got {self.elite}")
+        for name in ("sigma_xy", "sigma_yaw", "sigma_size", "cap"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"selector fit {name} must be > 0, got {getattr(self, name)}")
+        for name in ("max_shift", "w_free", "w_edge", "edge_length"):
+            if not float(getattr(self, name)) >= 0:
+                raise ValueError(f"selector fit {name} must be >= 0, got {getattr(self, name)}")
         lo, hi = (float(v) for v in self.size_range)
         if not 0 < lo <= 1 <= hi:
             raise ValueError(f"selector fit size_range must satisfy 0 < lo <= 1 <= hi, got {self.size_range}")
@@ -74,66 +81,6 @@ def subsample(points: np.ndarray, max_points: int) -> tuple[np.ndarray, np.ndarr
     edges = np.linspace(0, n, max_points + 1).astype(np.int64)
     keep = edges[:-1]
     return points[keep], np.diff(edges) / n
-
-
-def _weighted_mean(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """(..., K) from (..., K, N) values and (..., N) weights."""
-    return (values @ weights[..., :, None])[..., 0]
-
-
-def ray_lengths_inside(points: np.ndarray, boxes: np.ndarray, sensor: np.ndarray) -> np.ndarray:
-    """(..., K, N) length of each (..., N, 3) point's ray from the (3,) sensor that runs inside each of (..., K, 7)
-    boxes, counted only where the ray leaves the box before its return (slab method in the box's frame)."""
-    boxes = boxes[..., :, None, :]  # (..., K, 1, 7)
-    u, v = box_frame_xy(points[..., None, :, :2] - boxes[..., :2], boxes[..., 6])  # (..., K, N)
-    su, sv = box_frame_xy(np.asarray(sensor, dtype=np.float64)[:2] - boxes[..., :2], boxes[..., 6])  # (..., K, 1)
-    s = np.stack([su, sv, sensor[2] - boxes[..., 2]], axis=-1)  # (..., K, 1, 3)
-    p = np.stack([u, v, points[..., None, :, 2] - boxes[..., 2]], axis=-1)  # (..., K, N, 3)
-    half = boxes[..., 3:6] / 2
-    d = p - s
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1, t2 = (-half - s) / d, (half - s) / d
-    parallel = d == 0
-    inside_slab = np.abs(s) <= half  # a ray parallel to a slab is inside it for every t or none
-    lo = np.where(parallel, np.where(inside_slab, -np.inf, np.inf), np.minimum(t1, t2)).max(axis=-1)
-    hi = np.where(parallel, np.where(inside_slab, np.inf, -np.inf), np.maximum(t1, t2)).min(axis=-1)
-    t_in, t_out = np.maximum(lo, 0.0), np.minimum(hi, 1.0)
-    through = hi < 1.0  # the ray left the box before its return: the sensor saw through it
-    return np.where(through, np.maximum(t_out - t_in, 0.0), 0.0) * np.linalg.norm(d, axis=-1)
-
-
-def fit_terms(points: np.ndarray, weights: np.ndarray, boxes: np.ndarray, sensor: np.ndarray, margin: float,
-              cap: float, context: np.ndarray | None = None, context_weights: np.ndarray | None = None
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Point coverage, free-space and edge terms of (..., K, 7) boxes for (..., N, 3) cluster points with (..., N)
-    weights (leading axes: problems fitted together; padding points have weight 0).
-
-    Returns:
-        s_pts: (..., K) weighted share of the points inside (within ``margin``);
-        free: (..., K) weighted mean over the (..., C, 3) ``context`` points (the other returns in the detection's
-            view) of the capped length of their sensor rays through the box, over ``cap`` (zeros without context);
-        edge: (..., K) weighted mean of the capped BEV distance to the nearest face the sensor sees, over ``cap``.
-    """
-    box = boxes[..., :, None, :]  # (..., K, 1, 7)
-    u, v = box_frame_xy(points[..., None, :, :2] - box[..., :2], box[..., 6])  # (..., K, N)
-    su, sv = box_frame_xy(np.asarray(sensor, dtype=np.float64)[:2] - box[..., :2], box[..., 6])  # (..., K, 1)
-    a, b, hz = box[..., 3] / 2, box[..., 4] / 2, box[..., 5] / 2
-    dz = np.abs(points[..., None, :, 2] - box[..., 2])
-    inside = (np.abs(u) <= a + margin) & (np.abs(v) <= b + margin) & (dz <= hz + margin)
-    s_pts = _weighted_mean(inside.astype(np.float64), weights)
-    if context is None or context.shape[-2] == 0:
-        free = np.zeros(s_pts.shape)
-    else:
-        free = _weighted_mean(np.minimum(ray_lengths_inside(context, boxes, sensor), cap), context_weights) / cap
-    # Faces the sensor sees: at most one per axis, the one on the sensor's side when the sensor is beyond it.
-    # Distance from each point to the nearest seen face (segment), capped; no face seen (sensor inside): the cap.
-    dist = np.full_like(u, cap)
-    for coord, across, half, half_across, s_coord in ((u, v, a, b, su), (v, u, b, a, sv)):
-        sign = np.where(s_coord >= 0, 1.0, -1.0)
-        seen = np.abs(s_coord) > half
-        d = np.hypot(coord - sign * half, np.maximum(np.abs(across) - half_across, 0.0))
-        dist = np.where(seen, np.minimum(dist, d), dist)
-    return s_pts, free, _weighted_mean(dist, weights) / cap
 
 
 @dataclass
@@ -208,6 +155,8 @@ def fit_many(problems: list[FitProblem], ground: GroundModel, alpha: float, marg
             raise ValueError("fit_continuous needs at least one point")
         if np.asarray(problems[i].starts).size == 0:
             raise ValueError("fit_continuous needs at least one start box")
+        if not problems[i].views:
+            raise ValueError("fit_continuous needs at least one view (2D box, camera)")
         key = (_bucket(len(cloud[0])), _bucket(len(ctx[0])) if len(ctx[0]) else 0)
         groups.setdefault(key, []).append(i)
     out: list[FitResult | None] = [None] * len(problems)
@@ -233,12 +182,13 @@ def _search(problems: list[FitProblem], pts: np.ndarray, w: np.ndarray, ctx: np.
     start_params = starts[..., [0, 1, 3, 4, 5, 6]]  # (B, S, 6)
     # The ground under each start holds for the boxes searched around it (within max_shift of it).
     floor = ground.ground_z(start_params[..., :2].reshape(-1, 2)).reshape(len(problems), n_starts)
-    # Each view's camera scores the boxes of every problem it sees in one call.
-    by_camera: dict[int, tuple[Camera, list[tuple[int, np.ndarray]]]] = {}
+    # Each camera scores the boxes of every problem it sees in one call; (b, v) says which problem and which view.
+    by_camera: dict[int, tuple[Camera, list[tuple[int, int, np.ndarray]]]] = {}
     for b, prob in enumerate(problems):
-        for box2d, camera in prob.views:
-            by_camera.setdefault(id(camera), (camera, []))[1].append((b, np.asarray(box2d, dtype=np.float64)))
+        for v, (box2d, camera) in enumerate(prob.views):
+            by_camera.setdefault(id(camera), (camera, []))[1].append((b, v, np.asarray(box2d, dtype=np.float64)))
     n_views = np.array([len(p.views) for p in problems], dtype=np.float64)
+    most_views = int(n_views.max())
 
     def evaluate(params: np.ndarray, start: np.ndarray):
         """(B, K, 6) parameters around starts (K,) -> boxes (B, K, 7), J, S_pts, S_IoU (B, K)."""
@@ -246,13 +196,15 @@ def _search(problems: list[FitProblem], pts: np.ndarray, w: np.ndarray, ctx: np.
         z = floor[:, start] + size[..., 2] / 2
         boxes = np.concatenate([params[..., :2], z[..., None], size, wrap_angle(params[..., 5:6])], axis=-1)
         s_pts, free, edge = fit_terms(pts, w, boxes, sensor, margin, cfg.cap, ctx, ctx_w)
-        s_iou = np.zeros(s_pts.shape)
+        per_view = np.zeros((most_views,) + s_pts.shape)
         for camera, seen in by_camera.values():
-            rows = np.array([b for b, _ in seen])
+            rows, views = np.array([b for b, _, _ in seen]), np.array([v for _, v, _ in seen])
             proj, visible = camera.project_boxes(boxes[rows].reshape(-1, 7))
-            box2d = np.repeat(np.stack([b2 for _, b2 in seen]), boxes.shape[1], axis=0)
-            iou = np.where(visible, iou_2d_paired(proj, box2d), 0.0)
-            np.add.at(s_iou, rows, iou.reshape(len(rows), -1))
+            box2d = np.repeat(np.stack([b2 for _, _, b2 in seen]), boxes.shape[1], axis=0)
+            per_view[views, rows] = np.where(visible, iou_2d_paired(proj, box2d), 0.0).reshape(len(rows), -1)
+        s_iou = per_view[0].copy()
+        for v in range(1, most_views):  # each problem's views summed in its own order (missing views add 0)
+            s_iou += per_view[v]
         s_iou /= n_views[:, None]
         total = alpha * s_pts + (1 - alpha) * s_iou - cfg.w_free * free - w_edge[:, None] * edge
         return boxes, total, s_pts, s_iou

@@ -120,7 +120,9 @@ def fuse_views(items: list[ViewProposal], points: np.ndarray, ground: GroundMode
             views = [v for i in group for v in items[i].views]
             sel = select(pts, fit_box(pts), views, priors[prop.name], ground, cfg)
             prop.box = sel.box
-            prop.provenance.update(s_pts=sel.s_pts, s_iou=sel.s_iou, s_total=sel.s_total,
+            prop.provenance.update(s_pts=sel.s_pts, s_iou=sel.s_iou, s_total=sel.s_total, candidates=sel.candidates,
                                    cameras=[items[i].proposal.provenance["camera"] for i in group])
+            if sel.fit_gain is not None:
+                prop.provenance["fit_gain"] = sel.fit_gain
         out.append(prop)
     return out

@@ -192,3 +192,29 @@ def test_detections_without_points_are_skipped_with_a_reason(nuscenes_demo_info,
         rec = json.loads((tmp_path / method / "frames" / f"{token}.json").read_text())
         assert rec["proposals"] == [] and [s["reason"] for s in rec["skipped"]] == [reason]
 
+
+
+def test_a_fit_that_fails_the_projected_iou_test_keeps_the_lattice_box(synth_world, monkeypatch):
+    """The continuous fit may trade projected IoU for coverage; where that takes a box below the selector's min_iou
+    that the lattice's box passes, the detection keeps the lattice's box (and says so) instead of being dropped."""
+    import dataclasses
+
+    import hqov3d.pipeline.detections as detections
+
+    ds = open_dataset(synth_world)
+    frame = ds.load_frame(ds.frame_ids()[0])
+    cfg = ProposeConfig(classes=("car",))
+    dets = detections_for_frame(make_seeker(cfg.seeker), make_mask_source(cfg.seeker, ds.root), frame, {"car": "car"})
+    lattice = propose_frame(frame, dets, dataclasses.replace(
+        cfg, selector=dataclasses.replace(cfg.selector, refine=False)))["proposals"]
+    real = detections.refine_selections
+
+    def worse(problems, selections, ground, selector_cfg):
+        return [dataclasses.replace(s, s_iou=0.0) for s in real(problems, selections, ground, selector_cfg)]
+
+    monkeypatch.setattr(detections, "refine_selections", worse)
+    kept = propose_frame(frame, dets, cfg)["proposals"]
+    assert len(kept) == len(lattice) > 0
+    assert all(p.provenance.get("fit_rejected") for p in kept if p.provenance["views"] == 1)
+    np.testing.assert_allclose(sorted(p.box[0] for p in kept if p.provenance["views"] == 1),
+                               sorted(p.box[0] for p in lattice if p.provenance["views"] == 1))

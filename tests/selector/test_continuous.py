@@ -7,7 +7,8 @@ import pytest
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.localizer import GroundModel, fit_box
 from hqov3d.selector import ContinuousFitConfig, SelectorConfig, select
-from hqov3d.selector.continuous import fit_continuous, fit_terms, ray_lengths_inside, subsample
+from hqov3d.selector.continuous import fit_continuous, subsample
+from hqov3d.selector.fit_terms import fit_terms, ray_lengths_inside
 from tests.localizer.scenes import CAMERA, road_points, surface_points
 
 # An axis-aligned 4 x 2 x 2 box 10 m ahead of the sensor: x in [8, 12], y in [-1, 1], z in [-2, 0].
@@ -126,3 +127,34 @@ def test_fitting_a_frames_objects_together_gives_each_the_box_it_gets_alone():
     reordered = fit_many(problems[::-1], ground, 0.5, 0.05, cfg)
     for a, b in zip(together, reordered[::-1]):
         np.testing.assert_array_equal(a.box, b.box)
+
+
+def test_fit_config_and_inputs_are_checked():
+    for bad in ({"elite": 17}, {"population": 1}, {"cap": 0.0}, {"max_shift": -1.0}, {"sigma_xy": -0.1},
+                {"edge_length": -3.0}, {"iterations": -1}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            ContinuousFitConfig(**bad)
+    car, pts, ground = _car_scene()
+    with pytest.raises(ValueError, match="view"):
+        fit_continuous(pts, car[None], [], np.array([4.63, 1.97, 1.74]), ground, 0.5, 0.05, ContinuousFitConfig())
+
+
+def test_an_object_seen_by_two_cameras_gets_the_same_box_alone_and_in_a_batch():
+    from hqov3d.geometry.camera import Camera
+    from hqov3d.selector.continuous import FitProblem, fit_many
+
+    side = Camera("SIDE", CAMERA.intrinsics, CAMERA.lidar2cam @ np.array(
+        [[np.cos(0.5), np.sin(0.5), 0, 0], [-np.sin(0.5), np.cos(0.5), 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]]),
+        CAMERA.image_size)
+    prior = np.array([4.63, 1.97, 1.74])
+    problems = []
+    for seed, cams in ((4, (side, CAMERA)), (5, (CAMERA, side)), (6, (CAMERA,))):
+        car, pts, ground = _car_scene(0.3 * seed, seed)
+        views = [(cam.project_boxes(car[None])[0][0], cam) for cam in cams]
+        lattice = select(pts, fit_box(pts), views, prior, ground, SelectorConfig(), refine=False)
+        problems.append(FitProblem(pts, lattice.starts, views, prior))
+    together = fit_many(problems, ground, 0.5, 0.05, ContinuousFitConfig())
+    for prob, res in zip(problems, together):
+        alone = fit_many([prob], ground, 0.5, 0.05, ContinuousFitConfig())[0]
+        np.testing.assert_array_equal(res.box, alone.box)
+        assert res.s_iou == alone.s_iou
