@@ -12,7 +12,7 @@ start. The objective keeps the selector's two terms and adds what the lattice ca
 * ``F``, free space: the LiDAR saw through every ray up to its return, so a box that the ray of another return in
   the view (``context``) passes through claims space the sensor found empty. Mean over those returns of the length
   of their rays inside the box, capped at ``cap`` metres and divided by it. Off by default (``w_free = 0``): it made
-  boxes worse on every set we measured, real cars most (glass lets the LiDAR through a car).
+  boxes worse on 4 of the 7 sets of BENCHMARKS.md, real KITTI cars most (glass lets the LiDAR through a car).
 * ``E``, edge fit: the bird's-eye-view distance from each return to the nearest face the sensor can see (the
   L-shape of a car's near corner, the flank of a bus), capped and scaled the same way. It aligns the yaw with the
   visible surfaces, which point coverage alone cannot do once every point is inside. Its weight shrinks with the
