@@ -334,18 +334,15 @@ def render(res: dict) -> str:
           f"{28130 * per_frame / 3600 / (16 * 8):.2f} h on 8 such machines with `--backend ray` "
           "(frames are independent; add the 2D detector's time, which dominates on a GPU-less machine).", ""]
     L += [f"Peak memory of the whole benchmark process: {sp['peak_memory_mb']:.0f} MB.", ""]
-    if "real" in res["tables"]:
-        run = res.get("real_data_run")
+    for table, run_key, what, draw in (("real", "real_data_run", "real-data", render_real),
+                                       ("generators", "generators_run", "generator", render_generators)):
+        if table not in res["tables"]:
+            continue
+        run = res.get(run_key)
         if run:
-            L += [f"(The real-data tables below were regenerated on {run['date']} at commit {run['git']} with "
-                  f"`python bench/benchmarks.py --only real`, {run['minutes']:.1f} minutes.)", ""]
-        L += render_real(res["tables"]["real"])
-    if "generators" in res["tables"]:
-        run = res.get("generators_run")
-        if run:
-            L += [f"(The generator tables below were regenerated on {run['date']} at commit {run['git']} with "
-                  f"`python bench/benchmarks.py --only generators`, {run['minutes']:.1f} minutes.)", ""]
-        L += render_generators(res["tables"]["generators"])
+            L += [f"(The {what} tables below were regenerated on {run['date']} at commit {run['git']} with "
+                  f"`python bench/benchmarks.py --only {table}`, {run['minutes']:.1f} minutes.)", ""]
+        L += draw(res["tables"][table])
     if "confidence" in res["tables"]:
         L += render_confidence(res["tables"]["confidence"])
     aca = Path(__file__).parent / "results" / "aca_real.json"

@@ -59,10 +59,10 @@ class Camera:
         return project_boxes(boxes, self.intrinsics, self.lidar2cam, self.image_size)
 
     def projected_iou(self, boxes: np.ndarray, box2d: np.ndarray) -> np.ndarray:
-        """S_IoU of (M, 7) boxes: (M,) IoU of each one's projected visible part with the (4,) 2D box, 0 where a box
-        is not in view."""
+        """S_IoU of (M, 7) boxes: (M,) IoU of each one's projected visible part with the (4,) 2D box (or with its
+        own row of (M, 4) 2D boxes), 0 where a box is not in view."""
         proj, visible = self.project_boxes(boxes)
-        return np.where(visible, iou_2d_paired(proj, np.asarray(box2d, dtype=np.float64)[None]), 0.0)
+        return np.where(visible, iou_2d_paired(proj, np.asarray(box2d, dtype=np.float64).reshape(-1, 4)), 0.0)
 
     def load_image(self) -> np.ndarray:
         """The image as a (H, W, 3) uint8 array.

@@ -45,18 +45,19 @@ def imcv_detection(det, cam, proj, points, prior, ground, cfg: ProposeConfig, ti
     inside = np.flatnonzero(proj.in_image)
     inside = inside[det.contains(proj.uv[inside])]
     select_ms = [0.0]
-    selections, lattice = {}, {}  # the lattice's selection per seed
+    lattice = {}  # the lattice's selection per merged point set (seeds that merge alike share it)
+
+    def key(loc):
+        return np.sort(loc.indices).tobytes()
 
     def place(loc):
         if not cfg.selector.enabled:
             return fitted_placement(loc)
         t_sel = timer()
-        key = np.sort(loc.indices).tobytes()
-        sel = lattice.get(key)
+        sel = lattice.get(key(loc))
         if sel is None:
-            sel = lattice[key] = select(loc.points, loc.box, [(det.box, cam)], prior, ground, cfg.selector,
-                                        refine=False)
-        selections[id(loc)] = (loc, sel)  # the reference keeps the id unique while this detection runs
+            sel = lattice[key(loc)] = select(loc.points, loc.box, [(det.box, cam)], prior, ground, cfg.selector,
+                                             refine=False)
         select_ms[0] += t_sel()
         return sel.box, sel.s_total, sel.s_iou, selection_details(sel)
 
@@ -68,8 +69,7 @@ def imcv_detection(det, cam, proj, points, prior, ground, cfg: ProposeConfig, ti
     context = None  # the other returns in the mask: only the free-space term reads them
     if cfg.selector.fit.w_free != 0:
         context = points[np.setdiff1d(inside, best.localized.indices, assume_unique=True)]
-    placed = selections.get(id(best.localized))
-    return PendingIMCV(best, placed[1] if placed else None, det, cam, base, context), None
+    return PendingIMCV(best, lattice.get(key(best.localized)), det, cam, base, context), None
 
 
 def finish_imcv(pending: list[PendingIMCV], ground, cfg: ProposeConfig, timings

@@ -30,7 +30,6 @@ import numpy as np
 
 from hqov3d.geometry.boxes import wrap_angle
 from hqov3d.geometry.camera import Camera
-from hqov3d.geometry.iou import iou_2d_paired
 from hqov3d.localizer.ground import GroundModel
 from hqov3d.selector.fit_terms import fit_terms
 
@@ -199,9 +198,8 @@ def _search(problems: list[FitProblem], pts: np.ndarray, w: np.ndarray, ctx: np.
         per_view = np.zeros((most_views,) + s_pts.shape)
         for camera, seen in by_camera.values():
             rows, views = np.array([b for b, _, _ in seen]), np.array([v for _, v, _ in seen])
-            proj, visible = camera.project_boxes(boxes[rows].reshape(-1, 7))
             box2d = np.repeat(np.stack([b2 for _, _, b2 in seen]), boxes.shape[1], axis=0)
-            per_view[views, rows] = np.where(visible, iou_2d_paired(proj, box2d), 0.0).reshape(len(rows), -1)
+            per_view[views, rows] = camera.projected_iou(boxes[rows].reshape(-1, 7), box2d).reshape(len(rows), -1)
         s_iou = per_view[0].copy()
         for v in range(1, most_views):  # each problem's views summed in its own order (missing views add 0)
             s_iou += per_view[v]
@@ -232,7 +230,7 @@ def _search(problems: list[FitProblem], pts: np.ndarray, w: np.ndarray, ctx: np.
         boxes, j, s_pts, s_iou = evaluate(pop.reshape(len(problems), -1, 6), cand)
         k = np.argmax(j, axis=1)
         better = j[rows, k] > best[3]
-        for slot, value in zip(range(4), (boxes[rows, k], s_pts[rows, k], s_iou[rows, k], j[rows, k])):
+        for slot, value in enumerate((boxes[rows, k], s_pts[rows, k], s_iou[rows, k], j[rows, k])):
             best[slot] = np.where(better[(...,) + (None,) * (value.ndim - 1)], value, best[slot])
         j = j.reshape(len(problems), n_starts, cfg.population)
         top = np.argsort(-j, axis=2, kind="stable")[..., : cfg.elite]

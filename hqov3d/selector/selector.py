@@ -134,7 +134,7 @@ def refine_selection(points: np.ndarray, sel: Selection, views: list[tuple[np.nd
     """The continuous fit (:mod:`hqov3d.selector.continuous`) from ``sel.starts`` for (N, 3) cluster points and
     (C, 3) ``context`` points (the other returns in the view); S_total of the result is the selector's
     ``alpha_pts * S_pts + (1 - alpha_pts) * S_IoU`` of the fitted box."""
-    return refine_selections([FitProblem(points, _starts_of(sel), views, prior, context)], [sel], ground, cfg)[0]
+    return refine_selections([fit_problem(points, sel, views, prior, context)], [sel], ground, cfg)[0]
 
 
 def refine_selections(problems: list[FitProblem], selections: list[Selection], ground: GroundModel,
