@@ -1,10 +1,12 @@
 """Regenerate BENCHMARKS.md and bench/results/benchmarks.json: paper-shaped quality tables, ablations, the
 confidence-weight sweep, IMCV with all ten classes novel, and speed.
 
-    .venv/bin/python bench/benchmarks.py [--shared ../shared] [--scenes 48] [--epochs 80] [--only real|generators]
+    .venv/bin/python bench/benchmarks.py [--shared ../shared] [--scenes 48] [--epochs 80]
+                                         [--only real|generators|tracks]
 
 (``--only real`` also refits and checks the proposal confidence, ``bench/confidence.py``; ``--only generators`` reruns
-the "Box generators side by side" tables of ``bench/generators.py``, two minutes.)
+the "Box generators side by side" tables of ``bench/generators.py``, two minutes; ``--only tracks`` the track-level
+table of ``bench/tracks.py``, two minutes.)
 
 Everything uses GT2D boxes, the same boxes for every row. Datasets: held-out synthetic scenes (a world of
 ``--scenes`` scenes x 3 keyframes, seed 3; the denoiser trains on the base classes of its ``synth_train`` scenes
@@ -31,6 +33,7 @@ import numpy as np
 from confidence import analyse, proposal_rows, render_confidence  # bench/ is on the path as a script's folder
 from generators import render_generators, run_generators
 from real_data import render_real, run_real
+from tracks import render_tracks, run_tracks
 
 from hqov3d.classes import NOVEL_CLASSES, NUSCENES_CLASSES
 from hqov3d.config import build, parse_overrides
@@ -43,6 +46,7 @@ from hqov3d.pipeline.refine import RefineConfig, run_refine
 from hqov3d.synth.world import SynthConfig, generate_world
 
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist", "Truck")
+RUN_KEYS = {"real": "real_data_run", "generators": "generators_run", "tracks": "tracks_run"}
 DENOISERS = {"HQ-OV3D": [], "no-super": ["model.super_category=false"], "direct": ['model.mode="direct"']}
 
 
@@ -84,11 +88,14 @@ def _rerun_only(args: argparse.Namespace, started: float) -> None:
             res["tables"]["real"] = run_real(args.shared, Path(tmp))
             res["tables"]["confidence"] = analyse(proposal_rows(args.shared, Path(tmp)))
             shown = render_real(res["tables"]["real"])
+        elif args.only == "tracks":
+            res["tables"]["tracks"] = run_tracks(args.shared, Path(tmp))
+            shown = render_tracks(res["tables"]["tracks"])
         else:
             res["tables"]["generators"] = run_generators(args.shared, Path(tmp))
             shown = render_generators(res["tables"]["generators"])
-    res["real_data_run" if args.only == "real" else "generators_run"] = {
-        "date": time.strftime("%Y-%m-%d"), "minutes": (time.time() - started) / 60, "git": _git()}
+    res[RUN_KEYS[args.only]] = {"date": time.strftime("%Y-%m-%d"), "minutes": (time.time() - started) / 60,
+                                "git": _git()}
     args.json.write_text(json.dumps(res, indent=1))
     args.markdown.write_text(render(res))
     print("\n".join(shown))
@@ -101,7 +108,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=80)
     ap.add_argument("--json", type=Path, default=Path("bench/results/benchmarks.json"))
     ap.add_argument("--markdown", type=Path, default=Path("BENCHMARKS.md"))
-    ap.add_argument("--only", choices=("real", "generators"),
+    ap.add_argument("--only", choices=tuple(RUN_KEYS),
                     help="rerun only these tables; the rest comes from --json")
     args = ap.parse_args()
     started = time.time()
@@ -232,6 +239,7 @@ def main() -> None:
         res["speed"] = speed
         res["tables"]["real"] = run_real(args.shared, work / "real")
         res["tables"]["generators"] = run_generators(args.shared, work / "generators")
+        res["tables"]["tracks"] = run_tracks(args.shared, work / "tracks")
         res["tables"]["confidence"] = analyse(proposal_rows(args.shared, work / "real"))
     res["total_minutes"] = (time.time() - started) / 60
     res["git"] = _git()
@@ -239,6 +247,13 @@ def main() -> None:
     args.json.write_text(json.dumps(res, indent=1))
     args.markdown.write_text(render(res))
     print(render(res))
+
+
+def _tracking_ms(res: dict) -> float:
+    """ms per frame of ``track`` on the synthetic scenes of the track-level table (0 before that table existed)."""
+    sets = res["tables"].get("tracks", {})
+    rows = next((s["rows"] for name, s in sets.items() if name.startswith("synthetic")), {})
+    return float(rows.get("track-level", {}).get("ms_per_frame", {}).get("tracking", 0.0))
 
 
 def _git() -> str:
@@ -325,9 +340,12 @@ def render(res: dict) -> str:
         L.append(f"| {w} | {g['frames']} | {_f(g['wall_seconds'], 1)} | {_f(g['frames_per_second'], 2)} |")
     ten = sp["growth"]["10 sweeps"]["total"]
     ref = sp["real nuScenes keyframe"]["refine"].get("total", 0.0) if "real nuScenes keyframe" in sp else 0.0
-    per_frame = (ten + ref) / 1e3
+    track = _tracking_ms(res)
+    per_frame = (ten + ref + track) / 1e3
     L += ["", f"Estimate for nuScenes trainval (28,130 keyframes, 10 sweeps merged, novel classes): "
-          f"{_f(ten, 0)} ms propose (10-sweep row above) + {_f(ref, 0)} ms refine (real keyframe) = "
+          f"{_f(ten, 0)} ms propose (10-sweep row above) + {_f(ref, 0)} ms refine (real keyframe) + "
+          f"{_f(track, 0)} ms `track` (association + consensus + reselection, synthetic all-ten row of the "
+          "track-level table, which has more objects per frame than the novel classes) = "
           f"{per_frame:.2f} s per frame per core, so about {28130 * per_frame / 3600:.1f} core-hours: "
           f"{28130 * per_frame / 3600 / 2:.1f} h on one 2-core machine, "
           f"{28130 * per_frame / 3600 / 16:.2f} h on one 16-core machine, "
@@ -335,7 +353,8 @@ def render(res: dict) -> str:
           "(frames are independent; add the 2D detector's time, which dominates on a GPU-less machine).", ""]
     L += [f"Peak memory of the whole benchmark process: {sp['peak_memory_mb']:.0f} MB.", ""]
     for table, run_key, what, draw in (("real", "real_data_run", "real-data", render_real),
-                                       ("generators", "generators_run", "generator", render_generators)):
+                                       ("generators", "generators_run", "generator", render_generators),
+                                       ("tracks", "tracks_run", "track-level", render_tracks)):
         if table not in res["tables"]:
             continue
         run = res.get(run_key)

@@ -13,7 +13,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "hqov3d"
 LAYERS = {
     "cli": 0,
     "pipeline": 1,
-    **{c: 2 for c in ("seeker", "localizer", "selector", "baseline", "denoiser", "evaluation", "viz", "synth")},
+    **{c: 2 for c in ("seeker", "localizer", "selector", "baseline", "denoiser", "evaluation", "viz", "synth",
+                      "tracker", "review")},
     "data": 3,
     "classes": 4, "config": 4,
     "geometry": 5,

@@ -23,6 +23,7 @@ from hqov3d.cli.options import (
     part,
     with_data_options,
 )
+from hqov3d.cli.track_command import report, tracking_config
 
 
 def _names(text: str | None) -> list[str] | None:
@@ -58,6 +59,9 @@ def propose(
     workers: WorkersOpt = None,
     limit: Annotated[Optional[int], typer.Option(min=1, help="Only the first N frames.")] = None,
     backend: BackendOpt = None, address: RayAddressOpt = None,
+    temporal: Annotated[bool, typer.Option("--temporal", help="Then track them (hqov3d track, settings from the "
+                                                              "config file's [track] table): per-frame boxes in "
+                                                              "OUT/per_frame, tracked ones in OUT/tracked.")] = False,
     overwrite: OverwriteOpt = False,
     config: ConfigOpt = None, set_: SetOpt = None, data_flags: dict | None = None,
 ) -> None:
@@ -71,13 +75,20 @@ def propose(
                             data=data_flags, run={"workers": workers, "limit": limit, "backend": backend,
                                                   "address": address})
     cfg, spec, run = part(ProposeConfig, values), dataset_spec(data, values), part(RunOptions, values, "run")
-    summary = run_propose(spec, cfg, out, workers=run.workers, limit=run.limit, backend=run.backend,
+    if temporal:
+        tracking, _ = tracking_config(config, None)  # checked before the per-frame run starts
+    per_frame = out / "per_frame" if temporal else out
+    summary = run_propose(spec, cfg, per_frame, workers=run.workers, limit=run.limit, backend=run.backend,
                           ray_address=run.address, overwrite=overwrite)
     t = summary["mean_ms_per_frame"]
     _fail_if_nothing_worked(summary, "propose")
     typer.echo(f"{summary['proposals']} proposals from {summary['detections']} detections in "
-               f"{summary['frames'] - len(summary['failed'])}/{summary['frames']} frames -> {out} "
+               f"{summary['frames'] - len(summary['failed'])}/{summary['frames']} frames -> {per_frame} "
                f"({t.get('total', 0):.0f} ms/frame; {len(summary['failed'])} failed)")
+    if temporal:
+        from hqov3d.pipeline.track import run_track
+
+        report(run_track(per_frame, spec, out / "tracked", tracking, overwrite=overwrite), out / "tracked")
 
 
 @app.command("train-denoiser")
@@ -163,6 +174,9 @@ def export(
                                                              "(default: the paper's six base classes).")] = None,
     score_threshold: Annotated[Optional[float], typer.Option(help="Pseudo-labels scoring lower are left out "
                                                                   "(default 0.3).")] = None,
+    decisions: Annotated[Optional[Path], typer.Option("--decisions", help="A review decisions JSON of this run "
+                                                      "(hqov3d review): rejected boxes dropped, edits applied, "
+                                                      "reviewed ones marked is_reviewed.")] = None,
     overwrite: OverwriteOpt = False,
     config: ConfigOpt = None, set_: SetOpt = None, data_flags: dict | None = None,
 ) -> None:
@@ -170,11 +184,15 @@ def export(
     from hqov3d.pipeline.export import ExportConfig, run_export
 
     values = command_values("export", config, set_, to=to, base_classes=_names(base_classes),
-                            score_threshold=score_threshold, data=data_flags)
+                            score_threshold=score_threshold, decisions=decisions and str(decisions), data=data_flags)
     cfg, spec = part(ExportConfig, values), dataset_spec(data, values)
-    summary = run_export(pred, spec, out, cfg.to, cfg.base_classes, cfg.score_threshold, overwrite=overwrite)
+    summary = run_export(pred, spec, out, cfg.to, cfg.base_classes, cfg.score_threshold, overwrite=overwrite,
+                         decisions=cfg.decisions)
+    review = summary.get("review")
     typer.echo(f"exported {summary['frames']} frames ({summary['labels']['base']} base-class boxes, "
-               f"{summary['labels']['pseudo']} pseudo-labels >= {cfg.score_threshold}) -> {out}"
+               f"{summary['labels']['pseudo']} pseudo-labels >= {cfg.score_threshold}"
+               + (f" or accepted; review: {review['rejected']} rejected, {summary['labels']['reviewed']} reviewed"
+                  if review else "") + f") -> {out}"
                + (f"; {summary['frames_left_out']} frames without a complete record left out"
                   if summary["frames_left_out"] else ""))
 
@@ -193,6 +211,9 @@ def evaluate(
     all_gt: Annotated[Optional[bool], typer.Option("--all-gt", help="Count ground truth no camera of its frame sees "
                                                                     "too (default: only what a camera sees can be "
                                                                     "found).", show_default=False)] = None,
+    decisions: Annotated[Optional[Path], typer.Option("--decisions", help="A review decisions JSON of this run "
+                                                      "(hqov3d review): quality before and after it, side by "
+                                                      "side.")] = None,
     overwrite: OverwriteOpt = False,
     config: ConfigOpt = None, set_: SetOpt = None, data_flags: dict | None = None,
 ) -> None:
@@ -201,7 +222,8 @@ def evaluate(
     from hqov3d.evaluation.report import evaluate as run_evaluate
 
     values = command_values("evaluate", config, set_, classes=_names(classes), base=_names(base),
-                            novel=_names(novel), min_points=min_points, all_gt=all_gt, data=data_flags)
+                            novel=_names(novel), min_points=min_points, all_gt=all_gt,
+                            decisions=decisions and str(decisions), data=data_flags)
     cfg, spec = part(EvaluateConfig, values), dataset_spec(data, values)
     cls = list(cfg.classes) if cfg.classes else None
     if cls is None:
@@ -213,12 +235,18 @@ def evaluate(
             raise typer.BadParameter(f"{summary} names no classes; give --classes")
     report = run_evaluate(spec.open(), pred, list(cls), out, cfg.base and list(cfg.base),
                           cfg.novel and list(cfg.novel), spec.split, cfg.min_points, cfg.pictures,
-                          camera_view=not cfg.all_gt, config=effective(evaluate=cfg, data=spec), overwrite=overwrite)
+                          camera_view=not cfg.all_gt, config=effective(evaluate=cfg, data=spec), overwrite=overwrite,
+                          decisions=cfg.decisions)
     for name, s in report["detection"]["subsets"].items():
         q = report["quality"]["subsets"][name]
         typer.echo(f"{name:<6} mAP {s['mAP']:.3f}  NDS {s['NDS']:.3f}  |  mean BEV IoU {q['mean_bev_iou']:.3f}  "
                    f"recall BEV@0.5 {q['recall_bev@0.5']:.3f}  recall 3D@0.5 {q['recall_3d@0.5']:.3f}  "
                    f"({q['gt']} GT, {q['pred']} pred)")
+    if report.get("review"):
+        from hqov3d.evaluation.review import review_table
+
+        typer.echo("before / after review (" + report["review"]["evaluator"] + "):\n"
+                   + "\n".join(review_table(report["review"])))
     if report["failed_frames"]:
         typer.echo(f"{len(report['failed_frames'])} frames failed in the run and are left out "
                    f"(e.g. {next(iter(report['failed_frames']))}); see {out / 'metrics.json'}")

@@ -23,11 +23,29 @@ DEFAULT_ATTRIBUTES = {
 }
 
 
+#: The attribute of a class's box whose track moves at least MOVING_SPEED m/s, and of one that does not.
+MOVING_ATTRIBUTES = {"car": ("vehicle.moving", "vehicle.parked"), "truck": ("vehicle.moving", "vehicle.parked"),
+                     "bus": ("vehicle.moving", "vehicle.stopped"), "trailer": ("vehicle.moving", "vehicle.parked"),
+                     "construction_vehicle": ("vehicle.moving", "vehicle.parked"),
+                     "pedestrian": ("pedestrian.moving", "pedestrian.standing"),
+                     "motorcycle": ("cycle.with_rider", "cycle.without_rider"),
+                     "bicycle": ("cycle.with_rider", "cycle.without_rider")}
+MOVING_SPEED = 0.5
+
+
+def _attribute(name: str, velocity: np.ndarray | None) -> str:
+    if velocity is None or name not in MOVING_ATTRIBUTES:
+        return DEFAULT_ATTRIBUTES.get(name, "")
+    return MOVING_ATTRIBUTES[name][0 if np.hypot(*velocity[:2]) >= MOVING_SPEED else 1]
+
+
 def detection_boxes(sample_token: str, boxes: np.ndarray, names: list[str | None], scores: np.ndarray | None,
-                    lidar2global: np.ndarray | None, num_pts: np.ndarray | None = None) -> list:
+                    lidar2global: np.ndarray | None, num_pts: np.ndarray | None = None,
+                    velocities: np.ndarray | None = None) -> list:
     """The devkit's ``DetectionBox`` of each (N, 7) LiDAR-frame box whose name (a nuScenes detection name, or a
-    devkit slot) is not None: global frame where there is a pose (else the LiDAR frame, ego at its origin), zero
-    velocity, the class's default attribute. ``scores`` None: ground truth (score -1, no attribute)."""
+    devkit slot) is not None: global frame where there is a pose (else the LiDAR frame, ego at its origin), the
+    class's default attribute. ``velocities``: (N, 2) global vx, vy where known (a tracked box; NaN rows: unknown),
+    else zero, and then the attribute follows them. ``scores`` None: ground truth (score -1, no attribute)."""
     from nuscenes.eval.detection.data_classes import DetectionBox
 
     keep = [i for i, n in enumerate(names) if n is not None]
@@ -37,19 +55,22 @@ def detection_boxes(sample_token: str, boxes: np.ndarray, names: list[str | None
     out = []
     for i, b in zip(keep, boxes_to_nuscenes(np.asarray(boxes)[keep], pose)):
         ego = np.asarray(b.center) - pose[:3, 3]
+        vel = None if velocities is None or not np.all(np.isfinite(velocities[i])) else np.asarray(velocities[i])
         out.append(DetectionBox(
             sample_token=sample_token, translation=tuple(float(v) for v in b.center),
             size=tuple(float(v) for v in b.wlh), rotation=tuple(float(v) for v in b.orientation.elements),
-            velocity=(0.0, 0.0), ego_translation=tuple(float(v) for v in ego),
+            velocity=(0.0, 0.0) if vel is None else (float(vel[0]), float(vel[1])),
+            ego_translation=tuple(float(v) for v in ego),
             num_pts=int(num_pts[i]) if num_pts is not None else -1, detection_name=names[i],
             detection_score=float(scores[i]) if scores is not None else -1.0,
-            attribute_name=DEFAULT_ATTRIBUTES.get(names[i], "") if scores is not None else ""))
+            attribute_name=_attribute(names[i], vel) if scores is not None else ""))
     return out
 
 
 def nuscenes_result_boxes(sample_token: str, boxes: np.ndarray, names: list[str], scores: np.ndarray,
-                          lidar2global: np.ndarray) -> list[dict]:
-    """Entries of a nuScenes results file for one sample (LiDAR-frame boxes -> global, wlh, quaternion).
+                          lidar2global: np.ndarray, velocities: np.ndarray | None = None) -> list[dict]:
+    """Entries of a nuScenes results file for one sample (LiDAR-frame boxes -> global, wlh, quaternion;
+    ``velocities`` (N, 2) global, NaN where unknown, see :func:`detection_boxes`).
 
     Names without a nuScenes detection name are left out (the devkit would reject them); beyond
     :data:`MAX_BOXES_PER_SAMPLE` boxes only the best-scoring are kept (ties in input order), with a warning.
@@ -62,7 +83,8 @@ def nuscenes_result_boxes(sample_token: str, boxes: np.ndarray, names: list[str]
                     sample_token, len(keep), MAX_BOXES_PER_SAMPLE, MAX_BOXES_PER_SAMPLE)
         dropped = set(keep) - {keep[i] for i in order}
         names = [None if i in dropped else n for i, n in enumerate(names)]
-    return [b.serialize() for b in detection_boxes(sample_token, boxes, names, scores, lidar2global)]
+    return [b.serialize() for b in detection_boxes(sample_token, boxes, names, scores, lidar2global,
+                                                   velocities=velocities)]
 
 
 def write_nuscenes_results(path: str | Path, results: dict[str, list[dict]], meta: dict | None = None) -> None:

@@ -105,7 +105,8 @@ class QualityAccumulator:
         return out
 
     def breakdown(self, classes: list[str]) -> dict:
-        """Recall at BEV IoU 0.5 and mean matched BEV IoU by ground-truth range and by LiDAR point count."""
+        """Recall at BEV IoU 0.5, the mean over ground truth of its matched BEV IoU (misses 0) and the mean matched
+        BEV IoU, by ground-truth range and by LiDAR point count."""
         rows = [r for c in classes for r in self.per_gt.get(c, [])]
         m = np.concatenate(rows) if rows else np.zeros((0, 3))
         out = {}
@@ -116,6 +117,7 @@ class QualityAccumulator:
                 hit = m[sel, 2]
                 out[key].append({"bin": f"{lo:g}-{hi:g}", "gt": int(sel.sum()),
                                  "recall_bev@0.5": float((hit >= 0.5).mean()) if len(hit) else None,
+                                 "mean_gt_bev_iou": float(hit.mean()) if len(hit) else None,
                                  "mean_matched_bev_iou": float(hit[hit > 0].mean()) if (hit > 0).any() else None})
         return out
 

@@ -25,7 +25,9 @@ from hqov3d.errors import DataError, UnknownClassError
 from hqov3d.evaluation.groundtruth import frame_ground_truth
 from hqov3d.evaluation.nuscenes_metrics import detection_metrics, summarise
 from hqov3d.evaluation.quality import QualityAccumulator
+from hqov3d.evaluation.review import review_comparison, review_markdown
 from hqov3d.files import safe_name, write_atomic
+from hqov3d.review.decisions import load_run_decisions
 
 log = logging.getLogger(__name__)
 #: What ``evaluate`` writes in its folder (the only files ``--overwrite`` deletes there).
@@ -42,6 +44,8 @@ class EvaluateConfig:
         min_points: ground truth with fewer LiDAR points is left out.
         all_gt: count ground truth no camera of its frame sees too (default: only what a camera sees).
         pictures: write the plots and the worst frames' pictures.
+        decisions: a review decisions JSON of the run: quality before and after it, side by side
+            (:mod:`hqov3d.evaluation.review`).
     """
 
     classes: tuple[str, ...] | None = None
@@ -50,6 +54,7 @@ class EvaluateConfig:
     min_points: int = 1
     all_gt: bool = False
     pictures: bool = True
+    decisions: str | None = None
 
 
 @dataclass
@@ -62,7 +67,7 @@ class CompareConfig:
 def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: list[str] | None = None,
              novel: list[str] | None = None, split: str | None = None, min_points: int = 1,
              pictures: bool = True, camera_view: bool = True, config: dict | None = None,
-             overwrite: bool = False) -> dict:
+             overwrite: bool = False, decisions: str | Path | None = None) -> dict:
     """Evaluate a run (see the module docstring); returns what ``metrics.json`` holds.
 
     ``camera_view``: only ground truth some camera of its frame sees counts (:mod:`hqov3d.evaluation.groundtruth`).
@@ -70,7 +75,8 @@ def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: 
     the results JSON with its own ground truth.
     """
     pred, out = Path(pred), Path(out)
-    check_apart(out, {"PRED": pred, "DATA": dataset.root}, "evaluate")
+    check_apart(out, {"PRED": pred, "DATA": dataset.root, "decisions": decisions}, "evaluate")
+    review = load_run_decisions(decisions, pred)
     if pred.is_dir():
         records = read_records(pred)
         results_json = pred / "results_nusc.json"
@@ -122,8 +128,11 @@ def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: 
               "failed_frames": failed, "frames_of_dataset": len(known),
               "classes": list(classes),
               "subsets": subsets, "detection": det, "quality": quality, "worst_frames": _worst(acc.frames)}
+    if review is not None:
+        report["review"] = review_comparison(dataset, records, review, cmap, subsets, truth, split, min_points)
     prepare_output(out, Manifest("evaluate", fingerprint([str(pred.resolve()), classes, base, novel, split, min_points,
-                                                          camera_view]), {"PRED": str(pred), "DATA": str(dataset.root)},
+                                                          camera_view] + ([review.to_json()] if review else [])),
+                                 {"PRED": str(pred), "DATA": str(dataset.root), "decisions": decisions},
                                  sorted(records)), overwrite, EVALUATION_FILES)
     write_atomic(out / "metrics.json", json.dumps(report, indent=1))
     write_atomic(out / "report.md", markdown(report))
@@ -171,6 +180,8 @@ def markdown(report: dict) -> str:
                          f"{_fmt(b['mean_matched_bev_iou'])} |")
     lines += ["", "Worst frames (most missed boxes): " + ", ".join(
         f"`{f['frame_id']}` ({f['missed']} of {f['gt']} missed)" for f in report["worst_frames"]), ""]
+    if report.get("review"):
+        lines += review_markdown(report["review"]) + [""]
     return "\n".join(lines)
 
 

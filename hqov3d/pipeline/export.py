@@ -55,6 +55,8 @@ from hqov3d.pipeline.export_infos import (
     padded_openpcdet_frames,
 )
 from hqov3d.pipeline.export_kitti import write_kitti_frame
+from hqov3d.pipeline.export_review import mark_entry
+from hqov3d.review.decisions import apply_decisions, load_run_decisions
 
 log = logging.getLogger(__name__)
 #: What a KITTI export writes in its folder (the only files ``--overwrite`` deletes there).
@@ -70,12 +72,14 @@ class ExportConfig:
     Attributes:
         to: ``mmdet3d`` (v2 infos), ``openpcdet`` (nuScenes infos) or ``kitti`` (a KITTI object folder).
         base_classes: annotated classes whose ground truth is kept (the paper's six by default).
-        score_threshold: pseudo-labels scoring lower are left out.
+        score_threshold: pseudo-labels scoring lower are left out (unless a reviewer accepted them).
+        decisions: a review decisions JSON of the run (None: no review).
     """
 
     to: str = "mmdet3d"
     base_classes: tuple[str, ...] = BASE_CLASSES
     score_threshold: float = 0.3
+    decisions: str | None = None
 
     def __post_init__(self) -> None:
         if self.to not in EXPORT_FORMATS:
@@ -100,13 +104,18 @@ class BaseClasses:
         return name in self.native or name in self.run
 
 
-def frame_labels(frame, record: FrameRecord, is_base, score_threshold: float) -> tuple[FrameLabels, dict]:
-    """Base GT + pseudo-labels of one loaded frame and its run record; also counts of what was left out."""
+def frame_labels(frame, record: FrameRecord, is_base, score_threshold: float,
+                 reviewed: list[bool] | None = None) -> tuple[FrameLabels, dict, np.ndarray]:
+    """Base GT + pseudo-labels of one loaded frame and its run record; also counts of what was left out, and (N,)
+    which labels a reviewer accepted (``reviewed``: per proposal of the record; those skip ``score_threshold``)."""
     gt_keep = np.array([is_base(n) for n in frame.gt_names], dtype=bool)
     props = record.proposals
-    kept = [p for p in props if p.score >= score_threshold and not is_base(p.name)]
-    dropped = {"below_threshold": sum(p.score < score_threshold for p in props),
-               "base_class_predictions": sum(p.score >= score_threshold and is_base(p.name) for p in props),
+    seen = list(reviewed) if reviewed is not None else [False] * len(props)
+    passes = [p.score >= score_threshold or r for p, r in zip(props, seen)]
+    kept = [p for p, ok in zip(props, passes) if ok and not is_base(p.name)]
+    kept_reviewed = [r for p, ok, r in zip(props, passes, seen) if ok and not is_base(p.name)]
+    dropped = {"below_threshold": sum(not ok for ok in passes),
+               "base_class_predictions": sum(ok and is_base(p.name) for p, ok in zip(props, passes)),
                "novel_ground_truth_withheld": int((~gt_keep).sum())}
     boxes = np.concatenate([frame.gt_boxes[gt_keep], np.array([p.box for p in kept]).reshape(-1, 7)])
     names = tuple(np.array(frame.gt_names, dtype=object)[gt_keep]) + tuple(p.name for p in kept)
@@ -115,7 +124,8 @@ def frame_labels(frame, record: FrameRecord, is_base, score_threshold: float) ->
     num = count_points_in_boxes(frame.xyz, boxes) if len(boxes) else np.zeros(0, np.int64)
     if frame.gt_num_points is not None:
         num[: gt_keep.sum()] = frame.gt_num_points[gt_keep]  # the dataset's own counts for its annotations
-    return FrameLabels(boxes, names, scores, pseudo, num), dropped
+    return FrameLabels(boxes, names, scores, pseudo, num), dropped, np.r_[np.zeros(gt_keep.sum(), bool),
+                                                                          np.array(kept_reviewed, bool)]
 
 
 def _categories(given: dict[str, int] | None) -> dict[str, int]:
@@ -131,8 +141,10 @@ def _labelled(labels: FrameLabels, cats: dict[str, int]) -> FrameLabels:
 
 def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt: str,
                base_classes: tuple[str, ...], score_threshold: float = 0.3, progress: bool = True,
-               overwrite: bool = False) -> dict:
-    """Write the export; returns its summary (also ``<out>.summary.json`` or ``<out>/summary.json``)."""
+               overwrite: bool = False, decisions: str | Path | None = None) -> dict:
+    """Write the export; returns its summary (also ``<out>.summary.json`` or ``<out>/summary.json``).
+
+    ``decisions``: a review decisions file of this run (:mod:`hqov3d.pipeline.export_review`)."""
     from tqdm import tqdm
 
     from hqov3d.data.mmdet3d import Mmdet3dInfoDataset
@@ -140,9 +152,10 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
     if fmt not in EXPORT_FORMATS:
         raise ValueError(f"format must be one of {EXPORT_FORMATS}, got {fmt!r}")
     predictions, out = Path(predictions), Path(out)
-    inputs = {"PRED": predictions, "DATA": spec.path, "data root": spec.data_root}
+    inputs = {"PRED": predictions, "DATA": spec.path, "data root": spec.data_root, "decisions": decisions}
     check_apart(out, inputs, "export", folder=fmt == "kitti")
     run = read_run_summary(predictions)
+    review = load_run_decisions(decisions, predictions)
     dataset = dataclasses.replace(spec, sweeps=1).open()  # counts and paths refer to the keyframe sweep
     if (fmt == "kitti") != (dataset.kind in KITTI_SOURCES):
         raise DataError(f"--format {fmt} does not fit {dataset.kind} data: KITTI (object, tracking) and Argoverse "
@@ -150,13 +163,13 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
     base = BaseClasses(base_classes, dataset, run.get("config", {}).get("classes"))
     if fmt == "kitti":  # only once the inputs are known to be good
         prepare_output(out, Manifest("export", fingerprint([fmt, list(base_classes), score_threshold, run.get(
-            "fingerprint")]), inputs), overwrite, KITTI_EXPORT_FILES)
+            "fingerprint")] + ([review.to_json()] if review else [])), inputs), overwrite, KITTI_EXPORT_FILES)
     else:
         check_info_target(out, overwrite)
     v2_source = isinstance(dataset, Mmdet3dInfoDataset) and dataset.layout == "v2"
     roots = dataset.roots if isinstance(dataset, Mmdet3dInfoDataset) else [dataset.root]
     cats = _categories({v: k for k, v in dataset.categories.items()} if v2_source else None)
-    data_list, infos, missing, counts = [], [], [], {"base": 0, "pseudo": 0}
+    data_list, infos, missing, counts = [], [], [], {"base": 0, "pseudo": 0, **({"reviewed": 0} if review else {})}
     unknown: set[str] = set()
     dropped_total: dict[str, int] = {}
     for index, fid in enumerate(tqdm(dataset.frame_ids(), desc=f"export ({fmt})", unit="frame",
@@ -171,7 +184,8 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
             log.warning("leaving frame %s out of the export: %s", fid, exc)
             missing.append(fid)
             continue
-        labels, dropped = frame_labels(frame, record, base, score_threshold)
+        record, seen = apply_decisions(record, review) if review else (record, None)
+        labels, dropped, reviewed = frame_labels(frame, record, base, score_threshold, seen)
         if fmt == "kitti" and not frame.cameras:
             log.warning("leaving frame %s out of the export: it has no camera for KITTI's image frame", fid)
             missing.append(fid)
@@ -180,23 +194,29 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
             dropped_total[k] = dropped_total.get(k, 0) + int(v)
         counts["base"] += int((~labels.pseudo).sum())
         counts["pseudo"] += int(labels.pseudo.sum())
+        if review:
+            counts["reviewed"] += int(reviewed.sum())
         if fmt == "kitti":
             write_kitti_frame(out, dataset, frame, labels, base)
         elif fmt == "openpcdet":
             infos.append(openpcdet_frame_info(dataset.point_file(fid), roots, frame, labels))
+            if review:
+                infos[-1]["is_reviewed"] = reviewed.copy()
         else:  # built now: the frame (points, images) is not kept
             labels = _labelled(labels, cats)
             unknown.update(set(labels.names) - set(cats))
-            data_list.append(v2_source_entry(dataset, frame, labels, cats, base) if v2_source else mmdet3d_frame_entry(
+            entry = v2_source_entry(dataset, frame, labels, cats, base) if v2_source else mmdet3d_frame_entry(
                 dataset.point_file(fid), roots, index, frame, mmdet3d_instances(labels, cats),
-                gt_attributes(frame, base, labels)))
+                gt_attributes(frame, base, labels))
+            data_list.append(mark_entry(entry, reviewed, frame.cameras) if review else entry)
     if fmt == "mmdet3d":
         if unknown:
             log.warning("classes %s are not in the label map %s: written with label -1, which mmdetection3d "
                         "ignores", sorted(unknown), sorted(cats, key=cats.get))
         write_mmdet3d_infos(out, data_list, cats, {"version": EXPORT_VERSION, "pseudo_labels": {
             "method": run.get("method"), "score_threshold": score_threshold, "base_classes": base.names,
-            "source": str(predictions.resolve())}})
+            "source": str(predictions.resolve()),
+            **({"decisions": str(Path(decisions).resolve()), "review": review.counts()} if review else {})}})
     elif fmt == "openpcdet":
         write_openpcdet_infos(out, infos)
     else:  # the frame list KITTI tools train on (OpenPCDet reads ImageSets/train.txt)
@@ -207,6 +227,8 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
                "frames_left_out": len(missing), "left_out_examples": missing[:5], "labels": counts,
                "not_written": dropped_total, "score_threshold": score_threshold, "base_classes": base.names,
                "dataset": dataclasses.asdict(spec), "predictions": str(predictions.resolve())}
+    if review:
+        summary["review"] = {"decisions": str(Path(decisions).resolve()), **review.counts()}
     if fmt == "openpcdet":  # OpenPCDet cannot draw more sweeps than a frame lists
         summary["openpcdet_padded_frames"] = padded_openpcdet_frames(infos, log)
     if missing:

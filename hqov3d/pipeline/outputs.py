@@ -45,6 +45,15 @@ def write_native_labels(out: Path, frame: Frame, record: FrameRecord) -> None:
         write_atomic(folder / f"tracked_object_labels_{frame.frame_id}.json", json.dumps(recs))
 
 
+def _velocities(record: FrameRecord) -> np.ndarray | None:
+    """(N, 2) global velocities of a record's tracked boxes (``provenance["velocity"]``; NaN for the others), or
+    None where no box has one."""
+    vel = [p.provenance.get("velocity") for p in record.proposals]
+    if all(v is None for v in vel):
+        return None
+    return np.array([v if v is not None else (np.nan, np.nan) for v in vel], dtype=np.float64).reshape(-1, 2)
+
+
 def write_outputs(out: Path, frame_ids: list[str], records: dict[str, FrameRecord], method: str) -> dict:
     """nuScenes results (when every frame has a global pose) and the counts/timings part of ``summary.json``."""
     ok = [records[f] for f in frame_ids if records[f].ok]
@@ -53,8 +62,8 @@ def write_outputs(out: Path, frame_ids: list[str], records: dict[str, FrameRecor
         results = {}
         for f in frame_ids:
             r = records[f]
-            results[f] = (nuscenes_result_boxes(f, r.boxes, list(r.names), r.scores, r.lidar2global)
-                          if r.proposals else [])
+            results[f] = (nuscenes_result_boxes(f, r.boxes, list(r.names), r.scores, r.lidar2global,
+                                                _velocities(r)) if r.proposals else [])
         write_nuscenes_results(Path(out) / "results_nusc.json", results, {"hqov3d_method": method})
     skipped: dict[str, int] = {}
     for r in ok:

@@ -95,19 +95,24 @@ class RefineWorker:
         t0 = time.perf_counter()
         frame = self.dataset.load_frame(fid)
         t1 = time.perf_counter()
-        props = source.proposals
-        scores = np.array([p.score if self.refiner.fuse_with == "proposal" else p.provenance.get("score_2d", p.score)
-                           for p in props])
-        refined, iou, fused, changed = self.refiner.refine(frame, source.boxes, list(source.names), scores)
+        record.proposals = refined_proposals(self.refiner, frame, source.proposals)
         t2 = time.perf_counter()
-        record.proposals = [
-            Proposal(b, p.name, float(s), {**p.provenance, "box_before": p.box.tolist(), "score_before": p.score,
-                                           "iou_pred": float(q), "refined": bool(c)})
-            for p, b, q, s, c in zip(props, refined, iou, fused, changed)]
         record.dataset, record.detections, record.lidar2global = frame.dataset, source.detections, frame.lidar2global
         record.skipped = source.skipped
         record.timings_ms = {"load": (t1 - t0) * 1e3, "refine": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}
         return frame
+
+
+def refined_proposals(refiner, frame: Frame, props: list[Proposal]) -> list[Proposal]:
+    """A frame's proposals refined by a :class:`~hqov3d.denoiser.refiner.Refiner`, each with its box and score
+    before, the predicted IoU and whether it changed in the provenance."""
+    boxes = np.array([p.box for p in props], dtype=np.float64).reshape(-1, 7)
+    scores = np.array([p.score if refiner.fuse_with == "proposal" else p.provenance.get("score_2d", p.score)
+                       for p in props])
+    refined, iou, fused, changed = refiner.refine(frame, boxes, [p.name for p in props], scores)
+    return [Proposal(b, p.name, float(s), {**p.provenance, "box_before": p.box.tolist(), "score_before": p.score,
+                                           "iou_pred": float(q), "refined": bool(c)})
+            for p, b, q, s, c in zip(props, refined, iou, fused, changed)]
 
 
 def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path, out: str | Path,

@@ -7,6 +7,7 @@ from hqov3d.selector.selector import (
     SelectorConfig,
     candidate_boxes,
     fit_problem,
+    rate_boxes,
     refine_selection,
     refine_selections,
     select,
@@ -14,5 +15,5 @@ from hqov3d.selector.selector import (
 from hqov3d.selector.views import ViewProposal, best_of_groups, fuse_views, overlap_groups, view_groups
 
 __all__ = ["ContinuousFitConfig", "Selection", "SelectorConfig", "ViewProposal", "best_of_groups", "candidate_boxes",
-           "fit_problem", "fuse_views", "overlap_groups", "refine_selection", "refine_selections", "select",
-           "view_groups"]
+           "fit_problem", "fuse_views", "overlap_groups", "rate_boxes", "refine_selection", "refine_selections",
+           "select", "view_groups"]

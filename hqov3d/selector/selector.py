@@ -70,7 +70,7 @@ class Selection:
 def candidate_boxes(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, sensor: np.ndarray,
                     ground: GroundModel, cfg: SelectorConfig) -> np.ndarray:
     """(K, 7) candidates for a cluster (N, 3) with fitted box (7,), prior (l, w, h) and sensor position (3,)."""
-    yaws = np.arange(cfg.num_yaws) * (np.pi / cfg.num_yaws)
+    yaws = np.arange(cfg.num_yaws) * (np.pi / max(cfg.num_yaws, 1))  # 0 yaws: the fitted box's heading only
     if cfg.include_fitted_yaw:
         yaws = np.append(yaws, fitted[6])
     sizes = np.asarray(cfg.size_scales)[:, None] * np.asarray(prior)[None, :]  # (S, 3)
@@ -112,14 +112,7 @@ def select(points: np.ndarray, fitted: np.ndarray, views: list[tuple[np.ndarray,
     """
     sensor = np.zeros(3)  # the points are LiDAR returns: their visible side faces the LiDAR
     cands = candidate_boxes(points, fitted, prior, sensor, ground, cfg)
-    # A dense cluster's coverage from an even subsample of it: the share barely moves, the cost drops
-    scored, weights = subsample(points, cfg.max_points)
-    s_pts = points_in_boxes(scored, cands, cfg.points_margin).T.astype(np.float64) @ weights
-    s_iou = np.zeros(len(cands))
-    for box2d, camera in views:
-        s_iou += camera.projected_iou(cands, box2d)
-    s_iou /= len(views)
-    total = cfg.alpha_pts * s_pts + (1 - cfg.alpha_pts) * s_iou
+    s_pts, s_iou, total = rate_boxes(points, cands, views, cfg)
     order = np.argsort(-total, kind="stable")
     k = int(order[0])
     sel = Selection(cands[k], float(s_pts[k]), float(s_iou[k]), float(total[k]), len(cands),
@@ -127,6 +120,19 @@ def select(points: np.ndarray, fitted: np.ndarray, views: list[tuple[np.ndarray,
     if cfg.refine if refine is None else refine:
         sel = refine_selection(points, sel, views, prior, ground, cfg)
     return sel
+
+
+def rate_boxes(points: np.ndarray, boxes: np.ndarray, views: list[tuple[np.ndarray, Camera]], cfg: SelectorConfig
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """S_pts, S_IoU (mean over the views) and S_total, each (K,), of (K, 7) boxes for (N, 3) cluster points."""
+    # A dense cluster's coverage from an even subsample of it: the share barely moves, the cost drops
+    scored, weights = subsample(points, cfg.max_points)
+    s_pts = points_in_boxes(scored, boxes, cfg.points_margin).T.astype(np.float64) @ weights
+    s_iou = np.zeros(len(boxes))
+    for box2d, camera in views:
+        s_iou += camera.projected_iou(boxes, box2d)
+    s_iou /= len(views)
+    return s_pts, s_iou, cfg.alpha_pts * s_pts + (1 - cfg.alpha_pts) * s_iou
 
 
 def refine_selection(points: np.ndarray, sel: Selection, views: list[tuple[np.ndarray, Camera]], prior: np.ndarray,

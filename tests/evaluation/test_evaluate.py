@@ -119,8 +119,10 @@ def test_quality_breakdown_by_range_and_points():
     gt = np.array([[5.0, 0, 0, 4, 2, 1.5, 0], [35.0, 0, 0, 4, 2, 1.5, 0]])
     acc.add(gt[:1], ["car"], gt, ["car", "car"], np.array([300, 3]))
     b = acc.summary()["breakdown"]
-    assert b["by_range_m"][0] == {"bin": "0-10", "gt": 1, "recall_bev@0.5": 1.0, "mean_matched_bev_iou": 1.0}
+    assert b["by_range_m"][0] == {"bin": "0-10", "gt": 1, "recall_bev@0.5": 1.0, "mean_gt_bev_iou": 1.0,
+                                  "mean_matched_bev_iou": 1.0}
     assert b["by_range_m"][3]["recall_bev@0.5"] == 0.0 and b["by_points"][1]["gt"] == 1
+    assert b["by_range_m"][3]["mean_gt_bev_iou"] == 0.0 and b["by_range_m"][3]["mean_matched_bev_iou"] is None
 
 
 @pytest.mark.slow

@@ -1,0 +1,127 @@
+"""Points from every frame of a track, and the selector once more on them.
+
+Each frame's returns inside its track box (or its own proposal's box), grown by ``margin_m``, are moved into the
+object's own frame by the track's pose at that frame: for a static object this is ego-motion compensation, for a
+moving one the alignment by its track. The dense cloud is placed in the best-observed frame, and the selector
+(lattice + continuous fit, :func:`hqov3d.selector.select`) runs on it against the 2D boxes of the best-observed
+frames, each camera moved into that frame. The result, as an offset in the object frame and one size, is every
+frame's box.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from hqov3d.geometry.boxes import points_in_boxes, transform_boxes, wrap_angle
+from hqov3d.geometry.camera import Camera
+from hqov3d.geometry.transforms import invert_rigid
+from hqov3d.localizer import GroundModel
+from hqov3d.selector import SelectorConfig, rate_boxes, select
+from hqov3d.tracker.association import Track
+from hqov3d.tracker.config import TrackConfig
+from hqov3d.tracker.consensus import TrackModel, half_turn
+
+
+@dataclass
+class SequenceFrame:
+    """What tracking needs of one frame: ``time`` s, ``lidar2global`` (4, 4), non-ground ``points`` (N, 3) in the
+    LiDAR frame, its ``ground`` model and ``cameras``; ``point_lags`` (N,) seconds each point is older than the
+    frame, where earlier sweeps were merged in (their ego motion is compensated, an object's own motion is not)."""
+
+    frame_id: str
+    time: float
+    lidar2global: np.ndarray
+    points: np.ndarray
+    ground: GroundModel
+    cameras: dict[str, Camera]
+    point_lags: np.ndarray | None = None
+
+
+def object_pose(pose: np.ndarray, lidar2global: np.ndarray) -> np.ndarray:
+    """(4, 4) object -> LiDAR transform of a global (4,) x, y, z, yaw pose in a frame with that ``lidar2global``."""
+    c, s = np.cos(pose[3]), np.sin(pose[3])
+    obj2global = np.eye(4)
+    obj2global[:2, :2] = [[c, -s], [s, c]]
+    obj2global[:3, 3] = pose[:3]
+    return invert_rigid(lidar2global) @ obj2global
+
+
+def gather_points(track: Track, model: TrackModel, poses: list[np.ndarray], frames: list[SequenceFrame],
+                  own_boxes: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 3) points of every frame of the track in the object frame, and (T,) how many came from each frame.
+
+    A moving track takes no points of merged earlier sweeps: they smear it along its path (placing them by the
+    track's pose at their sweep's time measured no better than leaving them out, on the synthetic scenes with
+    three sweeps merged); its other keyframes give it points.
+
+    Args:
+        poses: per observation, the (4, 4) object -> LiDAR transform of its frame.
+        own_boxes: (T, 7) each observation's own box in its LiDAR frame.
+    """
+    clouds, counts = [], []
+    track_box = np.concatenate([[0.0, 0.0, 0.0], model.size, [0.0]])[None]
+    for obs, pose, own in zip(track.observations, poses, own_boxes):
+        frame = frames[obs.frame]
+        to_object = invert_rigid(pose)
+        local = frame.points @ to_object[:3, :3].T + to_object[:3, 3]
+        boxes = np.concatenate([track_box, transform_boxes(own[None], to_object)])
+        keep = points_in_boxes(local, boxes, margin).any(axis=1)
+        if model.moving and frame.point_lags is not None:
+            keep &= frame.point_lags <= 0
+        clouds.append(local[keep])
+        counts.append(int(keep.sum()))
+    return (np.concatenate(clouds) if clouds else np.zeros((0, 3))), np.array(counts)
+
+
+def moved_camera(camera: Camera, transform: np.ndarray) -> Camera:
+    """``camera`` seeing points given in another frame, ``transform`` (4, 4) taking them into the camera's LiDAR
+    frame."""
+    return Camera(camera.name, camera.intrinsics, camera.lidar2cam @ transform, camera.image_size, camera.image_path)
+
+
+def reselect(track: Track, model: TrackModel, poses: list[np.ndarray], frames: list[SequenceFrame],
+             provenances: list[dict], prior: np.ndarray, selector: SelectorConfig, cfg: TrackConfig
+             ) -> tuple[np.ndarray, dict]:
+    """The track's box in its object frame, (7,) ``[dx, dy, dz, l, w, h, dyaw]``, and what the reselection saw.
+
+    Args:
+        poses: per observation, the (4, 4) object -> LiDAR transform of its frame (:func:`object_pose`).
+        provenances: per observation, its proposal's provenance (``camera``, ``box2d`` give its view).
+    """
+    consensus = np.concatenate([[0.0, 0.0, 0.0], model.size, [0.0]])
+    own = np.array([transform_boxes(np.asarray(o.box)[None], invert_rigid(frames[o.frame].lidar2global))[0]
+                    for o in track.observations])
+    local, counts = gather_points(track, model, poses, frames, own, cfg.margin_m)
+    info = {"points_accumulated": int(len(local)), "frames_with_points": int((counts > 0).sum())}
+    order = np.argsort(-model.weights, kind="stable")
+    ref = int(order[0])
+    views = []
+    for i in order:
+        prov, frame = provenances[i], frames[track.observations[i].frame]
+        if len(views) < cfg.max_views and prov.get("camera") in frame.cameras and "box2d" in prov:
+            move = poses[i] @ invert_rigid(poses[ref])
+            views.append((np.asarray(prov["box2d"], dtype=np.float64), moved_camera(frame.cameras[prov["camera"]],
+                                                                                    move)))
+    if len(local) == 0 or not views:
+        return consensus, {**info, "reselected": False}
+    pose = poses[ref]
+    points = local @ pose[:3, :3].T + pose[:3, 3]
+    start = transform_boxes(consensus[None], pose)[0]
+    ground = frames[track.observations[ref].frame].ground
+    if model.moving:  # the motion's heading: the lattice and the fit search the box at that heading only
+        selector = dataclasses.replace(selector, num_yaws=0, include_fitted_yaw=True,
+                                       fit=dataclasses.replace(selector.fit, sigma_yaw=1e-6))
+    sel = select(points, start, views, prior, ground, selector)
+    _, _, start_total = rate_boxes(points, start[None], views, selector)
+    if sel.s_total < start_total[0]:
+        return consensus, {**info, "reselected": False}
+    box = transform_boxes(sel.box[None], invert_rigid(pose))[0]
+    dyaw = float(half_turn(box[6]))
+    if abs(dyaw) > np.pi / 4:  # the same solid turned by a right angle: length and width swap
+        box[[3, 4]] = box[[4, 3]]
+        dyaw = float(half_turn(dyaw - np.pi / 2))
+    box[6] = 0.0 if model.moving else wrap_angle(dyaw)
+    return box, {**info, "reselected": True, "s_pts": sel.s_pts, "s_iou": sel.s_iou, "s_total": sel.s_total,
+                 "views": len(views)}

@@ -1,0 +1,70 @@
+"""Settings of track-level pseudo-labels (``hqov3d track``, ``propose --temporal``); beyond the paper, which works
+frame by frame."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hqov3d.errors import ConfigError
+
+#: m/s the slower classes of nuScenes, KITTI and Argoverse move at most (a walker, a parked cone).
+SLOW_CLASSES: dict[str, float] = {
+    "pedestrian": 3.0, "Pedestrian": 3.0, "Person_sitting": 1.0, "PEDESTRIAN": 3.0, "STROLLER": 3.0,
+    "WHEELCHAIR": 3.0, "traffic_cone": 1.0, "barrier": 1.0, "ON_ROAD_OBSTACLE": 1.0,
+}
+
+
+@dataclass
+class TrackConfig:
+    """How proposals of consecutive frames become tracks, and tracks one box each.
+
+    Attributes:
+        gate_m: a detection further than this (BEV, metres) from a track's predicted centre is not that track's,
+            plus ``gate_per_m`` x the prior's length (a bus's centre jitters more than a cone's).
+        max_speed: m/s a track with one detection may have moved since (its velocity is still unknown);
+            ``max_speeds`` per class where it is lower (people walk, cones and barriers stand).
+        min_hits: detections before a track is confirmed; unconfirmed detections stay as they were, untracked.
+        max_misses: consecutive frames a track may go unseen (out of view, occluded) and still continue.
+        moving_speed: m/s of the track's fitted constant velocity above which it is moving (heading from motion);
+            ``moving_distance`` the distance it must also cover over the track; a slower track covering
+            ``drift_distance`` still takes its positions (not its heading) from the fit.
+        window: frames on each side of a frame in its local constant-velocity fit (positions, heading).
+        margin_m: points within this of a frame's box are the object's (gathered from every frame).
+        max_views: camera views (the best-observed frames' 2D boxes) the reselection scores against.
+        keep_dense: a frame whose own box holds at least this many points keeps it (0: every frame takes the
+            track's box); the track helps where a frame alone cannot.
+        evidence_weight: share of the track's evidence in a tracked box's score (0: the frame's own score).
+        fill_gaps: boxes for the frames a confirmed track was missed in, interpolated, scored ``gap_score`` x the
+            track's lowest score.
+    """
+
+    gate_m: float = 1.5
+    gate_per_m: float = 0.25
+    max_speed: float = 15.0
+    max_speeds: dict[str, float] = field(default_factory=lambda: dict(SLOW_CLASSES))
+    min_hits: int = 2
+    max_misses: int = 2
+    moving_speed: float = 0.3
+    moving_distance: float = 1.0
+    drift_distance: float = 0.9
+    window: int = 3
+    margin_m: float = 0.05
+    max_views: int = 6
+    keep_dense: int = 100
+    evidence_weight: float = 0.5
+    fill_gaps: bool = False
+    gap_score: float = 0.5
+
+    def __post_init__(self) -> None:
+        self.max_speeds = {str(k): float(v) for k, v in self.max_speeds.items()}
+        if any(not v > 0 for v in self.max_speeds.values()):
+            raise ConfigError(f"track.max_speeds must be > 0, got {self.max_speeds}")
+        for name in ("gate_m", "max_speed", "margin_m"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"track.{name} must be > 0, got {getattr(self, name)}")
+        if self.keep_dense < 0:
+            raise ConfigError(f"track.keep_dense must be >= 0, got {self.keep_dense}")
+        if self.min_hits < 1 or self.max_misses < 0 or self.window < 1 or self.max_views < 1:
+            raise ConfigError("track.min_hits, track.window and track.max_views must be >= 1, track.max_misses >= 0")
+        for name in ("evidence_weight", "gap_score"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ConfigError(f"track.{name} must be in [0, 1], got {getattr(self, name)}")

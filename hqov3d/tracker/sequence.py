@@ -1,0 +1,96 @@
+"""One sequence's proposals -> tracked proposals: association per class, consensus and reselection per confirmed
+track, every frame's box from the track, the track's evidence in the score, and (optionally) the frames a track
+was missed in filled."""
+from __future__ import annotations
+
+import numpy as np
+
+from hqov3d.data.records import Proposal
+from hqov3d.geometry.boxes import transform_boxes
+from hqov3d.geometry.iou import bev_iou
+from hqov3d.selector import SelectorConfig
+from hqov3d.tracker.accumulation import SequenceFrame, object_pose, reselect
+from hqov3d.tracker.association import Observation, Track, associate
+from hqov3d.tracker.config import TrackConfig
+from hqov3d.tracker.consensus import TrackModel, track_model
+
+
+def observations(frames: list[SequenceFrame], proposals: list[list[Proposal]], name: str) -> list[list[Observation]]:
+    """Per frame, its proposals of class ``name`` as observations in the global frame (weight: points x score)."""
+    out = []
+    for k, (frame, props) in enumerate(zip(frames, proposals)):
+        idx = [i for i, p in enumerate(props) if p.name == name]
+        boxes = transform_boxes(np.array([props[i].box for i in idx]).reshape(-1, 7), frame.lidar2global)
+        out.append([Observation(k, i, frame.time, b, props[i].score,
+                                max(1, int(props[i].provenance.get("points_in_box", 1))) * props[i].score)
+                    for i, b in zip(idx, boxes)])
+    return out
+
+
+def evidence(scores: np.ndarray, hits: int, consistency: float) -> float:
+    """A track's evidence in [0, 1]: its mean score, discounted for a short track and for frames whose own boxes
+    disagree with the track's (``consistency``: their mean BEV IoU with it)."""
+    return float(scores.mean() * (1 - np.exp(-hits / 3)) * (0.5 + 0.5 * consistency))
+
+
+def track_sequence(frames: list[SequenceFrame], proposals: list[list[Proposal]], priors: dict[str, np.ndarray],
+                   selector: SelectorConfig, cfg: TrackConfig, first_id: int = 0
+                   ) -> tuple[list[list[Proposal]], int]:
+    """Tracked proposals of every frame of one sequence (frames in time order) and the next free track id.
+
+    Each frame keeps its proposals in their order, each with the box of its track in that frame, ``track_id``,
+    ``track_frames``, ``track_moving`` and the frame's own box and score (``box_frame``, ``score_frame``) in its
+    provenance; a detection no track confirmed keeps its box. Filled gaps are appended (``gap_filled``).
+    """
+    out = [[Proposal(p.box.copy(), p.name, p.score, dict(p.provenance)) for p in props] for props in proposals]
+    next_id = first_id
+    for name in sorted(priors):
+        tracks = associate(observations(frames, proposals, name), name, float(priors[name][0]), cfg, next_id)
+        next_id += len(tracks)
+        for trk in tracks:
+            if trk.hits < cfg.min_hits:
+                obs = trk.observations[0]
+                prop = out[obs.frame][obs.index]
+                prop.provenance.update(track_frames=1, score_frame=prop.score)
+                prop.score = (1 - cfg.evidence_weight) * prop.score + cfg.evidence_weight * evidence(
+                    np.array([prop.score]), 1, 1.0)
+                continue
+            _apply_track(trk, frames, proposals, out, priors[name], selector, cfg)
+    return out, next_id
+
+
+def _apply_track(trk: Track, frames: list[SequenceFrame], proposals: list[list[Proposal]], out: list[list[Proposal]],
+                 prior: np.ndarray, selector: SelectorConfig, cfg: TrackConfig) -> None:
+    model: TrackModel = track_model(trk, cfg)
+    poses = [object_pose(model.pose(o.time), frames[o.frame].lidar2global) for o in trk.observations]
+    provs = [proposals[o.frame][o.index].provenance for o in trk.observations]
+    local, info = reselect(trk, model, poses, frames, provs, prior, selector, cfg)
+    boxes = np.array([transform_boxes(local[None], pose)[0] for pose in poses])
+    own = np.array([proposals[o.frame][o.index].box for o in trk.observations])
+    agree = np.array([bev_iou(a[None], b[None])[0, 0] for a, b in zip(own, boxes)])
+    scores = np.array([o.score for o in trk.observations])
+    track_evidence = evidence(scores, trk.hits, float(agree.mean()))
+    shared = {"track_id": trk.track_id, "track_frames": trk.hits, "track_moving": model.moving,
+              "track_speed": round(model.speed, 3), **info}
+    for o, box, iou in zip(trk.observations, boxes, agree):
+        prop = out[o.frame][o.index]
+        dense = 0 < cfg.keep_dense <= int(prop.provenance.get("points_in_box", 0))
+        prop.provenance.update(shared, box_frame=prop.box.tolist(), score_frame=prop.score,
+                               track_agreement=float(iou), kept_frame_box=dense,
+                               velocity=[round(float(v), 3) for v in model.velocity(o.time)])
+        if not dense:
+            prop.box = box
+        prop.score = (1 - cfg.evidence_weight) * prop.score + cfg.evidence_weight * track_evidence
+    if not cfg.fill_gaps:
+        return
+    seen = {o.frame for o in trk.observations}
+    first, last = trk.observations[0].frame, trk.observations[-1].frame
+    low = float(min(p.score for p in (out[o.frame][o.index] for o in trk.observations)))
+    for k in range(first + 1, last):
+        if k in seen:
+            continue
+        pose = object_pose(model.pose(frames[k].time), frames[k].lidar2global)
+        box = transform_boxes(local[None], pose)[0]
+        out[k].append(Proposal(box, trk.name, cfg.gap_score * low, {
+            **shared, "gap_filled": True, "velocity": [round(float(v), 3) for v in model.velocity(frames[k].time)]}))
+

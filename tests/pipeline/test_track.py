@@ -1,0 +1,111 @@
+"""``hqov3d track`` / ``propose --temporal`` on the synthetic world and the real sequences in ../shared."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from hqov3d.cli import app
+from hqov3d.data import DatasetSpec
+from hqov3d.data.records import read_records
+from hqov3d.denoiser.train import train_denoiser
+from hqov3d.errors import DataError
+from hqov3d.pipeline.propose import ProposeConfig, run_propose
+from hqov3d.pipeline.track import TrackingConfig, run_track, sequences
+from tests.conftest import DATA, need, small_denoiser_config
+
+runner = CliRunner()
+CLASSES = "car,pedestrian,barrier,truck,traffic_cone"
+
+
+@pytest.fixture(scope="module")
+def proposals(synth_world, tmp_path_factory):
+    out = tmp_path_factory.mktemp("per_frame")
+    run_propose(DatasetSpec(str(synth_world)), ProposeConfig(classes=tuple(CLASSES.split(","))), out, progress=False)
+    return out
+
+
+def test_track_command_writes_tracked_records_and_resumes(synth_world, proposals, tmp_path):
+    out = tmp_path / "tracked"
+    res = runner.invoke(app, ["track", str(proposals), "--data", str(synth_world), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "tracks over 3 sequences" in res.output
+    src, got = read_records(proposals), read_records(out)
+    assert set(got) == set(src)
+    tracked = [p for r in got.values() for p in r.proposals if "track_id" in p.provenance]
+    assert tracked, "two keyframes per scene: the objects seen in both are tracks"
+    by_track: dict[int, list] = {}
+    for p in tracked:
+        by_track.setdefault(p.provenance["track_id"], []).append(p)
+    for props in by_track.values():  # one size per track (a frame of >= keep_dense points keeps its own box)
+        moved = [p for p in props if not p.provenance["kept_frame_box"]]
+        assert all(np.allclose(p.box[3:6], moved[0].box[3:6]) for p in moved)
+        assert all(len(p.provenance["box_frame"]) == 7 for p in props)
+        kept = [p for p in props if p.provenance["kept_frame_box"]]
+        assert all(np.array_equal(p.box, np.round(p.provenance["box_frame"], 5)) for p in kept)
+    assert sum(len(r.proposals) for r in got.values()) == sum(len(r.proposals) for r in src.values())
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["method"] == "imcv+track" and (out / "results_nusc.json").is_file()
+    before = {f: (out / "frames" / f"{f}.json").read_bytes() for f in got}
+    res = runner.invoke(app, ["track", str(proposals), "--data", str(synth_world), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert before == {f: (out / "frames" / f"{f}.json").read_bytes() for f in got}
+    # a different setting is another run: refused without --overwrite
+    res = runner.invoke(app, ["track", str(proposals), "--data", str(synth_world), "--out", str(out),
+                              "--set", "track.min_hits=3"])
+    assert res.exit_code != 0 and "another configuration" in str(res.exception)
+    # no command writes into its inputs
+    res = runner.invoke(app, ["track", str(proposals), "--data", str(synth_world), "--out", str(proposals / "t")])
+    assert res.exit_code != 0 and "inside its input PROPOSALS" in str(res.exception)
+
+
+@pytest.mark.slow
+def test_propose_temporal_and_the_denoiser_after_the_consensus(synth_world, proposals, tmp_path):
+    out = tmp_path / "temporal"
+    res = runner.invoke(app, ["propose", str(synth_world), "--seeker", "gt2d", "--classes", CLASSES, "--out",
+                              str(out), "--temporal"])
+    assert res.exit_code == 0, res.output
+    direct = tmp_path / "direct"
+    run_track(proposals, DatasetSpec(str(synth_world)), direct, progress=False)
+    a, b = read_records(out / "tracked"), read_records(direct)
+    assert {f: [p.to_json() for p in r.proposals] for f, r in a.items()} == \
+        {f: [p.to_json() for p in r.proposals] for f, r in b.items()}, "--temporal runs the same code as track"
+    ckpt = tmp_path / "ckpt"
+    train_denoiser(DatasetSpec(str(synth_world), split="synth_train"), small_denoiser_config(), ckpt, progress=False)
+    refined = tmp_path / "refined"
+    summary = run_track(proposals, DatasetSpec(str(synth_world)), refined,
+                        TrackingConfig(checkpoint=str(ckpt)), progress=False)
+    assert summary["method"] == "imcv+track+aca"
+    props = [p for r in read_records(refined).values() for p in r.proposals]
+    assert props and all("iou_pred" in p.provenance for p in props)
+    tracked = [p for p in props if "track_id" in p.provenance]
+    assert tracked and all("box_before" in p.provenance for p in tracked)
+
+
+def test_frames_without_poses_are_an_error_naming_the_frame(tmp_path):
+    root = need(DATA / "kitti_tracking" / "training")
+    per_frame = tmp_path / "p"
+    run_propose(DatasetSpec(str(root)), ProposeConfig(classes=("Car",)), per_frame, limit=2, progress=False)
+    with pytest.raises(DataError, match=r"0000_000000.*no global pose"):
+        run_track(per_frame, DatasetSpec(str(root)), tmp_path / "t", progress=False)
+    res = runner.invoke(app, ["track", str(per_frame), "--data", str(root), "--out", str(tmp_path / "t2")])
+    assert res.exit_code != 0 and "no global pose" in str(res.exception)
+
+
+@pytest.mark.slow
+def test_argoverse_log_is_one_sequence_with_tracks(tmp_path):
+    root = need(DATA / "argoverse1" / "sample_log")
+    per_frame = tmp_path / "p"
+    run_propose(DatasetSpec(str(root)), ProposeConfig(classes=("VEHICLE",)), per_frame, limit=6, progress=False)
+    summary = run_track(per_frame, DatasetSpec(str(root)), tmp_path / "t", progress=False)
+    assert summary["sequences"] == 1 and summary["tracks"] > 0
+    lengths = [p.provenance.get("track_frames", 1) for r in read_records(tmp_path / "t").values()
+               for p in r.proposals]
+    assert max(lengths) >= 4  # parked and moving cars seen in most of the 6 sweeps
+
+
+def test_sequences_split_by_key_and_clock_jumps():
+    items = [("a", "s1", 0.0), ("b", "s1", 0.5), ("c", "s1", 9.0), ("d", "s2", 0.2), ("e", "s1", 1.0)]
+    assert sequences(items, 5.0) == [["a", "b", "e"], ["c"], ["d"]]

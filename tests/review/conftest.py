@@ -1,0 +1,53 @@
+"""What the review tests share: a small synthetic run (the synthetic world proposed with GT2D for all ten classes),
+its review page, and Debian's Chromium driven by Playwright (skipped, saying why, where either is missing)."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+
+
+@pytest.fixture(scope="session")
+def review_run(synth_world, tmp_path_factory) -> Path:
+    from hqov3d.classes import NUSCENES_CLASSES
+    from hqov3d.data import DatasetSpec
+    from hqov3d.pipeline.propose import ProposeConfig, run_propose
+
+    out = tmp_path_factory.mktemp("review_run") / "run"
+    run_propose(DatasetSpec(str(synth_world)), ProposeConfig(classes=NUSCENES_CLASSES), out, progress=False)
+    return out
+
+
+def chromium_path() -> str:
+    for name in ("/usr/bin/chromium", "chromium", "chromium-browser"):
+        found = shutil.which(name)
+        if found:
+            return found
+    pytest.skip("no Chromium browser installed (Debian: apt-get install chromium; .ci/run installs it as root)")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    exe = chromium_path()
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        pytest.skip("Playwright for Python is not installed (pip install -c requirements.lock -e '.[dev]')")
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def page_dir(synth_world, review_run, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("review_page") / "page"
+    from hqov3d.data import DatasetSpec
+    from hqov3d.review.build import build_review
+
+    build_review(review_run, DatasetSpec(str(synth_world)), out, progress=False)
+    return out
