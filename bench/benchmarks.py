@@ -350,7 +350,8 @@ def render(res: dict) -> str:
           f"{28130 * per_frame / 3600 / 2:.1f} h on one 2-core machine, "
           f"{28130 * per_frame / 3600 / 16:.2f} h on one 16-core machine, "
           f"{28130 * per_frame / 3600 / (16 * 8):.2f} h on 8 such machines with `--backend ray` "
-          "(frames are independent; add the 2D detector's time, which dominates on a GPU-less machine).", ""]
+          "(frames are independent, and so are `track`'s scenes: `--workers`; add the 2D detector's time, which "
+          "dominates on a GPU-less machine).", ""]
     L += [f"Peak memory of the whole benchmark process: {sp['peak_memory_mb']:.0f} MB.", ""]
     for table, run_key, what, draw in (("real", "real_data_run", "real-data", render_real),
                                        ("generators", "generators_run", "generator", render_generators),

@@ -95,16 +95,31 @@ def _f(v, d=3) -> str:
     return "-" if v is None else f"{v:.{d}f}"
 
 
+def sparse(q: dict) -> tuple[int, float | None, float | None]:
+    """(GT, BEV IoU/GT, recall BEV@0.5) over the ground truth with fewer than 20 points (the 1-5 and 5-20 bins)."""
+    rows = [q["bins"][b] for b in ("1-5", "5-20") if b in q["bins"] and q["bins"][b]["gt"]]
+    n = sum(r["gt"] for r in rows)
+    if not n:
+        return 0, None, None
+    return n, *(sum(r[k] * r["gt"] for r in rows) / n for k in ("mean_gt_bev_iou", "recall_bev@0.5"))
+
+
+def _change(new: float | None, old: float | None) -> str:
+    return "" if new is None or not old else f" ({100 * (new / old - 1):+.0f}%)"
+
+
 def render_tracks(res: dict) -> list[str]:
     L = ["## Track-level pseudo-labels (issue 14)", "",
          "`python bench/tracks.py`: per-frame IMCV against `hqov3d track` on the same proposals (GT2D boxes). Per "
          "ground truth with >= 1 LiDAR point: BEV IoU/GT (matched BEV IoU, misses 0) and recall at BEV IoU 0.5, "
-         "overall and by the box's LiDAR points; 3D IoU of matched pairs; yaw error in radians (modulo pi). "
-         "Tracking ms: association + consensus + reselection per frame (loading not included).", ""]
-    head = ("| set | subset | row | GT | BEV IoU/GT | 3D IoU | R BEV@0.5 | yaw err | "
+         "overall, by the box's LiDAR points, and over the boxes with fewer than 20 points (change against the "
+         "per-frame row in brackets); 3D IoU of matched pairs; yaw error in radians (modulo pi). Tracking ms: "
+         "association + consensus + reselection per frame (loading not included).", ""]
+    head = ("| set | subset | row | GT | BEV IoU/GT | 3D IoU | R BEV@0.5 | yaw err | < 20 pts: GT, IoU/GT, R | "
             + " | ".join(f"{b} pts IoU/R" for b in BINS) + " | tracks | tracking ms/frame |")
     L += [head, "|" + " --- |" * (head.count("|") - 1)]
     for set_name, s in res.items():
+        base = s["rows"].get("per-frame IMCV", {}).get("quality", {})
         for row, r in s["rows"].items():
             if "error" in r:
                 L.append(f"| {set_name} | | {row} | not run: {r['error']} |")
@@ -112,10 +127,15 @@ def render_tracks(res: dict) -> list[str]:
             for subset, q in r["quality"].items():
                 bins = " | ".join(f"{_f(q['bins'].get(b, {}).get('mean_gt_bev_iou'))} / "
                                   f"{_f(q['bins'].get(b, {}).get('recall_bev@0.5'))}" for b in BINS)
+                n, iou, rec = sparse(q)
+                _, iou0, rec0 = sparse(base[subset]) if subset in base else (0, None, None)
+                if row == "per-frame IMCV":
+                    iou0 = rec0 = None
+                low = f"{n}, {_f(iou)}{_change(iou, iou0)}, {_f(rec)}{_change(rec, rec0)}"
                 ms = r.get("ms_per_frame", {}).get("tracking")
                 L.append(f"| {set_name} | {subset} | {row} | {q['gt']} | {_f(q['mean_gt_bev_iou'])} | "
-                         f"{_f(q['mean_3d_iou'])} | {_f(q['recall_bev@0.5'])} | {_f(q['yaw_error'])} | {bins} | "
-                         f"{r.get('tracks', '-')} | {_f(ms, 1)} |")
+                         f"{_f(q['mean_3d_iou'])} | {_f(q['recall_bev@0.5'])} | {_f(q['yaw_error'])} | {low} | "
+                         f"{bins} | {r.get('tracks', '-')} | {_f(ms, 1)} |")
     L.append("")
     return L
 

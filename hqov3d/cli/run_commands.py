@@ -88,7 +88,8 @@ def propose(
     if temporal:
         from hqov3d.pipeline.track import run_track
 
-        report(run_track(per_frame, spec, out / "tracked", tracking, overwrite=overwrite), out / "tracked")
+        report(run_track(per_frame, spec, out / "tracked", tracking, overwrite=overwrite, workers=run.workers),
+               out / "tracked")
 
 
 @app.command("train-denoiser")

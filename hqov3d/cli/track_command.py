@@ -11,6 +11,7 @@ from hqov3d.cli.options import (
     ConfigOpt,
     OverwriteOpt,
     SetOpt,
+    WorkersOpt,
     command_values,
     dataset_spec,
     part,
@@ -29,10 +30,17 @@ def tracking_config(config: Path | None, sets: list[str] | None, checkpoint: Pat
 
 
 def report(summary: dict, out: Path) -> None:
+    """The command's line; exit 1 when every frame failed (a run that made nothing must not look like a success)."""
+    if summary["frames"] and len(summary["failed"]) == summary["frames"]:
+        typer.echo(f"track: every one of the {summary['frames']} frames failed, e.g. "
+                   f"{next(iter(summary['failed'].values()))}", err=True)
+        raise typer.Exit(1)
     t = summary["tracking_ms_per_frame"]
     typer.echo(f"{summary['tracks']} tracks over {summary['sequences']} sequences, {summary['proposals']} boxes in "
                f"{summary['frames'] - len(summary['failed'])}/{summary['frames']} frames -> {out} "
-               f"({t['tracking']:.0f} ms/frame tracking + reselection)")
+               f"({t['tracking']:.0f} ms/frame tracking + reselection"
+               + (f"; {summary['frames'] - summary['tracked_now']} frames done before" if summary["frames"] !=
+                  summary["tracked_now"] else "") + ")")
 
 
 @app.command()
@@ -46,6 +54,7 @@ def track(
     fill_gaps: Annotated[Optional[bool], typer.Option("--fill-gaps", help="Interpolated boxes, scored lower, for "
                                                                          "frames a track was missed in.",
                                                       show_default=False)] = None,
+    workers: WorkersOpt = None,
     overwrite: OverwriteOpt = False,
     config: ConfigOpt = None, set_: SetOpt = None, data_flags: dict | None = None,
 ) -> None:
@@ -53,5 +62,5 @@ def track(
     from hqov3d.pipeline.track import run_track
 
     cfg, values = tracking_config(config, set_, checkpoint, fill_gaps, data_flags)
-    summary = run_track(proposals, dataset_spec(data, values), out, cfg, overwrite=overwrite)
+    summary = run_track(proposals, dataset_spec(data, values), out, cfg, overwrite=overwrite, workers=workers or 1)
     report(summary, out)

@@ -144,13 +144,19 @@ def remove_stale_temporaries(out: Path) -> int:
 
 
 def _init_pool_worker(job: FrameJob, parent: int) -> None:
-    """A pool worker: one BLAS/OpenMP thread, since N spinning thread pools on N cores slow every worker down
-    several times over (measured: 2 workers on 2 cores took 2.4x longer than 1 without this)."""
+    """A pool worker (:func:`setup_pool_process`) with its job's worker built once."""
+    setup_pool_process(parent)
+    _worker(job)
+
+
+def setup_pool_process(parent: int) -> None:
+    """Make a pool process of parent pid ``parent`` (started with spawn) a good one: it dies with its parent, and
+    it uses one BLAS/OpenMP thread, since N spinning thread pools on N cores slow every worker down several times
+    over (measured: 2 workers on 2 cores took 2.4x longer than 1 without this)."""
     from threadpoolctl import threadpool_limits
 
     _die_with_parent(parent)
     _PROCESS.threads = threadpool_limits(limits=1)
-    _worker(job)
 
 
 def _die_with_parent(parent: int) -> None:

@@ -3,17 +3,22 @@ across each sequence's frames -> one box per track, reselected on the points of 
 (:mod:`hqov3d.tracker`) -> the same per-frame records, each box with its ``track_id``.
 
 A sequence is a nuScenes scene, an Argoverse log, a KITTI tracking sequence (or any data's frames in time order,
-split where the clock jumps by more than ``max_gap_s``). Every frame needs a global pose: a frame without one is an
-error naming it. Sequences are resumable: a sequence whose records all exist with this configuration is not
-tracked again. With a denoiser checkpoint the ACA refinement runs after the consensus, so the two stack.
+split where the clock or the ego jumps: :mod:`hqov3d.pipeline.sequences`). Every frame needs a global pose: a frame
+without one is an error naming it. Frames whose proposals failed are recorded as failed and left out. Sequences are
+resumable: a sequence whose records all exist, ok, for this configuration and these proposals is not tracked
+again; ``workers`` processes track a sequence each at a time. With a denoiser checkpoint the ACA refinement runs
+after the consensus, so the two stack.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
 import logging
+import multiprocessing
+import os
 import time
 import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,20 +28,19 @@ from tqdm import tqdm
 from hqov3d.classes import size_prior
 from hqov3d.config import build, fingerprint
 from hqov3d.data import DatasetSpec
-from hqov3d.data.frame import Frame
 from hqov3d.data.manifest import Manifest, check_apart, prepare_output
 from hqov3d.data.records import FrameRecord, read_record, read_records, read_run_summary
-from hqov3d.errors import DataError
+from hqov3d.errors import ConfigError, DataError
 from hqov3d.files import write_atomic
-from hqov3d.localizer import GroundConfig, GroundModel
+from hqov3d.localizer import GroundConfig
 from hqov3d.pipeline.outputs import write_native_labels, write_outputs
 from hqov3d.pipeline.refine import refined_proposals
+from hqov3d.pipeline.runner import setup_pool_process
+from hqov3d.pipeline.sequences import NO_POSE, frame_time, named_sequences, sequence_frame, sequence_key
 from hqov3d.selector import SelectorConfig
-from hqov3d.tracker import SequenceFrame, TrackConfig, track_sequence
+from hqov3d.tracker import TrackConfig, track_sequence
 
 log = logging.getLogger(__name__)
-KITTI_TRACKING_HZ = 10.0
-NO_POSE = "the frame has no global pose (ego pose); tracking needs one for every frame (KITTI tracking: an oxts file)"
 
 
 @dataclass
@@ -50,163 +54,211 @@ class TrackingConfig:
     checkpoint: str | None = None
 
 
-def sequence_key(frame: Frame) -> str:
-    """The sequence a frame belongs to: its scene, log or KITTI tracking sequence ("" where the data says none)."""
-    for key in ("scene", "log_id", "sequence", "scene_token"):
-        if frame.meta.get(key) is not None:
-            return str(frame.meta[key])
-    return ""
+@dataclass
+class TrackJob:
+    """One run's tracking, as every process needs it (picklable: a pool process builds its own
+    :class:`TrackWorker` from it)."""
+
+    spec: DatasetSpec
+    proposals: str
+    out: str
+    fingerprint: str
+    method: str
+    cfg: TrackingConfig
+    selector: SelectorConfig
+    ground: GroundConfig
+    priors: dict
 
 
-def frame_time(frame: Frame) -> float:
-    """Seconds; KITTI tracking frames count at 10 Hz."""
-    if frame.timestamp is not None:
-        return float(frame.timestamp)
-    if "frame_index" in frame.meta:
-        return float(frame.meta["frame_index"]) / KITTI_TRACKING_HZ
-    raise DataError("the frame has no timestamp; tracking needs the frames' times", frame.source or None,
-                    frame.frame_id)
+class TrackWorker:
+    """One process's dataset (and denoiser): tracks a sequence and writes its frames' records."""
+
+    def __init__(self, job: TrackJob, refiner=None) -> None:
+        self.job, self.dataset, self.refiner = job, job.spec.open(), refiner
+        if job.cfg.checkpoint and refiner is None:
+            from hqov3d.denoiser.refiner import Refiner
+
+            self.refiner = Refiner(job.cfg.checkpoint)
+
+    def run(self, name: str, seq: list[str]) -> dict[str, float]:
+        """Track sequence ``name`` (frame ids in time order), write its records; returns ms per stage. A failure is
+        recorded for each of its frames (with the traceback where it was a bug, not bad input)."""
+        timing = {"load": 0.0, "tracking": 0.0, "refine": 0.0}
+        try:
+            self._track(name, seq, timing)
+        except Exception as exc:  # noqa: BLE001  (one sequence's failure is recorded; the run goes on)
+            bug = None if isinstance(exc, DataError) else traceback.format_exc()
+            (log.error if bug else log.warning)("track: sequence %s failed: %s", name, exc)
+            for fid in seq:
+                rec = FrameRecord(fid, self.job.fingerprint, self.job.method)
+                rec.fail(str(exc), bug)
+                rec.write(self.job.out)
+        return timing
+
+    def _track(self, name: str, seq: list[str], timing: dict[str, float]) -> None:
+        job = self.job
+        t = time.perf_counter()
+        loaded = []
+        for fid in seq:
+            try:
+                loaded.append((fid, self.dataset.load_frame(fid)))
+            except DataError as exc:  # that frame fails; the sequence is tracked without it
+                log.warning("track: %s", exc)
+                rec = FrameRecord(fid, job.fingerprint, job.method)
+                rec.fail(str(exc))
+                rec.write(job.out)
+        seq = [fid for fid, _ in loaded]
+        frames = [f for _, f in loaded]
+        sources = [read_record(job.proposals, f) for f in seq]
+        seq_frames = [sequence_frame(f, job.ground) for f in frames]
+        timing["load"] += (time.perf_counter() - t) * 1e3
+        t = time.perf_counter()
+        props = [r.proposals if r is not None and r.ok else [] for r in sources]
+        prior_of = {n: np.asarray(size_prior(n, job.priors)) for n in sorted({p.name for ps in props for p in ps})}
+        tracked, _ = track_sequence(seq_frames, props, prior_of, job.selector, job.cfg.track)
+        for ps in tracked:  # ids unique over the run, whichever process tracked the sequence
+            for p in ps:
+                if "track_id" in p.provenance:
+                    p.provenance["track_id"] = f"{name}:{p.provenance['track_id']}"
+        timing["tracking"] += (time.perf_counter() - t) * 1e3
+        for fid, frame, src, boxes in zip(seq, frames, sources, tracked):
+            rec = FrameRecord(fid, job.fingerprint, job.method, dataset=frame.dataset, detections=src.detections,
+                              lidar2global=frame.lidar2global, skipped=src.skipped)
+            if not src.ok:
+                rec.fail(f"proposals of this frame failed: {src.error}")
+            else:
+                rec.proposals = boxes
+                if self.refiner is not None and boxes:
+                    t = time.perf_counter()
+                    rec.proposals = refined_proposals(self.refiner, frame, boxes)
+                    timing["refine"] += (time.perf_counter() - t) * 1e3
+            rec.write(job.out)
+            if rec.ok:
+                write_native_labels(Path(job.out), frame, rec)
 
 
-def sequences(items: list[tuple[str, str, float]], max_gap_s: float) -> list[list[str]]:
-    """Frame ids grouped by sequence (key, then time order; split at a clock jump over ``max_gap_s``) from
-    (frame id, key, time) triples."""
-    out: list[list[str]] = []
-    by_key: dict[str, list[tuple[float, str]]] = {}
-    for fid, key, t in items:
-        by_key.setdefault(key, []).append((t, fid))
-    for key in sorted(by_key):
-        run: list[str] = []
-        last = None
-        for t, fid in sorted(by_key[key]):
-            if last is not None and t - last > max_gap_s:
-                out.append(run)
-                run = []
-            run.append(fid)
-            last = t
-        out.append(run)
-    return out
+_POOL_WORKER: list[TrackWorker] = []
 
 
-def _sequence_frame(frame: Frame, ground_cfg: GroundConfig) -> SequenceFrame:
-    if frame.lidar2global is None:
-        raise DataError(NO_POSE, frame.source or None, frame.frame_id)
-    ground = GroundModel.fit(frame.xyz, ground_cfg)
-    keep = ~ground.is_ground(frame.xyz)
-    points = frame.xyz[keep].astype(np.float64)
-    lags = (frame.points[keep, frame.point_channels.index("time_lag")].astype(np.float64)
-            if "time_lag" in frame.point_channels else None)
-    return SequenceFrame(frame.frame_id, frame_time(frame), np.asarray(frame.lidar2global, dtype=np.float64), points,
-                         ground, frame.cameras, lags)
+def _init_pool(job: TrackJob, parent: int) -> None:
+    setup_pool_process(parent)
+    _POOL_WORKER.append(TrackWorker(job))
+
+
+def _run_in_pool(name: str, seq: list[str]) -> dict[str, float]:
+    return _POOL_WORKER[0].run(name, seq)
 
 
 def run_track(proposals: str | Path, spec: DatasetSpec, out: str | Path, cfg: TrackingConfig | None = None,
-              progress: bool = True, overwrite: bool = False) -> dict:
-    """Track every sequence of a run; returns the summary (also ``out/summary.json``)."""
+              progress: bool = True, overwrite: bool = False, workers: int = 1) -> dict:
+    """Track every sequence of a run (``workers`` processes, a sequence each at a time); returns the summary (also
+    ``out/summary.json``)."""
     cfg = cfg or TrackingConfig()
+    if workers < 1:
+        raise ConfigError(f"workers must be >= 1, got {workers}")
     proposals, out = Path(proposals), Path(out)
     check_apart(out, {"PROPOSALS": proposals, "DATA": spec.path, "data root": spec.data_root,
                       "checkpoint": cfg.checkpoint}, "track")
     src_summary = read_run_summary(proposals, "a propose or refine output folder")
     src_cfg = src_summary.get("config", {})
-    selector = _recorded(SelectorConfig, src_cfg.get("selector"))
-    ground_cfg = _recorded(GroundConfig, src_cfg.get("ground"))
-    priors = {k: tuple(v) for k, v in (src_cfg.get("priors") or {}).items()}
+    made = _propose_config(src_summary)  # a refine run's come from the propose run it refined
+    selector = _recorded(SelectorConfig, made.get("selector"))
+    ground_cfg = _recorded(GroundConfig, made.get("ground"))
+    priors = {k: tuple(v) for k, v in (made.get("priors") or {}).items()}
     source = read_records(proposals)
+    for name in sorted({p.name for r in source.values() for p in r.proposals}):
+        size_prior(name, priors)  # a class without a prior is the user's to fix, before any work
     dataset = spec.open()
     known = set(dataset.frame_ids())
     missing = [f for f in source if f not in known]
     if missing:
         raise DataError(f"{len(missing)} frames of the proposals are not in {spec.path} (e.g. {missing[0]}); "
                         "other data or split?", proposals)
-    refiner = None
-    if cfg.checkpoint:
+    checkpoint, refiner = None, None
+    if cfg.checkpoint:  # loaded here first: a bad checkpoint is an error before any work
         from hqov3d.denoiser.refiner import Refiner
 
         refiner = Refiner(cfg.checkpoint)
+        checkpoint = {"config": refiner.meta["fingerprint"], "weights": refiner.meta.get("sha256")}
     settings = {"track": dataclasses.asdict(cfg.track), "selector": dataclasses.asdict(selector),
                 "ground": dataclasses.asdict(ground_cfg), "max_gap_s": cfg.max_gap_s,
-                "proposals": src_summary.get("fingerprint"),
-                "checkpoint": refiner.meta["fingerprint"] if refiner else None}
+                "proposals": src_summary.get("fingerprint"), "checkpoint": checkpoint,
+                # the records themselves: a propose run resumed since (frames fixed) is another input
+                "records": fingerprint([source[f].to_json() for f in sorted(source)])}
     fp = fingerprint(settings)
     frame_ids = sorted(source)
     prepare_output(out, Manifest("track", fp, {"PROPOSALS": proposals, "DATA": spec.path}, frame_ids), overwrite)
-    method = f"{src_summary.get('method', '?')}+track" + ("+aca" if refiner else "")
+    method = f"{src_summary.get('method', '?')}+track" + ("+aca" if checkpoint else "")
     t0 = time.perf_counter()
-    meta = []  # (frame id, sequence key, time): one cheap pass over the frames' metadata
+    meta, unreadable = [], {}  # (frame id, sequence key, time, ego position): a pass over the frames' metadata
     for fid in tqdm(frame_ids, desc="track: reading poses", disable=not progress, unit="frame"):
-        frame = dataset.load_frame(fid)
-        if frame.lidar2global is None:
-            raise DataError(NO_POSE, frame.source or None, fid)
-        meta.append((fid, sequence_key(frame), frame_time(frame)))
-    records: dict[str, FrameRecord] = {}
-    timing = {"load": 0.0, "tracking": 0.0, "refine": 0.0}
-    bar = tqdm(total=len(frame_ids), desc="track", disable=not progress, unit="frame")
-    next_id = 0
-    for seq in sequences(meta, cfg.max_gap_s):
-        done = [read_record(out, f) for f in seq]
-        if all(r is not None and r.fingerprint == fp for r in done):
-            records.update({r.frame_id: r for r in done})
-            next_id = max([next_id] + [p.provenance.get("track_id", -1) + 1 for r in done for p in r.proposals])
-            bar.update(len(seq))
+        if not source[fid].ok:
+            unreadable[fid] = f"proposals of this frame failed: {source[fid].error}"
             continue
         try:
-            next_id = _track_one(seq, source, dataset, out, fp, method, cfg, selector, ground_cfg, priors, refiner,
-                                 records, timing, next_id)
-        except Exception as exc:  # noqa: BLE001  (one sequence's failure is recorded; the run goes on)
-            bug = None if isinstance(exc, DataError) else traceback.format_exc()
-            (log.error if bug else log.warning)("track: sequence of %s failed: %s", seq[0], exc)
-            for fid in seq:
-                rec = FrameRecord(fid, fp, method)
-                rec.fail(str(exc), bug)
-                rec.write(out)
-                records[fid] = rec
-        bar.update(len(seq))
+            frame = dataset.load_frame(fid)
+        except DataError as exc:  # propose read it, so the data changed since: that frame fails, the run goes on
+            log.warning("track: %s", exc)
+            unreadable[fid] = str(exc)
+            continue
+        if frame.lidar2global is None:
+            raise DataError(NO_POSE, frame.source or None, fid)
+        meta.append((fid, sequence_key(frame), frame_time(frame), frame.lidar2global[:2, 3]))
+    for fid, why in unreadable.items():
+        rec = FrameRecord(fid, fp, method)
+        rec.fail(why)
+        rec.write(out)
+    named = named_sequences(meta, cfg.max_gap_s)
+    # a sequence is done when every frame's record is this run's and ok (failures are retried)
+    todo = [(n, seq) for n, seq in named
+            if not all((r := read_record(out, f)) is not None and r.fingerprint == fp and r.ok for f in seq)]
+    job = TrackJob(spec, str(proposals), str(out), fp, method, cfg, selector, ground_cfg, priors)
+    timing = {"load": 0.0, "tracking": 0.0, "refine": 0.0}
+    bar = tqdm(total=len(frame_ids), initial=len(frame_ids) - sum(len(s) for _, s in todo), desc="track",
+               disable=not progress, unit="frame")
+    if workers > 1 and len(todo) > 1:
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_pool,
+                                 initargs=(job, os.getpid())) as pool:
+            futures = {pool.submit(_run_in_pool, n, seq): seq for n, seq in todo}
+            for fut in as_completed(futures):
+                for k, v in fut.result().items():
+                    timing[k] += v
+                bar.update(len(futures[fut]))
+    elif todo:
+        worker = TrackWorker(job, refiner)
+        for n, seq in todo:
+            for k, v in worker.run(n, seq).items():
+                timing[k] += v
+            bar.update(len(seq))
     bar.close()
     wall = time.perf_counter() - t0
+    records = {f: read_record(out, f) for f in frame_ids}
+    tracks = {p.provenance["track_id"] for r in records.values() for p in r.proposals if "track_id" in p.provenance}
+    done = sum(len(s) for _, s in todo)
     summary = write_outputs(out, frame_ids, records, method)
     summary.update(dataset=dataclasses.asdict(spec), fingerprint=fp, settings=settings,
-                   proposals_from=str(proposals.resolve()), wall_seconds=wall, sequences=len(sequences(meta,
-                                                                                                       cfg.max_gap_s)),
-                   tracks=next_id, tracking_ms_per_frame={k: v / max(len(frame_ids), 1) for k, v in timing.items()},
-                   config={"classes": src_cfg.get("classes", []), "priors": src_cfg.get("priors", {}),
+                   proposals_from=str(proposals.resolve()), wall_seconds=wall, sequences=len(named),
+                   tracked_now=done, tracks=len(tracks), workers=workers,
+                   tracking_ms_per_frame={k: v / max(done, 1) for k, v in timing.items()},
+                   config={"classes": src_cfg.get("classes", []), "priors": made.get("priors", {}),
                            "track": dataclasses.asdict(cfg.track), "selector": dataclasses.asdict(selector),
                            "ground": dataclasses.asdict(ground_cfg)})
     write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str))
     return summary
 
 
-def _track_one(seq, source, dataset, out, fp, method, cfg, selector, ground_cfg, priors, refiner, records, timing,
-               next_id) -> int:
-    """Track one sequence and write its records; returns the next free track id."""
-    t = time.perf_counter()
-    frames = [dataset.load_frame(f) for f in seq]
-    seq_frames = [_sequence_frame(f, ground_cfg) for f in frames]
-    timing["load"] += (time.perf_counter() - t) * 1e3
-    t = time.perf_counter()
-    srcs = [source[f] if source[f].ok else None for f in seq]
-    names = sorted({p.name for r in srcs if r for p in r.proposals})
-    prior_of = {n: np.asarray(size_prior(n, priors)) for n in names}
-    tracked, next_id = track_sequence(seq_frames, [r.proposals if r else [] for r in srcs], prior_of, selector,
-                                      cfg.track, next_id)
-    timing["tracking"] += (time.perf_counter() - t) * 1e3
-    for k, (fid, frame) in enumerate(zip(seq, frames)):
-        src = source[fid]
-        rec = FrameRecord(fid, fp, method, dataset=frame.dataset, detections=src.detections,
-                          lidar2global=frame.lidar2global, skipped=src.skipped)
-        if not src.ok:
-            rec.fail(f"proposals of this frame failed: {src.error}")
-        else:
-            rec.proposals = tracked[k]
-            if refiner is not None and rec.proposals:
-                t = time.perf_counter()
-                rec.proposals = refined_proposals(refiner, frame, rec.proposals)
-                timing["refine"] += (time.perf_counter() - t) * 1e3
-        rec.write(out)
-        if rec.ok:
-            write_native_labels(out, frame, rec)
-        records[fid] = read_record(out, fid)
-    return next_id
+def _propose_config(summary: dict) -> dict:
+    """The config of the propose run behind a run's summary: its own, or (a refine run) that of the run it
+    refined."""
+    cfg = summary.get("config", {})
+    if "selector" in cfg or not summary.get("proposals_from"):
+        return cfg
+    try:
+        return read_run_summary(Path(summary["proposals_from"]), "a propose output folder").get("config", {})
+    except DataError:
+        log.warning("the propose run %s is gone: the default selector, ground and priors are used",
+                    summary["proposals_from"])
+        return cfg
 
 
 def _recorded(cls, raw: dict | None):

@@ -90,7 +90,9 @@ def build_review(run: str | Path, spec: DatasetSpec, out: str | Path, cfg: Revie
     classes = list(summary.get("config", {}).get("classes") or sorted({p.name for r in records.values()
                                                                        for p in r.proposals}))
     run_fp = summary.get("fingerprint")
-    fp = fingerprint([run_fp, str(run.resolve()), dataclasses.asdict(spec), dataclasses.asdict(cfg), VERSION])
+    # the records themselves too: a run redone with the same config must not resume onto the old frame files
+    fp = fingerprint([run_fp, str(run.resolve()), dataclasses.asdict(spec), dataclasses.asdict(cfg), VERSION,
+                      [records[f].to_json() for f in sorted(records)]])
     resumed = prepare_output(out, Manifest("review", fp, {k: str(v) for k, v in inputs.items() if v}, order),
                              overwrite, REVIEW_FILES)
     (out / "assets").mkdir(exist_ok=True)

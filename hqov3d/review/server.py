@@ -43,7 +43,18 @@ class ReviewHandler(SimpleHTTPRequestHandler):
         self.end_headers()
         self.wfile.write(body)
 
+    def _same_origin(self) -> bool:
+        """Only the page this server serves may talk to it: Host (and Origin, where a browser sends one) must be
+        this server's own 127.0.0.1 / localhost address, which a page of another site (or a DNS-rebound name)
+        cannot claim."""
+        port = self.server.server_address[1]
+        own = {f"127.0.0.1:{port}", f"localhost:{port}"}
+        origin = self.headers.get("Origin")
+        return self.headers.get("Host") in own and (origin is None or origin in {f"http://{h}" for h in own})
+
     def do_GET(self) -> None:  # noqa: N802 (http.server's name)
+        if not self._same_origin():
+            return self._json(403, {"error": "this server answers only its own page on 127.0.0.1"})
         if self.path.split("?")[0].endswith(API):
             path = self.state["file"]
             try:
@@ -57,17 +68,25 @@ class ReviewHandler(SimpleHTTPRequestHandler):
         return super().do_GET()
 
     def do_POST(self) -> None:  # noqa: N802
+        if not self._same_origin():
+            return self._json(403, {"error": "this server answers only its own page on 127.0.0.1"})
         if not self.path.split("?")[0].endswith(API):
             return self._json(404, {"error": "only " + API + " takes POST"})
-        size = int(self.headers.get("Content-Length") or 0)
+        # JSON only: a cross-site form or "simple" request cannot send it without a preflight this server refuses
+        if self.headers.get("Content-Type", "").split(";")[0].strip() != "application/json":
+            return self._json(415, {"error": "decisions are posted as application/json"})
+        try:
+            size = int(self.headers.get("Content-Length") or 0)
+        except ValueError:
+            size = -1
         if size <= 0 or size > MAX_BODY:
             return self._json(400, {"error": f"a decisions body of 1 byte to {MAX_BODY} bytes, got {size}"})
         try:
-            data = json.loads(self.rfile.read(size))
-            decisions = self._validate(data)
+            decisions = self._validate(json.loads(self.rfile.read(size)))
         except ValueError as exc:  # DataError is a ValueError
             return self._json(400, {"error": str(exc)})
-        write_atomic(self.state["file"], json.dumps(data, indent=1))
+        # what was understood is written, in the schema's own form (nothing else the body carried)
+        write_atomic(self.state["file"], json.dumps(decisions.to_json(self.state["run_path"]), indent=1))
         log.info("saved %s (%s)", self.state["file"], decisions.counts())
         return self._json(200, {"ok": True, "path": str(self.state["file"]), "counts": decisions.counts()})
 
@@ -84,7 +103,7 @@ def make_server(folder: str | Path, run: str | Path, port: int = 8765) -> Thread
         raise DataError("not a review folder (no index.html); build it with hqov3d review first", folder)
     fingerprint, classes = run_identity(run)
     state = {"file": folder / "decisions.json", "records": read_records(run), "classes": classes,
-             "fingerprint": fingerprint}
+             "fingerprint": fingerprint, "run_path": str(Path(run).resolve())}
     handler = functools.partial(ReviewHandler, directory=str(folder), state=state)
     try:
         return ThreadingHTTPServer(("127.0.0.1", port), handler)

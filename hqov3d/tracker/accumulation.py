@@ -64,12 +64,16 @@ def gather_points(track: Track, model: TrackModel, poses: list[np.ndarray], fram
     track_box = np.concatenate([[0.0, 0.0, 0.0], model.size, [0.0]])[None]
     for obs, pose, own in zip(track.observations, poses, own_boxes):
         frame = frames[obs.frame]
+        # only the returns near either box are tested (a frame holds tens of thousands)
+        reach = 0.5 * np.hypot(max(model.size[0], own[3]), max(model.size[1], own[4])) + margin + 0.5
+        near = ((np.hypot(*(frame.points[:, :2] - pose[:2, 3]).T) < reach)
+                | (np.hypot(*(frame.points[:, :2] - own[:2]).T) < reach))
+        if model.moving and frame.point_lags is not None:
+            near &= frame.point_lags <= 0
         to_object = invert_rigid(pose)
-        local = frame.points @ to_object[:3, :3].T + to_object[:3, 3]
+        local = frame.points[near] @ to_object[:3, :3].T + to_object[:3, 3]
         boxes = np.concatenate([track_box, transform_boxes(own[None], to_object)])
         keep = points_in_boxes(local, boxes, margin).any(axis=1)
-        if model.moving and frame.point_lags is not None:
-            keep &= frame.point_lags <= 0
         clouds.append(local[keep])
         counts.append(int(keep.sum()))
     return (np.concatenate(clouds) if clouds else np.zeros((0, 3))), np.array(counts)

@@ -124,17 +124,19 @@ def track_model(track: Track, cfg: TrackConfig) -> TrackModel:
         heading = float(np.arctan2(b[1], b[0]))
         # The boxes' own axis where they agree with each other or with the motion (a short or slow track's line
         # is a poor compass); the motion says which way the object faces.
+        # (never more than 45 degrees off it: boxes across the motion have their length and width swapped).
         spread = np.abs((weights[best] * np.exp(2j * boxes[best, 6])).sum()) / weights[best].sum()
         delta = float(half_turn(axis - heading))
-        if spread >= AXIS_AGREEMENT or abs(delta) <= MOTION_AXIS_TOLERANCE:
+        if abs(delta) <= np.pi / 4 and (spread >= AXIS_AGREEMENT or abs(delta) <= MOTION_AXIS_TOLERANCE):
             offset = delta
     else:
         heading = axis
-        top = boxes[best[0], 6]  # of the two half-turns, the one nearer the best-observed frame's heading
-        if abs(wrap_angle(top - heading)) > np.pi / 2:
+        # of the two half-turns, the one the best-observed half of the frames votes for (by weight)
+        ahead = np.abs(wrap_angle(boxes[best, 6] - heading)) <= np.pi / 2
+        if weights[best][~ahead].sum() > weights[best][ahead].sum():
             heading = float(wrap_angle(heading + np.pi))
-    # each frame's length along the track's heading: swap l and w where its box is turned by about a right angle
-    turned = np.abs(half_turn(boxes[:, 6] - heading)) > np.pi / 4
+    # each frame's length along the box's axis: swap l and w where its box is turned by about a right angle
+    turned = np.abs(half_turn(boxes[:, 6] - heading - offset)) > np.pi / 4
     lw = np.where(turned[:, None], boxes[:, [4, 3]], boxes[:, [3, 4]])
     dims = np.column_stack([lw, boxes[:, 5]])
     size = np.array([weighted_median(dims[:, k], weights) for k in range(3)])

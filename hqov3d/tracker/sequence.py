@@ -40,9 +40,12 @@ def track_sequence(frames: list[SequenceFrame], proposals: list[list[Proposal]],
 
     Each frame keeps its proposals in their order, each with the box of its track in that frame, ``track_id``,
     ``track_frames``, ``track_moving`` and the frame's own box and score (``box_frame``, ``score_frame``) in its
-    provenance; a detection no track confirmed keeps its box. Filled gaps are appended (``gap_filled``).
+    provenance; a detection no track confirmed keeps its box. Filled gaps are appended (``gap_filled``). A
+    sequence of one frame comes back as it is.
     """
     out = [[Proposal(p.box.copy(), p.name, p.score, dict(p.provenance)) for p in props] for props in proposals]
+    if len(frames) < 2:  # nothing to track: the boxes and their scores stay as they are
+        return out, first_id
     next_id = first_id
     for name in sorted(priors):
         tracks = associate(observations(frames, proposals, name), name, float(priors[name][0]), cfg, next_id)

@@ -13,7 +13,8 @@ from hqov3d.data.records import read_records
 from hqov3d.denoiser.train import train_denoiser
 from hqov3d.errors import DataError
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
-from hqov3d.pipeline.track import TrackingConfig, run_track, sequences
+from hqov3d.pipeline.sequences import sequences
+from hqov3d.pipeline.track import TrackingConfig, run_track
 from tests.conftest import DATA, need, small_denoiser_config
 
 runner = CliRunner()
@@ -109,3 +110,55 @@ def test_argoverse_log_is_one_sequence_with_tracks(tmp_path):
 def test_sequences_split_by_key_and_clock_jumps():
     items = [("a", "s1", 0.0), ("b", "s1", 0.5), ("c", "s1", 9.0), ("d", "s2", 0.2), ("e", "s1", 1.0)]
     assert sequences(items, 5.0) == [["a", "b", "e"], ["c"], ["d"]]
+
+
+@pytest.mark.slow
+def test_worker_processes_write_what_one_process_writes(synth_world, proposals, tmp_path):
+    one = run_track(proposals, DatasetSpec(str(synth_world)), tmp_path / "one", progress=False)
+    two = run_track(proposals, DatasetSpec(str(synth_world)), tmp_path / "two", progress=False, workers=2)
+    assert one["tracks"] == two["tracks"] > 0 and two["workers"] == 2
+    for f in read_records(tmp_path / "one"):
+        assert (tmp_path / "one" / "frames" / f"{f}.json").read_bytes() == \
+            (tmp_path / "two" / "frames" / f"{f}.json").read_bytes()
+    ids = {p.provenance["track_id"] for r in read_records(tmp_path / "two").values() for p in r.proposals
+           if "track_id" in p.provenance}
+    assert all(":" in i for i in ids)  # <sequence>:<n>, unique over the run
+
+
+def _copy_run(src, dst):
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_resume_retracks_only_what_is_missing_or_failed_and_gives_the_same_ids(synth_world, proposals, tmp_path):
+    out = tmp_path / "t"
+    run_track(proposals, DatasetSpec(str(synth_world)), out, progress=False)
+    frames = sorted((out / "frames").glob("*.json"))
+    before = {f.name: f.read_bytes() for f in frames}
+    frames[0].unlink()  # a killed run: one frame never written
+    rec = json.loads(frames[1].read_text())
+    frames[1].write_text(json.dumps({**rec, "status": "failed", "error": "disk full", "proposals": []}))
+    summary = run_track(proposals, DatasetSpec(str(synth_world)), out, progress=False)
+    assert 0 < summary["tracked_now"] < summary["frames"]  # only the sequences of those two frames again
+    assert {f.name: f.read_bytes() for f in sorted((out / "frames").glob("*.json"))} == before
+
+
+def test_failed_proposals_and_unknown_classes(synth_world, proposals, tmp_path):
+    from hqov3d.errors import UnknownClassError
+
+    bad = _copy_run(proposals, tmp_path / "p")
+    files = sorted((bad / "frames").glob("*.json"))
+    rec = json.loads(files[0].read_text())
+    files[0].write_text(json.dumps({"frame_id": rec["frame_id"], "fingerprint": rec["fingerprint"],
+                                    "method": rec["method"], "status": "failed", "error": "truncated point file"}))
+    summary = run_track(bad, DatasetSpec(str(synth_world)), tmp_path / "t", progress=False)
+    assert summary["failed"] == {rec["frame_id"]: "proposals of this frame failed: truncated point file"}
+    assert len(read_records(tmp_path / "t")) == len(files)
+    rec = json.loads(files[1].read_text())
+    rec["proposals"][0]["name"] = "gizmo"
+    files[1].write_text(json.dumps(rec))
+    with pytest.raises(UnknownClassError, match="gizmo"):
+        run_track(bad, DatasetSpec(str(synth_world)), tmp_path / "t2", progress=False)
+    assert not (tmp_path / "t2" / "frames").exists()  # refused before any work

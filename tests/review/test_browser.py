@@ -8,8 +8,11 @@ from __future__ import annotations
 import io
 import json
 import threading
+import urllib.error
+import urllib.request
 
 import numpy as np
+import pytest
 
 from hqov3d.classes import BASE_CLASSES
 from hqov3d.data import DatasetSpec
@@ -134,10 +137,21 @@ def test_served_page_saves_decisions_through_the_server(browser, review_run, pag
         saved = json.loads((page_dir / "decisions.json").read_text())
         assert sum(len(v) for v in saved["decisions"].values()) == 1 and not errors
         bad = page.evaluate("""async () => { const r = await fetch('api/decisions', {method: 'POST',
+            headers: {'Content-Type': 'application/json'},
             body: JSON.stringify({schema: 'hqov3d-review-decisions', version: 1, decisions: {nope: {}}})});
             return [r.status, (await r.json()).error]; }""")
         assert bad[0] == 400 and "no record of this frame" in bad[1]
         page.close()
+        # another site's page (a form post, or a DNS-rebound host name) cannot overwrite the decisions
+        body = json.dumps({"schema": "hqov3d-review-decisions", "version": 1, "decisions": {}}).encode()
+        for headers, status in (({"Content-Type": "text/plain"}, 415),
+                                ({"Content-Type": "application/json", "Origin": "http://evil.example"}, 403),
+                                ({"Content-Type": "application/json", "Host": "evil.example"}, 403)):
+            req = urllib.request.Request(f"http://127.0.0.1:{port}/api/decisions", body, headers, method="POST")
+            with pytest.raises(urllib.error.HTTPError) as err:
+                urllib.request.urlopen(req, timeout=10)
+            assert err.value.code == status
+        assert sum(len(v) for v in json.loads((page_dir / "decisions.json").read_text())["decisions"].values()) == 1
     finally:
         server.shutdown()
         server.server_close()

@@ -141,3 +141,20 @@ def test_a_bad_decisions_file_is_one_line_exit_2(synth_world, review_run, tmp_pa
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert "bad.json: frame nope: the run has no record of this frame" in res.stderr
     assert not (tmp_path / "x.pkl").exists()
+
+
+def test_an_accepted_box_is_exported_whatever_its_score(synth_world, review_run, made, tmp_path):
+    dfile = tmp_path / "decisions.json"
+    dfile.write_text(json.dumps(made["data"]))
+    spec = DatasetSpec(str(synth_world))
+    _, acc, _, _ = made["idx"]
+    box = made["rec"].proposals[acc].box
+    above = made["rec"].proposals[acc].score + 1e-3  # a threshold the accepted box's score does not reach
+
+    def exported(decisions):
+        out = tmp_path / f"{'rev' if decisions else 'plain'}-hi.pkl"
+        run_export(review_run, spec, out, "mmdet3d", BASE_CLASSES, above, progress=False, decisions=decisions)
+        entry = next(e for e in load_pickle_safely(out)["data_list"] if e["token"] == made["fid"])
+        return any(np.allclose(i["bbox_3d"], box, atol=1e-4) for i in entry["instances"] if i["is_pseudo"])
+
+    assert not exported(None) and exported(dfile)

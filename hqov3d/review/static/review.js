@@ -5,7 +5,7 @@
 (function () {
   var IX = window.HQOV3D_REVIEW_INDEX, $ = function (id) { return document.getElementById(id); };
   var served = /^https?:$/.test(location.protocol);
-  var LSKEY = "hqov3d-review:" + (IX.fingerprint || IX.run);
+  var LSKEY = "hqov3d-review:" + (IX.fingerprint || "") + ":" + IX.run;  // two runs of one config stay apart
   var S = {list: [], pos: -1, frame: null, pts: null, sel: -1, hov: -1, view: null, cache: {}, order: [],
            pending: {}, dec: {}, dirty: false, t0: 0};
   var timing = window.__review = {openMs: null, firstFrameMs: null, steps: [], ready: false};
@@ -17,6 +17,19 @@
     ["track_id", "track id"], ["fit_gain", "fit gain"], ["candidates", "candidates"], ["seed", "seed"]];
 
   try { S.dec = JSON.parse(localStorage.getItem(LSKEY) || "{}") || {}; } catch (e) { S.dec = {}; }
+  pruneDecisions();
+
+  /* Stored decisions for frames or proposals this page does not have (the run changed since) are dropped, so
+     that a save never carries keys the server and export would refuse. */
+  function pruneDecisions() {
+    var keys = {};
+    IX.frames.forEach(function (f) { keys[f.id] = {}; f.p.forEach(function (r) { keys[f.id][r[4]] = true; }); });
+    Object.keys(S.dec).forEach(function (fid) {
+      if (!keys[fid]) { delete S.dec[fid]; return; }
+      Object.keys(S.dec[fid]).forEach(function (k) { if (!keys[fid][k]) delete S.dec[fid][k]; });
+      if (!Object.keys(S.dec[fid]).length) delete S.dec[fid];
+    });
+  }
 
   window.HQOV3D_REVIEW = {frame: function (p) {
     S.cache[p.id] = p; S.order.push(p.id);
