@@ -30,8 +30,9 @@ class TrackConfig:
         window: frames on each side of a frame in its local constant-velocity fit (positions, heading).
         margin_m: points within this of a frame's box are the object's (gathered from every frame).
         max_views: camera views (the best-observed frames' 2D boxes) the reselection scores against.
-        keep_dense: a frame whose own box holds at least this many points keeps it (0: every frame takes the
-            track's box); the track helps where a frame alone cannot.
+        keep_dense: a frame whose own box holds at least this many points keeps it (0, the default: every frame
+            takes the track's box, one size per track; 100 measured no better on the synthetic scenes and
+            Argoverse, BENCHMARKS.md).
         evidence_weight: share of the track's evidence in a tracked box's score (0: the frame's own score).
         fill_gaps: boxes for the frames a confirmed track was missed in, interpolated, scored ``gap_score`` x the
             track's lowest score.
@@ -49,7 +50,7 @@ class TrackConfig:
     window: int = 3
     margin_m: float = 0.05
     max_views: int = 6
-    keep_dense: int = 100
+    keep_dense: int = 0
     evidence_weight: float = 0.5
     fill_gaps: bool = False
     gap_score: float = 0.5
