@@ -8,7 +8,8 @@ scene), all ten classes and the novel four, keyframes alone and with their two e
 object's merged points are placed by its track); the Argoverse log in ../shared (20 sweeps, 8 s); the real nuScenes
 keyframe (one frame: nothing to track, so its boxes must come back unchanged). KITTI tracking 0000 in ../shared has
 no oxts file, so no poses: ``track`` refuses it (the row says so). Rows: per-frame IMCV (``propose``), track-level
-(``track``, default: no gap filling) and track-level with gap filling. Judged by ``hqov3d.evaluation.quality`` over
+(``track``, default: no gap filling), the same without moving each frame's copy of the track box to fit that frame
+(``frame_shift = 0``), and track-level with gap filling. Judged by ``hqov3d.evaluation.quality`` over
 ground truth with >= 1 LiDAR point that a camera sees: mean over GT of its matched BEV IoU (misses 0), mean 3D IoU of
 matched pairs, recall at BEV IoU 0.5, yaw error (rad, modulo pi), and the first and third by the GT's LiDAR points
 (1-5, 5-20, 20-100, > 100). Speed: ms per frame of association + consensus + reselection (``track``'s own timing,
@@ -34,7 +35,9 @@ from hqov3d.tracker import TrackConfig
 
 ARGOVERSE = ("VEHICLE", "LARGE_VEHICLE", "PEDESTRIAN", "BICYCLIST", "MOTORCYCLE", "ON_ROAD_OBSTACLE")
 BINS = ("1-5", "5-20", "20-100", "100-inf")
-ROWS = {"per-frame IMCV": None, "track-level": TrackConfig(), "track-level + gap filling": TrackConfig(fill_gaps=True)}
+ROWS = {"per-frame IMCV": None, "track-level": TrackConfig(),
+        "track-level, no per-frame placement": TrackConfig(frame_shift=0.0),
+        "track-level + gap filling": TrackConfig(fill_gaps=True)}
 
 
 def _quality(ds, out: Path, classes, subsets) -> dict:

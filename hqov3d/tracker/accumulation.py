@@ -19,6 +19,7 @@ from hqov3d.geometry.camera import Camera
 from hqov3d.geometry.transforms import invert_rigid
 from hqov3d.localizer import GroundModel
 from hqov3d.selector import SelectorConfig, rate_boxes, select
+from hqov3d.selector.continuous import fit_continuous
 from hqov3d.tracker.association import Track
 from hqov3d.tracker.config import TrackConfig
 from hqov3d.tracker.consensus import TrackModel, half_turn
@@ -129,3 +130,33 @@ def reselect(track: Track, model: TrackModel, poses: list[np.ndarray], frames: l
     box[6] = 0.0 if model.moving else wrap_angle(dyaw)
     return box, {**info, "reselected": True, "s_pts": sel.s_pts, "s_iou": sel.s_iou, "s_total": sel.s_total,
                  "views": len(views)}
+
+
+def place_in_frames(boxes: np.ndarray, track: Track, frames: list[SequenceFrame], provenances: list[dict],
+                    selector: SelectorConfig, shift: float) -> np.ndarray:
+    """(T, 7) the track's boxes, each moved (size and heading kept) within ``shift`` metres to fit its own frame's
+    returns and 2D box: the track knows the object's size and heading, each frame where it is.
+
+    Args:
+        boxes: (T, 7) the track's box in each observation's LiDAR frame.
+        provenances: per observation, its proposal's provenance (``camera``, ``box2d``: the frame's view).
+    """
+    fit = dataclasses.replace(selector.fit, starts=1, size_range=(1.0, 1.0), sigma_yaw=1e-9, sigma_size=1e-9,
+                              max_shift=shift)
+    out = boxes.copy()
+    for k, (obs, prov, box) in enumerate(zip(track.observations, provenances, boxes)):
+        frame = frames[obs.frame]
+        if prov.get("camera") not in frame.cameras or "box2d" not in prov:
+            continue
+        reach = 0.5 * np.hypot(box[3], box[4]) + shift + selector.points_margin
+        near = frame.points[np.hypot(*(frame.points[:, :2] - box[:2]).T) < reach]
+        grown = box.copy()
+        grown[3:5] += 2 * shift
+        pts = near[points_in_boxes(near, grown[None], selector.points_margin)[:, 0]]
+        if not len(pts):
+            continue
+        view = (np.asarray(prov["box2d"], dtype=np.float64), frame.cameras[prov["camera"]])
+        res = fit_continuous(pts, box[None], [view], box[3:6].copy(), frame.ground, selector.alpha_pts,
+                             selector.points_margin, fit)
+        out[k, :3] = res.box[:3]
+    return out

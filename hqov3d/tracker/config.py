@@ -33,6 +33,9 @@ class TrackConfig:
         keep_dense: a frame whose own box holds at least this many points keeps it (0, the default: every frame
             takes the track's box, one size per track; 100 measured no better on the synthetic scenes and
             Argoverse, BENCHMARKS.md).
+        frame_shift: each frame's copy of the track's box may move this far (m; size and heading kept) to fit
+            that frame's own returns and 2D box (0: not at all; on Argoverse 0.5 measured better, on the
+            synthetic scenes, whose poses are exact, slightly worse: BENCHMARKS.md).
         evidence_weight: share of the track's evidence in a tracked box's score (0: the frame's own score).
         fill_gaps: boxes for the frames a confirmed track was missed in, interpolated, scored ``gap_score`` x the
             track's lowest score.
@@ -51,6 +54,7 @@ class TrackConfig:
     margin_m: float = 0.05
     max_views: int = 6
     keep_dense: int = 0
+    frame_shift: float = 0.5
     evidence_weight: float = 0.5
     fill_gaps: bool = False
     gap_score: float = 0.5
@@ -62,6 +66,8 @@ class TrackConfig:
         for name in ("gate_m", "max_speed", "margin_m"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"track.{name} must be > 0, got {getattr(self, name)}")
+        if self.frame_shift < 0:
+            raise ConfigError(f"track.frame_shift must be >= 0, got {self.frame_shift}")
         if self.keep_dense < 0:
             raise ConfigError(f"track.keep_dense must be >= 0, got {self.keep_dense}")
         if self.min_hits < 1 or self.max_misses < 0 or self.window < 1 or self.max_views < 1:

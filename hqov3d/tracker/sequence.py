@@ -9,7 +9,7 @@ from hqov3d.data.records import Proposal
 from hqov3d.geometry.boxes import transform_boxes
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.selector import SelectorConfig
-from hqov3d.tracker.accumulation import SequenceFrame, object_pose, reselect
+from hqov3d.tracker.accumulation import SequenceFrame, object_pose, place_in_frames, reselect
 from hqov3d.tracker.association import Observation, Track, associate
 from hqov3d.tracker.config import TrackConfig
 from hqov3d.tracker.consensus import TrackModel, track_model
@@ -69,6 +69,8 @@ def _apply_track(trk: Track, frames: list[SequenceFrame], proposals: list[list[P
     provs = [proposals[o.frame][o.index].provenance for o in trk.observations]
     local, info = reselect(trk, model, poses, frames, provs, prior, selector, cfg)
     boxes = np.array([transform_boxes(local[None], pose)[0] for pose in poses])
+    if cfg.frame_shift > 0:
+        boxes = place_in_frames(boxes, trk, frames, provs, selector, cfg.frame_shift)
     own = np.array([proposals[o.frame][o.index].box for o in trk.observations])
     agree = np.array([bev_iou(a[None], b[None])[0, 0] for a, b in zip(own, boxes)])
     scores = np.array([o.score for o in trk.observations])

@@ -115,3 +115,22 @@ def test_robust_helpers_and_config_checks():
                 {"keep_dense": -1}):
         with pytest.raises(ConfigError):
             TrackConfig(**bad)
+
+
+def test_each_frame_moves_the_track_box_to_its_own_returns_and_2d_box_keeping_size_and_heading():
+    from hqov3d.tracker.accumulation import place_in_frames
+
+    rng = np.random.default_rng(11)
+    true = np.array([16.0, 2.0, 0.85, 4.5, 1.9, 1.7, 0.3])
+    frames, props, truth = sequence(true, (0.0, 0.0), TIMES[:3], rng, points=60, flip_every=0, noise=0.0)
+    trk = associate([[Observation(k, 0, f.time, t, 0.8, 10.0)] for k, (f, t) in enumerate(zip(frames, truth))],
+                    "car", 4.6, TrackConfig())[0]
+    exact = np.array([transform_boxes(t[None], np.linalg.inv(f.lidar2global))[0] for f, t in zip(frames, truth)])
+    off = exact.copy()
+    off[:, :2] += [0.35, -0.25]  # a track box placed a little wrong in every frame
+    placed = place_in_frames(off, trk, frames, [p[0].provenance for p in props], SelectorConfig(), 0.5)
+    np.testing.assert_array_equal(placed[:, 3:], off[:, 3:])  # size and heading are the track's
+    before = np.hypot(*(off[:, :2] - exact[:, :2]).T)
+    after = np.hypot(*(placed[:, :2] - exact[:, :2]).T)
+    assert np.all(after < before) and np.all(after < 0.25)
+    assert np.all(np.hypot(*(placed[:, :2] - off[:, :2]).T) <= 0.5 + 1e-9)  # never beyond frame_shift
