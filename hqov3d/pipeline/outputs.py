@@ -40,9 +40,21 @@ def write_native_labels(out: Path, frame: Frame, record: FrameRecord) -> None:
         lines = frame_kitti_lines(frame, boxes, names, scores)
         write_atomic(Path(out) / "kitti" / f"{frame.frame_id}.txt", "".join(line + "\n" for line in lines))
     if frame.dataset == "argoverse":
-        recs = argoverse_label_records(boxes, names, scores, int(frame.frame_id))
+        recs = argoverse_label_records(boxes, names, scores, int(frame.frame_id), _track_uuids(record))
         folder = Path(out) / "argoverse" / str(frame.meta.get("log_id", "log")) / "per_sweep_annotations_amodal"
         write_atomic(folder / f"tracked_object_labels_{frame.frame_id}.json", json.dumps(recs))
+
+
+def _track_uuids(record: FrameRecord) -> list[str] | None:
+    """Argoverse ``track_label_uuid`` per box: one per ``track`` track (the same in every sweep of it), a fresh one
+    for an untracked box; None where the run has no tracks."""
+    import uuid
+
+    if not any("track_id" in p.provenance for p in record.proposals):
+        return None
+    return [str(uuid.uuid5(uuid.NAMESPACE_OID, f"hqov3d-track/{p.provenance['track_id']}")) if "track_id" in
+            p.provenance else str(uuid.uuid5(uuid.NAMESPACE_OID, f"hqov3d/{record.frame_id}/{i}"))
+            for i, p in enumerate(record.proposals)]
 
 
 def _velocities(record: FrameRecord) -> np.ndarray | None:

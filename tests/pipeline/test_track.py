@@ -105,6 +105,15 @@ def test_argoverse_log_is_one_sequence_with_tracks(tmp_path):
     lengths = [p.provenance.get("track_frames", 1) for r in read_records(tmp_path / "t").values()
                for p in r.proposals]
     assert max(lengths) >= 4  # parked and moving cars seen in most of the 6 sweeps
+    # the Argoverse label files carry one track_label_uuid per track, the same in every sweep
+    uuids: dict[str, set] = {}
+    for rec in read_records(tmp_path / "t").values():
+        labels = json.loads(next((tmp_path / "t" / "argoverse").rglob(f"*_{rec.frame_id}.json")).read_text())
+        for p, lab in zip(rec.proposals, labels):
+            if "track_id" in p.provenance:
+                uuids.setdefault(p.provenance["track_id"], set()).add(lab["track_label_uuid"])
+    assert uuids and all(len(u) == 1 for u in uuids.values()) and len({next(iter(u)) for u in uuids.values()}) == \
+        len(uuids)
 
 
 def test_sequences_split_by_key_and_clock_jumps():
