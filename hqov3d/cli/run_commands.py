@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from hqov3d.cli.app import app
+from hqov3d.cli.app import app, fail_if_nothing_worked
 from hqov3d.cli.options import (
     DATA_HELP,
     BackendOpt,
@@ -29,14 +29,6 @@ from hqov3d.cli.track_command import report, tracking_config
 def _names(text: str | None) -> list[str] | None:
     """A comma-separated list as given (None: not given; an empty one stays empty, which the command refuses)."""
     return None if text is None else [t.strip() for t in text.split(",") if t.strip()]
-
-
-def _fail_if_nothing_worked(summary: dict, command: str) -> None:
-    """Exit 1 when every frame failed: a run that made nothing must not look like a success."""
-    if summary["frames"] and len(summary["failed"]) == summary["frames"]:
-        typer.echo(f"{command}: every one of the {summary['frames']} frames failed, e.g. "
-                   f"{next(iter(summary['failed'].values()))}", err=True)
-        raise typer.Exit(1)
 
 
 @app.command()
@@ -81,7 +73,7 @@ def propose(
     summary = run_propose(spec, cfg, per_frame, workers=run.workers, limit=run.limit, backend=run.backend,
                           ray_address=run.address, overwrite=overwrite)
     t = summary["mean_ms_per_frame"]
-    _fail_if_nothing_worked(summary, "propose")
+    fail_if_nothing_worked(summary, "propose")
     typer.echo(f"{summary['proposals']} proposals from {summary['detections']} detections in "
                f"{summary['frames'] - len(summary['failed'])}/{summary['frames']} frames -> {per_frame} "
                f"({t.get('total', 0):.0f} ms/frame; {len(summary['failed'])} failed)")
@@ -157,7 +149,7 @@ def refine(
     cfg, spec, run = part(RefineConfig, values), dataset_spec(data, values), part(RunOptions, values, "run")
     summary = run_refine(proposals, spec, checkpoint, out, cfg, backend=run.backend, ray_address=run.address,
                          workers=run.workers, limit=run.limit, overwrite=overwrite)
-    _fail_if_nothing_worked(summary, "refine")
+    fail_if_nothing_worked(summary, "refine")
     rate = summary.get("boxes_per_second")
     typer.echo(f"refined {summary['proposals']} boxes in {summary['frames'] - len(summary['failed'])}/"
                f"{summary['frames']} frames -> {out}" + (f" ({rate:.0f} boxes/s)" if rate else ""))

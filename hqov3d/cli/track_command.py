@@ -6,7 +6,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from hqov3d.cli.app import app
+from hqov3d.cli.app import app, fail_if_nothing_worked
 from hqov3d.cli.options import (
     ConfigOpt,
     OverwriteOpt,
@@ -30,11 +30,8 @@ def tracking_config(config: Path | None, sets: list[str] | None, checkpoint: Pat
 
 
 def report(summary: dict, out: Path) -> None:
-    """The command's line; exit 1 when every frame failed (a run that made nothing must not look like a success)."""
-    if summary["frames"] and len(summary["failed"]) == summary["frames"]:
-        typer.echo(f"track: every one of the {summary['frames']} frames failed, e.g. "
-                   f"{next(iter(summary['failed'].values()))}", err=True)
-        raise typer.Exit(1)
+    """The command's line; exit 1 when every frame failed (:func:`fail_if_nothing_worked`)."""
+    fail_if_nothing_worked(summary, "track")
     t = summary["tracking_ms_per_frame"]
     typer.echo(f"{summary['tracks']} tracks over {summary['sequences']} sequences, {summary['proposals']} boxes in "
                f"{summary['frames'] - len(summary['failed'])}/{summary['frames']} frames -> {out} "

@@ -135,6 +135,16 @@ class QualityAccumulator:
         return np.concatenate(rows)[:, 0] if rows else np.zeros(0)
 
 
+def accumulate(records: dict, truth: dict) -> QualityAccumulator:
+    """A :class:`QualityAccumulator` of frame records (frame id -> record) against ``truth`` (frame id -> (gt (G, 7),
+    names, point counts)), frames in sorted order."""
+    acc = QualityAccumulator()
+    for fid in sorted(records):
+        gt, names, num = truth[fid]
+        acc.add(records[fid].boxes, list(records[fid].names), gt, names, num, fid)
+    return acc
+
+
 def evaluate_output(dataset: Dataset, out: str | Path, classes: tuple[str, ...], min_points: int = 1,
                     frame_ids: list[str] | None = None, camera_view: bool = True,
                     subsets: dict[str, tuple[str, ...]] | None = None) -> dict:

@@ -24,7 +24,7 @@ from hqov3d.data.records import read_records, records_from_nuscenes_results
 from hqov3d.errors import DataError, UnknownClassError
 from hqov3d.evaluation.groundtruth import frame_ground_truth
 from hqov3d.evaluation.nuscenes_metrics import detection_metrics, summarise
-from hqov3d.evaluation.quality import QualityAccumulator
+from hqov3d.evaluation.quality import QualityAccumulator, accumulate
 from hqov3d.evaluation.review import review_comparison, review_markdown
 from hqov3d.files import safe_name, write_atomic
 from hqov3d.review.decisions import load_run_decisions
@@ -110,12 +110,8 @@ def evaluate(dataset: Dataset, pred: Path, classes: list[str], out: Path, base: 
             rec.proposals = [dataclasses.replace(p, name=by_nus[p.name]) for p in rec.proposals if p.name in by_nus]
     base = _subset(cmap, base, BASE_CLASSES, "--base")
     novel = _subset(cmap, novel, NOVEL_CLASSES, "--novel")
-    acc = QualityAccumulator()
-    truth = {}
-    for fid in sorted(records):
-        gt, names, num = truth[fid] = frame_ground_truth(dataset, fid, cmap, min_points, camera_view)
-        rec = records[fid]
-        acc.add(rec.boxes, list(rec.names), gt, names, num, fid)
+    truth = {fid: frame_ground_truth(dataset, fid, cmap, min_points, camera_view) for fid in sorted(records)}
+    acc = accumulate(records, truth)
     quality = acc.summary()
     subsets = {"all": classes, "base": base, "novel": novel}
     quality["subsets"] = {k: acc.summary_of(v) for k, v in subsets.items() if v}

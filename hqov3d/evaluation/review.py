@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from hqov3d.data.records import FrameRecord
 from hqov3d.evaluation.nuscenes_metrics import detection_metrics, summarise
-from hqov3d.evaluation.quality import QualityAccumulator
+from hqov3d.evaluation.quality import accumulate
 from hqov3d.review.decisions import Decisions, apply_decisions
 
 COLUMNS = (("mAP", "mAP"), ("NDS", "NDS"), ("mean_bev_iou", "mean BEV IoU"), ("recall_bev@0.5", "R BEV@0.5"),
@@ -19,10 +19,7 @@ COLUMNS = (("mAP", "mAP"), ("NDS", "NDS"), ("mean_bev_iou", "mean BEV IoU"), ("r
 
 def _side(dataset, records: dict[str, FrameRecord], cmap, subsets: dict[str, list[str]], truth: dict, split,
           min_points: int) -> dict:
-    acc = QualityAccumulator()
-    for fid in sorted(records):
-        gt, names, num = truth[fid]
-        acc.add(records[fid].boxes, list(records[fid].names), gt, names, num, fid)
+    acc = accumulate(records, truth)
     det, _, _ = detection_metrics(dataset, records, cmap, None, split, min_points, truth, use_devkit=False)
     out = {}
     for name, classes in subsets.items():

@@ -2,6 +2,8 @@
 time, the grouping (split at clock and ego jumps) and each frame's :class:`~hqov3d.tracker.SequenceFrame`."""
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 
 from hqov3d.data.frame import Frame
@@ -76,15 +78,10 @@ def named_sequences(meta: list[tuple[str, str, float]], max_gap_s: float) -> lis
     jump split it."""
     groups = sequences(meta, max_gap_s)
     key_of = {m[0]: m[1] for m in meta}
-    parts: dict[str, int] = {}
-    out = []
-    for seq in groups:
-        key = key_of[seq[0]] or "seq"
-        parts[key] = parts.get(key, 0) + 1
-        out.append((key, seq))
-    seen: dict[str, int] = {}
+    keys = [key_of[seq[0]] or "seq" for seq in groups]
+    parts, seen = Counter(keys), Counter()
     named = []
-    for key, seq in out:
-        seen[key] = seen.get(key, 0) + 1
+    for key, seq in zip(keys, groups):
+        seen[key] += 1
         named.append((key if parts[key] == 1 else f"{key}~{seen[key]}", seq))
     return named

@@ -113,7 +113,7 @@ class TrackWorker:
         seq_frames = [sequence_frame(f, job.ground) for f in frames]
         timing["load"] += (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
-        props = [r.proposals if r is not None and r.ok else [] for r in sources]
+        props = [r.proposals for r in sources]  # every frame here has ok proposals (run_track left the rest out)
         prior_of = {n: np.asarray(size_prior(n, job.priors)) for n in sorted({p.name for ps in props for p in ps})}
         tracked, _ = track_sequence(seq_frames, props, prior_of, job.selector, job.cfg.track)
         for ps in tracked:  # ids unique over the run, whichever process tracked the sequence
@@ -123,18 +123,13 @@ class TrackWorker:
         timing["tracking"] += (time.perf_counter() - t) * 1e3
         for fid, frame, src, boxes in zip(seq, frames, sources, tracked):
             rec = FrameRecord(fid, job.fingerprint, job.method, dataset=frame.dataset, detections=src.detections,
-                              lidar2global=frame.lidar2global, skipped=src.skipped)
-            if not src.ok:
-                rec.fail(f"proposals of this frame failed: {src.error}")
-            else:
-                rec.proposals = boxes
-                if self.refiner is not None and boxes:
-                    t = time.perf_counter()
-                    rec.proposals = refined_proposals(self.refiner, frame, boxes)
-                    timing["refine"] += (time.perf_counter() - t) * 1e3
+                              lidar2global=frame.lidar2global, proposals=boxes, skipped=src.skipped)
+            if self.refiner is not None and boxes:
+                t = time.perf_counter()
+                rec.proposals = refined_proposals(self.refiner, frame, boxes)
+                timing["refine"] += (time.perf_counter() - t) * 1e3
             rec.write(job.out)
-            if rec.ok:
-                write_native_labels(Path(job.out), frame, rec)
+            write_native_labels(Path(job.out), frame, rec)
 
 
 _POOL_WORKER: list[TrackWorker] = []

@@ -49,6 +49,19 @@ def object_pose(pose: np.ndarray, lidar2global: np.ndarray) -> np.ndarray:
     return invert_rigid(lidar2global) @ obj2global
 
 
+def frame_view(provenance: dict, frame: SequenceFrame) -> tuple[np.ndarray, Camera] | None:
+    """The (2D box (4,), camera) a proposal was detected in, from its provenance, where its frame has that camera."""
+    if provenance.get("camera") not in frame.cameras or "box2d" not in provenance:
+        return None
+    return np.asarray(provenance["box2d"], dtype=np.float64), frame.cameras[provenance["camera"]]
+
+
+def near(points: np.ndarray, centre: np.ndarray, reach: float) -> np.ndarray:
+    """(N,) which of (N, 3) points lie within ``reach`` metres (BEV) of a (>= 2,) centre: the cheap test before a
+    box test on a whole frame (tens of thousands of returns)."""
+    return np.hypot(points[:, 0] - centre[0], points[:, 1] - centre[1]) < reach
+
+
 def gather_points(track: Track, model: TrackModel, poses: list[np.ndarray], frames: list[SequenceFrame],
                   own_boxes: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
     """(M, 3) points of every frame of the track in the object frame, and (T,) how many came from each frame.
@@ -65,14 +78,12 @@ def gather_points(track: Track, model: TrackModel, poses: list[np.ndarray], fram
     track_box = np.concatenate([[0.0, 0.0, 0.0], model.size, [0.0]])[None]
     for obs, pose, own in zip(track.observations, poses, own_boxes):
         frame = frames[obs.frame]
-        # only the returns near either box are tested (a frame holds tens of thousands)
         reach = 0.5 * np.hypot(max(model.size[0], own[3]), max(model.size[1], own[4])) + margin + 0.5
-        near = ((np.hypot(*(frame.points[:, :2] - pose[:2, 3]).T) < reach)
-                | (np.hypot(*(frame.points[:, :2] - own[:2]).T) < reach))
+        close = near(frame.points, pose[:2, 3], reach) | near(frame.points, own, reach)
         if model.moving and frame.point_lags is not None:
-            near &= frame.point_lags <= 0
+            close &= frame.point_lags <= 0
         to_object = invert_rigid(pose)
-        local = frame.points[near] @ to_object[:3, :3].T + to_object[:3, 3]
+        local = frame.points[close] @ to_object[:3, :3].T + to_object[:3, 3]
         boxes = np.concatenate([track_box, transform_boxes(own[None], to_object)])
         keep = points_in_boxes(local, boxes, margin).any(axis=1)
         clouds.append(local[keep])
@@ -96,6 +107,8 @@ def reselect(track: Track, model: TrackModel, poses: list[np.ndarray], frames: l
         provenances: per observation, its proposal's provenance (``camera``, ``box2d`` give its view).
     """
     consensus = np.concatenate([[0.0, 0.0, 0.0], model.size, [0.0]])
+    # each observation's box back from the global frame (on a tilted pose this differs a little from the
+    # proposal's own box: see the closing note of issue 14)
     own = np.array([transform_boxes(np.asarray(o.box)[None], invert_rigid(frames[o.frame].lidar2global))[0]
                     for o in track.observations])
     local, counts = gather_points(track, model, poses, frames, own, cfg.margin_m)
@@ -104,11 +117,9 @@ def reselect(track: Track, model: TrackModel, poses: list[np.ndarray], frames: l
     ref = int(order[0])
     views = []
     for i in order:
-        prov, frame = provenances[i], frames[track.observations[i].frame]
-        if len(views) < cfg.max_views and prov.get("camera") in frame.cameras and "box2d" in prov:
-            move = poses[i] @ invert_rigid(poses[ref])
-            views.append((np.asarray(prov["box2d"], dtype=np.float64), moved_camera(frame.cameras[prov["camera"]],
-                                                                                    move)))
+        view = frame_view(provenances[i], frames[track.observations[i].frame])
+        if len(views) < cfg.max_views and view is not None:
+            views.append((view[0], moved_camera(view[1], poses[i] @ invert_rigid(poses[ref]))))
     if len(local) == 0 or not views:
         return consensus, {**info, "reselected": False}
     pose = poses[ref]
@@ -146,16 +157,15 @@ def place_in_frames(boxes: np.ndarray, track: Track, frames: list[SequenceFrame]
     out = boxes.copy()
     for k, (obs, prov, box) in enumerate(zip(track.observations, provenances, boxes)):
         frame = frames[obs.frame]
-        if prov.get("camera") not in frame.cameras or "box2d" not in prov:
+        view = frame_view(prov, frame)
+        if view is None:
             continue
-        reach = 0.5 * np.hypot(box[3], box[4]) + shift + selector.points_margin
-        near = frame.points[np.hypot(*(frame.points[:, :2] - box[:2]).T) < reach]
+        close = frame.points[near(frame.points, box, 0.5 * np.hypot(box[3], box[4]) + shift + selector.points_margin)]
         grown = box.copy()
         grown[3:5] += 2 * shift
-        pts = near[points_in_boxes(near, grown[None], selector.points_margin)[:, 0]]
+        pts = close[points_in_boxes(close, grown[None], selector.points_margin)[:, 0]]
         if not len(pts):
             continue
-        view = (np.asarray(prov["box2d"], dtype=np.float64), frame.cameras[prov["camera"]])
         res = fit_continuous(pts, box[None], [view], box[3:6].copy(), frame.ground, selector.alpha_pts,
                              selector.points_margin, fit)
         out[k, :3] = res.box[:3]

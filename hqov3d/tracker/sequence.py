@@ -82,7 +82,7 @@ def _apply_track(trk: Track, frames: list[SequenceFrame], proposals: list[list[P
         dense = 0 < cfg.keep_dense <= int(prop.provenance.get("points_in_box", 0))
         prop.provenance.update(shared, box_frame=prop.box.tolist(), score_frame=prop.score,
                                track_agreement=float(iou), kept_frame_box=dense,
-                               velocity=[round(float(v), 3) for v in model.velocity(o.time)])
+                               velocity=_velocity(model, o.time))
         if not dense:
             prop.box = box
         prop.score = (1 - cfg.evidence_weight) * prop.score + cfg.evidence_weight * track_evidence
@@ -97,5 +97,9 @@ def _apply_track(trk: Track, frames: list[SequenceFrame], proposals: list[list[P
         pose = object_pose(model.pose(frames[k].time), frames[k].lidar2global)
         box = transform_boxes(local[None], pose)[0]
         out[k].append(Proposal(box, trk.name, cfg.gap_score * low, {
-            **shared, "gap_filled": True, "velocity": [round(float(v), 3) for v in model.velocity(frames[k].time)]}))
+            **shared, "gap_filled": True, "velocity": _velocity(model, frames[k].time)}))
 
+
+def _velocity(model: TrackModel, time: float) -> list[float]:
+    """The track's global (vx, vy) at ``time`` as the provenance keeps it (m/s, 3 decimals)."""
+    return [round(float(v), 3) for v in model.velocity(time)]
