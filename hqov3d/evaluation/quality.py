@@ -61,7 +61,7 @@ class QualityAccumulator:
         pred, pred_names = pred[order], pred_names[order]
         points = np.full(len(gt), -1.0) if gt_points is None else np.asarray(gt_points, dtype=np.float64)
         frame_ious, frame_missed = [], 0
-        for cls in set(pred_names.tolist()) | set(gt_names.tolist()):
+        for cls in sorted(set(pred_names.tolist()) | set(gt_names.tolist())):  # not hash order: same sums every run
             p, g = pred[pred_names == cls], gt[gt_names == cls]
             self.n_pred[cls] += len(p)
             self.n_gt[cls] += len(g)
