@@ -43,7 +43,7 @@ from hqov3d.denoiser.train import train_denoiser
 from hqov3d.evaluation.report import evaluate
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.refine import RefineConfig, run_refine
-from hqov3d.synth.world import SynthConfig, generate_world
+from hqov3d.pipeline.synth import SynthConfig, generate_world
 
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist", "Truck")
 RUN_KEYS = {"real": "real_data_run", "generators": "generators_run", "tracks": "tracks_run"}

@@ -21,7 +21,7 @@ from hqov3d.classes import NOVEL_CLASSES, NUSCENES_CLASSES
 from hqov3d.data import DatasetSpec
 from hqov3d.evaluation.quality import evaluate_output
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
-from hqov3d.synth.world import SynthConfig, generate_world
+from hqov3d.pipeline.synth import SynthConfig, generate_world
 
 KEYS = ("gt", "pred", "mean_bev_iou", "mean_3d_iou", "recall_bev@0.25", "recall_bev@0.5", "recall_3d@0.25",
         "recall_3d@0.5", "precision_bev@0.5", "centre_error_m", "orientation_error_rad")

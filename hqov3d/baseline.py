@@ -11,7 +11,8 @@ Two methods (``hqov3d propose --method``):
     are here:
 
     1. per camera, 2D NMS at IoU 0.4 within each class, higher 2D score first (``batched_nms``), and 2D scores below
-       0.45 dropped (``score_thr``): :func:`nms_2d` (the score test is in ``hqov3d.pipeline.propose``);
+       0.45 dropped (``score_thr``): :func:`hqov3d.geometry.iou.nms_2d`, applied by
+       :class:`hqov3d.pipeline.generators.OfficialFindNPropagate`;
     2. every LiDAR point of the frame (no ground removal; OpenPCDet's ``POINT_CLOUD_RANGE`` keeps ``|x|, |y| <= 54``)
        that projects into the 2D box (``on_box``);
     3. the depth range: quantiles (0.0, 0.25) of those points' camera depths, clamped to [2, 50] m
@@ -41,9 +42,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hqov3d.config import Settings, setting
+from hqov3d.errors import ConfigError
 from hqov3d.geometry.boxes import box_corners, points_in_boxes, wrap_angle
 from hqov3d.geometry.camera import Camera
-from hqov3d.geometry.iou import iou_2d, iou_2d_paired
+from hqov3d.geometry.iou import iou_2d_paired
 from hqov3d.geometry.projection import transform_points
 
 #: The official ``project_to_camera`` clamps depths to at least this before dividing (points behind the camera land
@@ -52,7 +55,7 @@ _MIN_DEPTH = 1e-5
 
 
 @dataclass
-class BaselineConfig:
+class BaselineConfig(Settings):
     """Settings of both Find n' Propagate methods; defaults are the official config's (see the module docstring).
 
     Attributes:
@@ -75,16 +78,21 @@ class BaselineConfig:
             keeps all.
     """
 
-    depth_quantiles: tuple[float, float] = (0.0, 0.25)
-    depth_clamp: tuple[float, float] = (2.0, 50.0)
-    num_centres: int = 6
-    num_yaws: int = 10
-    min_iou: float = 0.3
-    size_scale: float = 0.957
-    max_range: float = 50.0
-    nms_2d: float = 0.4
-    min_score_2d: float = 0.45
-    bev_range: float = 54.0
+    depth_quantiles: tuple[float, float] = setting((0.0, 0.25), ge=0.0, le=1.0)
+    depth_clamp: tuple[float, float] = setting((2.0, 50.0), ge=0.0)
+    num_centres: int = setting(6, ge=1)
+    num_yaws: int = setting(10, ge=1)
+    min_iou: float = setting(0.3, ge=0.0, le=1.0)
+    size_scale: float = setting(0.957, gt=0.0)
+    max_range: float = setting(50.0, gt=0.0)
+    nms_2d: float = setting(0.4, ge=0.0, le=1.0)
+    min_score_2d: float = setting(0.45, ge=0.0, le=1.0)
+    bev_range: float = setting(54.0, gt=0.0)
+
+    def check(self) -> None:
+        if self.depth_quantiles[0] > self.depth_quantiles[1] or self.depth_clamp[0] > self.depth_clamp[1]:
+            raise ConfigError(f"depth_quantiles and depth_clamp must be (low, high), got {self.depth_quantiles} "
+                              f"and {self.depth_clamp}")
 
 
 @dataclass
@@ -109,34 +117,6 @@ class BaselineResult:
     candidates: int
     points_inside: int = 0
     depth_range: tuple[float, float] | None = None
-
-
-def nms_2d(boxes: np.ndarray, scores: np.ndarray, labels: list[str], iou: float) -> np.ndarray:
-    """Greedy 2D NMS within each label, as ``torchvision.ops.batched_nms``.
-
-    Args:
-        boxes: (N, 4) ``[x1, y1, x2, y2]`` boxes of one camera.
-        scores: (N,) their scores; higher first, equal scores in input order.
-        labels: N class names; boxes of different classes never suppress each other.
-        iou: a box overlapping a kept box of its class with IoU above this is dropped.
-
-    Returns:
-        (K,) int64 indices of the kept boxes, best first.
-    """
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
-    if len(order) == 0:
-        return order.astype(np.int64)
-    _, label_ids = np.unique(np.asarray(labels, dtype=object).astype(str), return_inverse=True)
-    overlap = iou_2d(boxes, boxes) > iou
-    overlap &= label_ids[:, None] == label_ids[None, :]
-    alive = np.ones(len(boxes), dtype=bool)
-    kept = []
-    for i in order:  # a loop over boxes, not points: suppression depends on what was kept before
-        if alive[i]:
-            kept.append(i)
-            alive &= ~overlap[i]
-    return np.asarray(kept, dtype=np.int64)
 
 
 def depth_range(depths: np.ndarray, cfg: BaselineConfig) -> tuple[float, float]:

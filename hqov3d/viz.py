@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from hqov3d.data import records
 from hqov3d.data.frame import Frame
-from hqov3d.data.records import read_record, records_from_nuscenes_results
 from hqov3d.errors import DataError
 from hqov3d.files import safe_name
 from hqov3d.geometry.boxes import BOX_EDGES, bev_corners, box_corners
@@ -141,18 +141,10 @@ def render_camera(frame: Frame, camera_name: str, path: str | Path, pred_boxes: 
 def load_predictions(source: str | Path, frame_id: str, dataset=None) -> tuple[np.ndarray, tuple[str, ...]]:
     """(K, 7) LiDAR-frame boxes and K names of one frame from a ``propose``/``refine`` output folder, or from a
     nuScenes results JSON (converted through ``dataset``'s pose of the frame)."""
-    source = Path(source)
-    if source.is_file():
-        if dataset is None:
-            raise DataError("a results JSON needs a dataset with poses to be drawn", source)
-        rec = records_from_nuscenes_results(source, dataset, [frame_id])[frame_id]
-    elif source.is_dir():
-        rec = read_record(source, frame_id)
-        if rec is None:
-            return np.zeros((0, 7)), ()
-    else:
-        raise DataError("predictions must be a propose/refine output folder or a results JSON", source)
-    return rec.boxes, rec.names
+    if Path(source).is_file() and dataset is None:
+        raise DataError("a results JSON needs a dataset with poses to be drawn", source)
+    rec = records.load_predictions(source, dataset, [frame_id]).get(frame_id)
+    return (rec.boxes, rec.names) if rec is not None else (np.zeros((0, 7)), ())
 
 
 def render_frame(frame: Frame, out_dir: str | Path, pred_boxes: np.ndarray | None = None,

@@ -41,7 +41,7 @@ def kitti_root() -> Path:
 @pytest.fixture(scope="session")
 def synth_world(tmp_path_factory) -> Path:
     """Three scenes of two keyframes with two sweeps each (two train scenes, one val scene)."""
-    from hqov3d.synth.world import SynthConfig, generate_world
+    from hqov3d.pipeline.synth import SynthConfig, generate_world
 
     out = tmp_path_factory.mktemp("synth_world")
     generate_world(out, SynthConfig(scenes=3, samples_per_scene=2, sweeps_per_sample=2, seed=7), progress=False)

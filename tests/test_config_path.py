@@ -8,6 +8,7 @@ from typer.testing import CliRunner
 
 from hqov3d.cli import app
 from hqov3d.cli.options import command_values, dataset_spec
+from hqov3d.data.run_summary import read_run_summary
 from hqov3d.errors import ConfigError
 
 runner = CliRunner()
@@ -38,7 +39,7 @@ def test_bad_data_keys_are_one_line_errors(tmp_path):
     with pytest.raises(ConfigError, match="DATA argument"):
         dataset_spec(tmp_path, {"data": {"path": "/elsewhere"}})
     res = runner.invoke(app, ["info", str(tmp_path), "--set", "data.sweeps=many"])
-    assert res.exit_code != 0 and "data.sweeps must be int" in str(res.exception)
+    assert res.exit_code != 0 and "data.sweeps must be an integer" in str(res.exception)
 
 
 def test_set_reaches_the_data_and_run_tables_of_a_real_run(tmp_path, kitti_root):
@@ -47,9 +48,9 @@ def test_set_reaches_the_data_and_run_tables_of_a_real_run(tmp_path, kitti_root)
     res = runner.invoke(app, ["propose", str(kitti_root.parent), "--out", str(tmp_path / "p"), "--config", str(cfg),
                               "--set", "data.nonfinite=drop"])
     assert res.exit_code == 0, res.output
-    summary = json.loads((tmp_path / "p" / "summary.json").read_text())
-    assert summary["frames"] == 2 and summary["dataset"]["nonfinite"] == "drop"
-    assert summary["config"]["classes"] == ["Car"]
+    summary = read_run_summary(tmp_path / "p")
+    assert summary.frames == 2 and summary.dataset["nonfinite"] == "drop"
+    assert summary.classes == ["Car"] and summary.config["classes"] == ["Car"]
     res = runner.invoke(app, ["evaluate", str(tmp_path / "p"), "--data", str(kitti_root.parent),
                               "--out", str(tmp_path / "e"), "--set", "pictures=false", "--set", "min_points=5"])
     assert res.exit_code == 0, res.output

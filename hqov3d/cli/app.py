@@ -22,11 +22,12 @@ def main_options(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
 
 
-def fail_if_nothing_worked(summary: dict, command: str) -> None:
-    """Exit 1 when every frame failed: a run that made nothing must not look like a success."""
-    if summary["frames"] and len(summary["failed"]) == summary["frames"]:
-        typer.echo(f"{command}: every one of the {summary['frames']} frames failed, e.g. "
-                   f"{next(iter(summary['failed'].values()))}", err=True)
+def fail_if_nothing_worked(summary, command: str) -> None:
+    """Exit 1 when every frame of a run (its :class:`~hqov3d.data.run_summary.RunSummary`) failed: a run that made
+    nothing must not look like a success."""
+    if summary.frames and len(summary.failed) == summary.frames:
+        typer.echo(f"{command}: every one of the {summary.frames} frames failed, e.g. "
+                   f"{next(iter(summary.failed.values()))}", err=True)
         raise typer.Exit(1)
 
 

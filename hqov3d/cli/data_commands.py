@@ -23,17 +23,18 @@ def synth(
     set_: SetOpt = None,
 ) -> None:
     """Write a synthetic dataset in the nuScenes v1.0 layout (the built-in default data)."""
-    from hqov3d.synth.world import SynthConfig, generate_world
+    from hqov3d.files import write_atomic
+    from hqov3d.pipeline.synth import SynthConfig, generate_world
 
     values = command_values("synth", config, set_, scenes=scenes, seed=seed, samples_per_scene=samples_per_scene,
                             sweeps_per_sample=sweeps_per_sample, workers=workers)
     cfg = part(SynthConfig, values)
     summary = generate_world(out, cfg)
-    (Path(out) / "synth_summary.json").write_text(json.dumps(summary, indent=1))
-    fps = summary["frames_per_second"]
-    typer.echo(f"wrote {summary['frames']} frames in {summary['scenes']} scenes to {out} "
-               f"(version {summary['version']}, splits {', '.join(summary['splits'])}); "
-               f"{summary['points_per_frame']['mean']:.0f} points/frame"
+    write_atomic(Path(out) / "synth_summary.json", json.dumps(summary.to_json(), indent=1))
+    fps = summary.frames_per_second
+    typer.echo(f"wrote {summary.frames} frames in {summary.scenes} scenes to {out} "
+               f"(version {summary.version}, splits {', '.join(summary.splits)}); "
+               f"{summary.points_per_frame['mean']:.0f} points/frame"
                + (f", {fps:.2f} frames/s with {cfg.workers} worker(s)" if fps else " (all scenes were already there)"))
 
 

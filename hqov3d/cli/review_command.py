@@ -27,13 +27,13 @@ def review(
 ) -> None:
     """Build a review page of a run (bird's-eye view, cameras, provenance; accept / reject / edit; decisions JSON for
     export --decisions and evaluate --decisions)."""
-    from hqov3d.review.build import ReviewConfig, build_review
+    from hqov3d.pipeline.review import ReviewConfig, build_review
 
     values = command_values("review", config, set_, limit=limit, image_width=image_width, data=data_flags)
     cfg, spec = part(ReviewConfig, values), dataset_spec(data, values)
     summary = build_review(run, spec, out, cfg, overwrite=overwrite)
-    typer.echo(f"review page of {summary['frames']} frames ({summary['written']} written"
-               + (", resumed" if summary["resumed"] else "") + f") -> {out / 'index.html'}")
+    typer.echo(f"review page of {summary.frames} frames ({summary.written} written"
+               + (", resumed" if summary.resumed else "") + f") -> {out / 'index.html'}")
     if serve:
         from hqov3d.review.server import make_server
 

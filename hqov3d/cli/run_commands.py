@@ -2,7 +2,6 @@
 ``export``, ``evaluate``, ``compare``. Each builds its configs in :mod:`hqov3d.cli.options`' one way."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -24,6 +23,17 @@ from hqov3d.cli.options import (
     with_data_options,
 )
 from hqov3d.cli.track_command import report, tracking_config
+
+
+def export_line(summary, out: Path) -> str:
+    """What ``export`` says of an :class:`~hqov3d.pipeline.export.ExportSummary`."""
+    review, labels = summary.review, summary.labels
+    return (f"exported {summary.frames} frames ({labels['base']} base-class boxes, {labels['pseudo']} pseudo-labels "
+            f">= {summary.score_threshold}"
+            + (f" or accepted; review: {review['rejected']} rejected, {labels['reviewed']} reviewed" if review else "")
+            + f") -> {out}"
+            + (f"; {summary.frames_left_out} frames without a complete record left out"
+               if summary.frames_left_out else ""))
 
 
 def _names(text: str | None) -> list[str] | None:
@@ -70,18 +80,15 @@ def propose(
     if temporal:
         tracking, _ = tracking_config(config, None)  # checked before the per-frame run starts
     per_frame = out / "per_frame" if temporal else out
-    summary = run_propose(spec, cfg, per_frame, workers=run.workers, limit=run.limit, backend=run.backend,
-                          ray_address=run.address, overwrite=overwrite)
-    t = summary["mean_ms_per_frame"]
+    summary = run_propose(spec, cfg, per_frame, run, overwrite=overwrite)
     fail_if_nothing_worked(summary, "propose")
-    typer.echo(f"{summary['proposals']} proposals from {summary['detections']} detections in "
-               f"{summary['frames'] - len(summary['failed'])}/{summary['frames']} frames -> {per_frame} "
-               f"({t.get('total', 0):.0f} ms/frame; {len(summary['failed'])} failed)")
+    typer.echo(f"{summary.proposals} proposals from {summary.detections} detections in "
+               f"{summary.ok_frames}/{summary.frames} frames -> {per_frame} "
+               f"({summary.mean_ms_per_frame.get('total', 0):.0f} ms/frame; {len(summary.failed)} failed)")
     if temporal:
         from hqov3d.pipeline.track import run_track
 
-        report(run_track(per_frame, spec, out / "tracked", tracking, overwrite=overwrite, workers=run.workers),
-               out / "tracked")
+        report(run_track(per_frame, spec, out / "tracked", tracking, run, overwrite=overwrite), out / "tracked")
 
 
 @app.command("train-denoiser")
@@ -110,7 +117,7 @@ def train_denoiser_cmd(
                             train={"epochs": epochs, "batch_frames": batch, "lr": lr, "device": device, "seed": seed})
     cfg = part(DenoiserConfig, values)
     summary = run_train_denoiser([dataset_spec(d, values) for d in data], cfg, out, restart=restart)
-    last = summary["history"][-1] if summary["history"] else {}
+    last = summary["history"][-1] if summary["history"] else {}  # checkpoint.json's training summary
     typer.echo(f"trained {summary['epochs']} epochs on {summary['frames']} frames -> {out} "
                f"(last loss {last.get('loss') or float('nan'):.4f}, {last.get('steps_per_second') or 0:.1f} steps/s)")
 
@@ -147,12 +154,11 @@ def refine(
                             fuse_with=fuse_with, device=device, data=data_flags,
                             run={"workers": workers, "backend": backend, "address": address})
     cfg, spec, run = part(RefineConfig, values), dataset_spec(data, values), part(RunOptions, values, "run")
-    summary = run_refine(proposals, spec, checkpoint, out, cfg, backend=run.backend, ray_address=run.address,
-                         workers=run.workers, limit=run.limit, overwrite=overwrite)
+    summary = run_refine(proposals, spec, checkpoint, out, cfg, run, overwrite=overwrite)
     fail_if_nothing_worked(summary, "refine")
-    rate = summary.get("boxes_per_second")
-    typer.echo(f"refined {summary['proposals']} boxes in {summary['frames'] - len(summary['failed'])}/"
-               f"{summary['frames']} frames -> {out}" + (f" ({rate:.0f} boxes/s)" if rate else ""))
+    rate = summary.boxes_per_second
+    typer.echo(f"refined {summary.proposals} boxes in {summary.ok_frames}/{summary.frames} frames -> {out}"
+               + (f" ({rate:.0f} boxes/s)" if rate else ""))
 
 
 @app.command()
@@ -179,15 +185,8 @@ def export(
     values = command_values("export", config, set_, to=to, base_classes=_names(base_classes),
                             score_threshold=score_threshold, decisions=decisions and str(decisions), data=data_flags)
     cfg, spec = part(ExportConfig, values), dataset_spec(data, values)
-    summary = run_export(pred, spec, out, cfg.to, cfg.base_classes, cfg.score_threshold, overwrite=overwrite,
-                         decisions=cfg.decisions)
-    review = summary.get("review")
-    typer.echo(f"exported {summary['frames']} frames ({summary['labels']['base']} base-class boxes, "
-               f"{summary['labels']['pseudo']} pseudo-labels >= {cfg.score_threshold}"
-               + (f" or accepted; review: {review['rejected']} rejected, {summary['labels']['reviewed']} reviewed"
-                  if review else "") + f") -> {out}"
-               + (f"; {summary['frames_left_out']} frames without a complete record left out"
-                  if summary["frames_left_out"] else ""))
+    summary = run_export(pred, spec, out, cfg, overwrite=overwrite)
+    typer.echo(export_line(summary, out))
 
 
 @app.command()
@@ -211,39 +210,16 @@ def evaluate(
     config: ConfigOpt = None, set_: SetOpt = None, data_flags: dict | None = None,
 ) -> None:
     """nuScenes metrics (devkit) and pseudo-label quality of a run, base vs novel."""
-    from hqov3d.evaluation.report import EvaluateConfig
-    from hqov3d.evaluation.report import evaluate as run_evaluate
+    from hqov3d.evaluation.report import console_lines
+    from hqov3d.pipeline.evaluate import EvaluateConfig, run_evaluate
 
     values = command_values("evaluate", config, set_, classes=_names(classes), base=_names(base),
                             novel=_names(novel), min_points=min_points, all_gt=all_gt,
                             decisions=decisions and str(decisions), data=data_flags)
     cfg, spec = part(EvaluateConfig, values), dataset_spec(data, values)
-    cls = list(cfg.classes) if cfg.classes else None
-    if cls is None:
-        summary = pred / "summary.json"
-        if not summary.is_file():
-            raise typer.BadParameter("give --classes (the predictions carry no summary.json)")
-        cls = json.loads(summary.read_text()).get("config", {}).get("classes")
-        if not cls:
-            raise typer.BadParameter(f"{summary} names no classes; give --classes")
-    report = run_evaluate(spec.open(), pred, list(cls), out, cfg.base and list(cfg.base),
-                          cfg.novel and list(cfg.novel), spec.split, cfg.min_points, cfg.pictures,
-                          camera_view=not cfg.all_gt, config=effective(evaluate=cfg, data=spec), overwrite=overwrite,
-                          decisions=cfg.decisions)
-    for name, s in report["detection"]["subsets"].items():
-        q = report["quality"]["subsets"][name]
-        typer.echo(f"{name:<6} mAP {s['mAP']:.3f}  NDS {s['NDS']:.3f}  |  mean BEV IoU {q['mean_bev_iou']:.3f}  "
-                   f"recall BEV@0.5 {q['recall_bev@0.5']:.3f}  recall 3D@0.5 {q['recall_3d@0.5']:.3f}  "
-                   f"({q['gt']} GT, {q['pred']} pred)")
-    if report.get("review"):
-        from hqov3d.evaluation.review import review_table
-
-        typer.echo("before / after review (" + report["review"]["evaluator"] + "):\n"
-                   + "\n".join(review_table(report["review"])))
-    if report["failed_frames"]:
-        typer.echo(f"{len(report['failed_frames'])} frames failed in the run and are left out "
-                   f"(e.g. {next(iter(report['failed_frames']))}); see {out / 'metrics.json'}")
-    typer.echo(f"report: {out / 'report.md'}")
+    report = run_evaluate(spec.open(), pred, out, cfg, spec.split, config=effective(evaluate=cfg, data=spec),
+                          overwrite=overwrite)
+    typer.echo("\n".join(console_lines(report, out)))
 
 
 @app.command()
@@ -253,7 +229,7 @@ def compare(
     config: ConfigOpt = None, set_: SetOpt = None,
 ) -> None:
     """Print evaluations side by side, shaped like the paper's tables (AP per class, mAP, NDS, box quality)."""
-    from hqov3d.evaluation.report import CompareConfig, comparison_table
+    from hqov3d.pipeline.evaluate import CompareConfig, compare_runs
 
     cfg = part(CompareConfig, command_values("compare", config, set_, subset=subset))
     pairs = []
@@ -261,5 +237,5 @@ def compare(
         name, sep, folder = item.partition("=")
         if not sep:
             raise typer.BadParameter(f"expected NAME=EVALUATION_DIR, got {item!r}")
-        pairs.append((name, json.loads((Path(folder) / "metrics.json").read_text())))
-    typer.echo(comparison_table(pairs, cfg.subset))
+        pairs.append((name, Path(folder)))
+    typer.echo(compare_runs(pairs, cfg))

@@ -4,8 +4,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from hqov3d.config import Settings, setting
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
 from hqov3d.data.frame import Frame
+from hqov3d.data.legacy_boxes import BOX_CONVENTIONS
 from hqov3d.errors import DataError
 from hqov3d.geometry.camera import Camera
 
@@ -44,90 +46,65 @@ def detect_format(path: str | Path) -> str:
                     "label_2/)", path)
 
 
-def open_dataset(
-    path: str | Path,
-    format: str = "auto",
-    *,
-    version: str | None = None,
-    split: str | None = None,
-    sweeps: int = 1,
-    data_root: str | Path | None = None,
-    box_convention: str = "auto",
-    nonfinite: str = "error",
-    kitti_fov_only: bool = True,
-) -> Dataset:
-    """Open any supported dataset.
+def open_dataset(path: str | Path, format: str = "auto", **options) -> Dataset:
+    """Open any supported dataset: ``DatasetSpec(path, format, **options).open()`` (see :class:`DatasetSpec`).
 
-    Args:
-        path: nuScenes dataroot, mmdet3d/OpenPCDet info ``.pkl``, KITTI object or tracking root, Argoverse 1
-            log or folder of logs.
-        format: one of ``FORMATS``.
-        version, split: nuScenes table version and split (predefined or from ``splits.json``); a KITTI split
-            folder; KITTI tracking sequences or Argoverse logs (comma-separated).
-        sweeps: LiDAR sweeps merged per frame (nuScenes, legacy infos).
-        data_root: where an info file's sensor paths are relative to.
-        box_convention: box layout of legacy info files (see :mod:`hqov3d.data.mmdet3d`).
-        nonfinite: ``"error"`` or ``"drop"`` for NaN/inf points.
-        kitti_fov_only: crop KITTI scans to the camera's field of view.
+    Raises:
+        ConfigError: an unknown format or option value; DataError: data that cannot be read.
     """
-    if format not in FORMATS:
-        raise ValueError(f"format must be one of {FORMATS}, got {format!r}")
-    if format == "auto":
-        format = detect_format(path)
-    if format == "nuscenes":
-        from hqov3d.data.nuscenes import NuScenesDataset
-
-        return NuScenesDataset(path, version=version, split=split, sweeps=sweeps, nonfinite=nonfinite)
-    if format == "mmdet3d":
-        from hqov3d.data.mmdet3d import Mmdet3dInfoDataset
-
-        if split is not None:
-            raise DataError(f"--split {split!r} does not apply to an info file: it holds one split already", path)
-
-        return Mmdet3dInfoDataset(path, data_root=data_root, box_convention=box_convention, sweeps=sweeps,
-                                  nonfinite=nonfinite)
-    if format == "argoverse":
-        from hqov3d.data.argoverse import ArgoverseDataset
-
-        return ArgoverseDataset(path, split=split, nonfinite=nonfinite)
-    if format == "kitti-tracking":
-        from hqov3d.data.kitti_tracking import KittiTrackingDataset
-
-        return KittiTrackingDataset(path, split=split, fov_only=kitti_fov_only, nonfinite=nonfinite)
-    from hqov3d.data.kitti import KittiDataset
-
-    return KittiDataset(path, split=split or "training", fov_only=kitti_fov_only, nonfinite=nonfinite)
+    return DatasetSpec(str(path), format, **options).open()
 
 
 @dataclass(frozen=True)
-class DatasetSpec:
+class DatasetSpec(Settings):
     """How to open a dataset; picklable, so worker processes open their own copy."""
 
     path: str
-    format: str = "auto"
+    format: str = setting("auto", choices=FORMATS)
     version: str | None = None
     split: str | None = None
-    sweeps: int = 1
+    sweeps: int = setting(1, ge=1, le=100)
     data_root: str | None = None
-    box_convention: str = "auto"
-    nonfinite: str = "error"
+    box_convention: str = setting("auto", choices=BOX_CONVENTIONS)
+    nonfinite: str = setting("error", choices=("error", "drop"))
     kitti_fov_only: bool = True
 
-    def __post_init__(self) -> None:
-        from hqov3d.data.mmdet3d import BOX_CONVENTIONS
-
-        choices = {"format": (self.format, FORMATS), "nonfinite": (self.nonfinite, ("error", "drop")),
-                   "box_convention": (self.box_convention, BOX_CONVENTIONS)}
-        for key, (value, allowed) in choices.items():
-            if value not in allowed:
-                raise ValueError(f"data.{key} must be one of {', '.join(allowed)}, got {value!r}")
-        if not isinstance(self.sweeps, int) or self.sweeps < 1:
-            raise ValueError(f"data.sweeps must be an integer >= 1, got {self.sweeps!r}")
-
     def open(self) -> Dataset:
-        return open_dataset(self.path, self.format, version=self.version, split=self.split, sweeps=self.sweeps,
-                            data_root=self.data_root, box_convention=self.box_convention, nonfinite=self.nonfinite,
-                            kitti_fov_only=self.kitti_fov_only)
+        """The dataset (the loader of :attr:`format`; ``auto`` tells them apart by the files, :func:`detect_format`).
+
+        Attributes of the spec: ``path`` (nuScenes dataroot, mmdet3d/OpenPCDet info ``.pkl``, KITTI object or
+        tracking root, Argoverse 1 log or folder of logs), ``version`` and ``split`` (nuScenes table version and split,
+        predefined or from ``splits.json``; a KITTI split folder; KITTI tracking sequences or Argoverse logs,
+        comma-separated), ``sweeps`` (LiDAR sweeps merged per frame: nuScenes, legacy infos), ``data_root`` (where an
+        info file's sensor paths are relative to), ``box_convention`` (legacy info files), ``nonfinite``
+        (``error`` or ``drop`` NaN/inf points), ``kitti_fov_only`` (crop KITTI scans to the camera's view).
+        """
+        path, fmt = self.path, detect_format(self.path) if self.format == "auto" else self.format
+        if fmt == "nuscenes":
+            from hqov3d.data.nuscenes import NuScenesDataset
+
+            return NuScenesDataset(path, version=self.version, split=self.split, sweeps=self.sweeps,
+                                   nonfinite=self.nonfinite)
+        if fmt == "mmdet3d":
+            from hqov3d.data.mmdet3d import Mmdet3dInfoDataset
+
+            if self.split is not None:
+                raise DataError(f"--split {self.split!r} does not apply to an info file: it holds one split already",
+                                path)
+            return Mmdet3dInfoDataset(path, data_root=self.data_root, box_convention=self.box_convention,
+                                      sweeps=self.sweeps, nonfinite=self.nonfinite)
+        if fmt == "argoverse":
+            from hqov3d.data.argoverse import ArgoverseDataset
+
+            return ArgoverseDataset(path, split=self.split, nonfinite=self.nonfinite)
+        if fmt == "kitti-tracking":
+            from hqov3d.data.kitti_tracking import KittiTrackingDataset
+
+            return KittiTrackingDataset(path, split=self.split, fov_only=self.kitti_fov_only, nonfinite=self.nonfinite)
+        from hqov3d.data.kitti import KittiDataset
+
+        return KittiDataset(path, split=self.split or "training", fov_only=self.kitti_fov_only,
+                            nonfinite=self.nonfinite)
 
 
 __all__ = ["DatasetSpec", "Annotations", "Camera", "DataError", "Dataset", "DatasetSummary", "FORMATS", "Frame",

@@ -1,6 +1,7 @@
 """Low-level readers shared by the loaders: point files, restricted pickles, image headers, recorded paths."""
 from __future__ import annotations
 
+import json
 import logging
 import pickle
 from pathlib import Path
@@ -51,6 +52,46 @@ class _RestrictedUnpickler(pickle.Unpickler):
             return getattr(np, name)  # numpy scalar types such as numpy.float64
         raise UnsafePickleError(f"refusing to load {module}.{name}: only numpy arrays and builtin "
                                      "containers are allowed in info files")
+
+
+def read_text(path: str | Path, what: str = "file", frame: str | None = None) -> str:
+    """A text file's content as UTF-8.
+
+    Raises:
+        DataError: missing or unreadable, or not UTF-8 (naming the byte), naming the file (and ``frame``).
+    """
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise DataError(f"cannot read the {what}: {exc.strerror or exc}", path, frame) from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise DataError(f"the {what} is not UTF-8 text (byte {exc.start}: {raw[exc.start:exc.start + 1]!r})",
+                        path, frame) from None
+
+
+def parse_json(text: str, source: str | Path, what: str = "JSON file", frame: str | None = None):
+    """Decoded JSON text; nesting deeper than Python's recursion limit is bad input like any other.
+
+    Raises:
+        DataError: not JSON, or nested too deeply, naming ``source`` (and ``frame``).
+    """
+    try:
+        return json.loads(text)
+    except RecursionError:
+        raise DataError(f"the {what} is nested too deeply to be read", source, frame) from None
+    except ValueError as exc:
+        raise DataError(f"the {what} is not valid JSON ({exc})", source, frame) from None
+
+
+def read_json(path: str | Path, what: str = "JSON file", frame: str | None = None):
+    """A JSON file (UTF-8, :func:`parse_json`).
+
+    Raises:
+        DataError: missing, unreadable, not UTF-8, not JSON or nested too deeply, naming the file (and ``frame``).
+    """
+    return parse_json(read_text(path, what, frame), path, what, frame)
 
 
 def load_pickle_safely(path: str | Path):

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from hqov3d.classes import to_nuscenes_name
+from hqov3d.errors import DataError
 from hqov3d.files import write_atomic
 from hqov3d.geometry.box_conversions import boxes_to_kitti, boxes_to_nuscenes
 
@@ -92,6 +93,34 @@ def write_nuscenes_results(path: str | Path, results: dict[str, list[dict]], met
     meta = {"use_camera": True, "use_lidar": True, "use_radar": False, "use_map": False, "use_external": False,
             **(meta or {})}
     write_atomic(path, json.dumps({"meta": meta, "results": results}))
+
+
+def read_nuscenes_results(path: str | Path) -> dict[str, list[dict]]:
+    """The ``results`` of a nuScenes detection results file: sample token -> its entries.
+
+    Raises:
+        DataError: unreadable, or not a results file.
+    """
+    from hqov3d.data.io import read_json
+
+    data = read_json(path, "a results JSON")
+    if not isinstance(data, dict) or not isinstance(data.get("results"), dict):
+        raise DataError("not a nuScenes results file (no 'results')", path)
+    return data["results"]
+
+
+def nuscenes_results_in_lidar(entries: list[dict], lidar2global: np.ndarray
+                              ) -> tuple[np.ndarray, list[str], list[float]]:
+    """One sample's results entries in its LiDAR frame: (N, 7) boxes, N detection names, N scores."""
+    from nuscenes.utils.data_classes import Box
+    from pyquaternion import Quaternion
+
+    from hqov3d.geometry.box_conversions import boxes_from_nuscenes
+    from hqov3d.geometry.transforms import invert_rigid
+
+    boxes = boxes_from_nuscenes([Box(e["translation"], e["size"], Quaternion(e["rotation"])) for e in entries],
+                                invert_rigid(lidar2global)).reshape(-1, 7)
+    return boxes, [e["detection_name"] for e in entries], [float(e["detection_score"]) for e in entries]
 
 
 def kitti_label_lines(boxes: np.ndarray, names: list[str], scores: np.ndarray | None, rect_from_lidar: np.ndarray,

@@ -15,6 +15,7 @@ import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from hqov3d.data.run_summary import RunSummary
 from hqov3d.errors import DataError
 from hqov3d.files import remove_temporaries, write_atomic
 
@@ -74,18 +75,18 @@ def _read(out: Path) -> Manifest | None:
 def _legacy(out: Path) -> Manifest | None:
     """A run folder of an earlier version (``summary.json`` + ``frames/``, no manifest)."""
     try:
-        summary = json.loads((out / "summary.json").read_text())
-    except (OSError, ValueError):
+        summary = RunSummary.from_json(json.loads((out / "summary.json").read_text()))
+    except (OSError, ValueError, RecursionError):
         return None
-    if not (out / "frames").is_dir() or "fingerprint" not in summary:
+    if not (out / "frames").is_dir():
         return None
     frames = []
     for path in (out / "frames").glob("*.json"):
         try:
             frames.append(str(json.loads(path.read_text())["frame_id"]))
-        except (OSError, ValueError, KeyError, TypeError):
+        except (OSError, ValueError, KeyError, TypeError, RecursionError):
             frames.append(path.stem)
-    return Manifest("?", str(summary["fingerprint"]), frames=sorted(frames))
+    return Manifest("?", summary.fingerprint, frames=sorted(frames))
 
 
 def clear_own_files(out: Path, patterns: tuple[str, ...] = RUN_FILES) -> int:
@@ -139,3 +140,37 @@ def prepare_output(out: str | Path, manifest: Manifest, overwrite: bool = False,
     out.mkdir(parents=True, exist_ok=True)
     write_atomic(out / MANIFEST, json.dumps(asdict(manifest), indent=1))
     return resumed
+
+
+class RunFolder:
+    """The output of one command, guarded the same way for every command that writes one.
+
+    Built before any work, it refuses an output that is or holds one of the command's ``inputs``
+    (:func:`check_apart`); :meth:`claim` then makes the folder this run's (its manifest: resume the same run,
+    refuse another, ``overwrite`` deletes only the files in ``files``), and :meth:`write_summary` writes the run's
+    summary last. ``folder=False``: the output is one file (an info export), whose summary goes beside it as
+    ``<out>.summary.json``.
+    """
+
+    def __init__(self, out: str | Path, command: str, inputs: dict[str, str | Path | None],
+                 files: tuple[str, ...] = RUN_FILES, folder: bool = True) -> None:
+        check_apart(out, inputs, command, folder=folder)
+        self.out, self.command, self.files, self.folder = Path(out), command, files, folder
+        self.inputs = {k: str(v) for k, v in inputs.items() if v}
+
+    def claim(self, fingerprint: str, frames: list[str] | tuple[str, ...] = (), overwrite: bool = False) -> bool:
+        """Make the folder this run's (see :func:`prepare_output`); returns whether it resumes an earlier one."""
+        if not self.folder:
+            raise ValueError("a single-file output has no folder to claim")
+        return prepare_output(self.out, Manifest(self.command, fingerprint, self.inputs, list(frames)), overwrite,
+                              self.files)
+
+    @property
+    def summary_path(self) -> Path:
+        return self.out / "summary.json" if self.folder else self.out.with_name(self.out.name + ".summary.json")
+
+    def write_summary(self, summary) -> Path:
+        """Write ``summary`` (anything with ``to_json()``, or a dict) atomically; returns its path."""
+        data = summary.to_json() if hasattr(summary, "to_json") else summary
+        write_atomic(self.summary_path, json.dumps(data, indent=1, default=str))
+        return self.summary_path

@@ -154,11 +154,6 @@ class Mmdet3dInfoDataset(Dataset):
     def annotations(self, frame_id: str) -> Annotations:
         return drop_bad_boxes(self._raw_annotations(frame_id), self.root, frame_id)  # a bad box drops only itself
 
-    def annotation_indices(self, frame_id: str) -> np.ndarray:
-        """Positions in the entry's annotations (``instances`` / ``gt_boxes`` rows) of the boxes
-        :meth:`annotations` keeps, in its order."""
-        return np.flatnonzero(~bad_box_rows(self._raw_annotations(frame_id).boxes))
-
     def _raw_annotations(self, frame_id: str) -> Annotations:
         entry = self.info_entry(frame_id)
         try:

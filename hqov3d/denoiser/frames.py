@@ -28,7 +28,7 @@ from hqov3d.classes import BASE_CLASSES, resolve_present
 from hqov3d.data import DatasetSpec
 from hqov3d.denoiser.bev import bev_input
 from hqov3d.denoiser.config import DenoiserConfig
-from hqov3d.errors import UnknownClassError
+from hqov3d.errors import DataError, UnknownClassError
 from hqov3d.geometry.boxes import count_points_in_boxes, wrap_angle
 from hqov3d.geometry.iou import bev_iou
 
@@ -86,7 +86,10 @@ def training_mask(frame, cfg: DenoiserConfig, base_names: frozenset[str], novel_
         num[keep] = count_points_in_boxes(frame.xyz, frame.gt_boxes[keep])
     if num is not None:
         keep &= num >= cfg.train.min_points
-    assert not set(names[keep]) & (novel_names | set(cfg.novel_classes)), "novel ground truth must never reach training"
+    leaked = set(names[keep]) & (novel_names | set(cfg.novel_classes))
+    if leaked:  # a class both base and novel (the config refuses that, but a dataset's vocabulary may map onto both)
+        raise DataError(f"novel ground truth would reach training ({sorted(leaked)}): a class cannot be both base "
+                        "and novel", frame.source or None, frame.frame_id)
     return keep
 
 

@@ -3,7 +3,7 @@
 Each step takes ``batch_frames`` frames; every base-class box with at least ``min_points`` LiDAR points (at most
 ``max_boxes_per_frame``) gets ``noisy_copies`` perturbations at random diffusion steps; the network predicts the
 residual back to the box (L1) and the IoU its correction will reach (varifocal loss). Novel classes never enter:
-:func:`training_targets` keeps base classes only and asserts it.
+:func:`training_targets` keeps base classes only and refuses a frame where a novel one would slip through.
 
 Training is seeded, shows a progress bar with the loss, writes a checkpoint after every epoch and resumes from the
 last one when run again with the same configuration. Every random draw of a frame (its augmentation, which boxes,

@@ -17,6 +17,7 @@ import numpy as np
 from hqov3d.classes import resolve_classes
 from hqov3d.data.dataset import Dataset
 from hqov3d.data.records import read_record
+from hqov3d.geometry.boxes import half_turn
 from hqov3d.geometry.iou import bev_iou, iou_3d_paired
 
 THRESHOLDS = (0.25, 0.5)
@@ -77,7 +78,7 @@ class QualityAccumulator:
             iou3 = iou_3d_paired(a, b)
             centre = np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])
             size = np.abs(1 - a[:, 3:6] / b[:, 3:6]).mean(axis=1)
-            dyaw = np.abs((a[:, 6] - b[:, 6] + np.pi / 2) % np.pi - np.pi / 2)
+            dyaw = np.abs(half_turn(a[:, 6] - b[:, 6]))
             rng = np.hypot(b[:, 0], b[:, 1])
             self.pairs[cls].append(np.stack([bev, iou3, centre, size, dyaw, rng], axis=1))
         self.frames.append({"frame_id": frame_id, "gt": int(len(gt)), "pred": int(len(pred)), "missed": frame_missed,

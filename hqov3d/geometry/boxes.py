@@ -79,6 +79,11 @@ def as_boxes(boxes: np.ndarray, name: str = "boxes", allow_empty: bool = True) -
     return arr
 
 
+def half_turn(angle: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [-pi/2, pi/2): a heading modulo a half-turn (a box and its half-turn are one solid)."""
+    return (np.asarray(angle, dtype=np.float64) + np.pi / 2) % np.pi - np.pi / 2
+
+
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
     """Wrap angles (any shape) to ``[-pi, pi)``."""
     return (np.asarray(angle, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
@@ -97,24 +102,6 @@ def box_frame_xy(offsets: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.n
     ``offsets[..., 0]`` give (along the length, across it), each of that shape."""
     c, s = np.cos(yaw), np.sin(yaw)
     return c * offsets[..., 0] + s * offsets[..., 1], -s * offsets[..., 0] + c * offsets[..., 1]
-
-
-def yaw_rotation(yaw: np.ndarray) -> np.ndarray:
-    """Rotation matrices about +z.
-
-    Args:
-        yaw: (N,) angles in radians.
-
-    Returns:
-        (N, 3, 3) rotation matrices.
-    """
-    yaw = np.asarray(yaw, dtype=np.float64)
-    c, s = np.cos(yaw), np.sin(yaw)
-    rot = np.zeros(yaw.shape + (3, 3))
-    rot[..., 0, 0], rot[..., 0, 1] = c, -s
-    rot[..., 1, 0], rot[..., 1, 1] = s, c
-    rot[..., 2, 2] = 1.0
-    return rot
 
 
 def box_corners(boxes: np.ndarray) -> np.ndarray:

@@ -146,3 +146,32 @@ def iou_3d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         (N, M) IoU.
     """
     return _pairwise(iou_3d_paired, a, b)
+
+
+def nms_2d(boxes: np.ndarray, scores: np.ndarray, iou: float, labels: list[str] | None = None) -> np.ndarray:
+    """Greedy 2D non-maximum suppression (within each label, as ``torchvision.ops.batched_nms``).
+
+    Args:
+        boxes: (N, 4) ``[x1, y1, x2, y2]`` boxes.
+        scores: (N,) their scores; higher first, equal scores in input order.
+        iou: a box overlapping a kept box (of its label) with IoU above this is dropped.
+        labels: N class names; boxes of different labels never suppress each other (None: one label).
+
+    Returns:
+        (K,) int64 indices of the kept boxes, best first.
+    """
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
+    if len(order) == 0:
+        return order.astype(np.int64)
+    overlap = iou_2d(boxes, boxes) > iou
+    if labels is not None:
+        _, label_ids = np.unique(np.asarray(labels, dtype=object).astype(str), return_inverse=True)
+        overlap &= label_ids[:, None] == label_ids[None, :]
+    alive = np.ones(len(boxes), dtype=bool)
+    kept = []
+    for i in order:  # a loop over boxes, not points: suppression depends on what was kept before
+        if alive[i]:
+            kept.append(i)
+            alive &= ~overlap[i]
+    return np.asarray(kept, dtype=np.int64)

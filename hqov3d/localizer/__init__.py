@@ -2,7 +2,7 @@
 greedy cluster merge of Algorithm 1 from each of the best few seed clusters (the best-placed box wins)."""
 from hqov3d.localizer.dbscan import cluster_labels, eps_components
 from hqov3d.localizer.fit import fit_box
-from hqov3d.localizer.ground import GroundConfig, GroundModel
+from hqov3d.localizer.ground import GroundConfig, GroundModel, split_ground
 from hqov3d.localizer.localizer import (
     Clusters,
     Localization,
@@ -20,4 +20,4 @@ from hqov3d.localizer.localizer import (
 
 __all__ = ["Clusters", "GroundConfig", "GroundModel", "Localization", "Localized", "LocalizerConfig", "Placement",
            "cluster_candidates", "cluster_labels", "eps_components", "fit_box", "fits_prior", "fitted_placement",
-           "geometry_scores", "localize", "merge_clusters", "size_limit"]
+           "geometry_scores", "localize", "merge_clusters", "size_limit", "split_ground"]

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from hqov3d.geometry.boxes import wrap_angle
+
 _COARSE = np.deg2rad(np.arange(0.0, 90.0, 1.0))
 _FINE = np.deg2rad(np.arange(-1.0, 1.0001, 0.05))
 
@@ -66,4 +68,4 @@ def fit_box(points: np.ndarray, min_size: float = 0.1) -> np.ndarray:
     z = pts[:, 2]
     z0, z1 = z.min(), z.max()
     return np.array([cx, cy, (z0 + z1) / 2, max(length, min_size), max(width, min_size), max(z1 - z0, min_size),
-                     (yaw + np.pi) % (2 * np.pi) - np.pi])
+                     wrap_angle(yaw)])

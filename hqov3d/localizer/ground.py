@@ -16,19 +16,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hqov3d.config import Settings, setting
+
 _STRIDE = 1_000_003
 
 
 @dataclass
-class GroundConfig:
+class GroundConfig(Settings):
     """Ground model settings (metres, cells)."""
 
-    cell: float = 2.0
-    clearance: float = 0.25
-    max_step: float = 0.4
-    underbody: float = 0.2
-    search_cells: int = 4
-    surface_iterations: int = 6
+    cell: float = setting(2.0, gt=0.0)
+    clearance: float = setting(0.25, ge=0.0)
+    max_step: float = setting(0.4, ge=0.0)
+    underbody: float = setting(0.2, ge=0.0)
+    search_cells: int = setting(4, ge=0)
+    surface_iterations: int = setting(6, ge=1)
 
 
 def _keys(ij: np.ndarray) -> np.ndarray:
@@ -143,3 +145,10 @@ def _fit_surface(pts: np.ndarray, cfg: GroundConfig) -> np.ndarray:
         resid = pts[:, 2] - _surface_z(coef, pts[:, :2])
         use = (resid < cfg.max_step) & (resid > -2 * cfg.max_step)
     return coef
+
+
+def split_ground(xyz: np.ndarray, cfg: GroundConfig) -> tuple[GroundModel, np.ndarray]:
+    """The ground model of a frame's (N, >=3) points and (N,) which of them are not ground (what every box
+    generator and the tracker work on)."""
+    ground = GroundModel.fit(xyz, cfg)
+    return ground, ~ground.is_ground(xyz)

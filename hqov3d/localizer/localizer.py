@@ -32,29 +32,25 @@ from typing import Callable
 
 import numpy as np
 
+from hqov3d.config import Settings, setting
+from hqov3d.data.evidence import Evidence
 from hqov3d.geometry.camera import Camera
 from hqov3d.localizer.dbscan import cluster_labels
 from hqov3d.localizer.fit import fit_box
 
 
 @dataclass
-class LocalizerConfig:
+class LocalizerConfig(Settings):
     """Paper Appendix defaults: DBSCAN eps 0.50, min_samples 1; thresh_dim = 1.2 x the size prior."""
 
-    dbscan_eps: float = 0.5
-    dbscan_min_samples: int = 1
-    size_tolerance: float = 1.2
-    max_clusters: int = 50
-    seed_attempts: int = 3
-    stop_iou: float = float("inf")  # stop at the first seed whose box projects at least this well (inf: try all)
-    merge: bool = True
-    merge_gap: float = 1.0  # False: keep the best cluster alone (the "without cluster merging" ablation)
-
-    def __post_init__(self) -> None:
-        if int(self.seed_attempts) < 1:
-            raise ValueError(f"localizer.seed_attempts must be >= 1, got {self.seed_attempts}")
-        if not self.dbscan_eps > 0:
-            raise ValueError(f"localizer.dbscan_eps must be > 0, got {self.dbscan_eps}")
+    dbscan_eps: float = setting(0.5, gt=0.0)
+    dbscan_min_samples: int = setting(1, ge=1)
+    size_tolerance: float = setting(1.2, gt=0.0)
+    max_clusters: int = setting(50, ge=1)
+    seed_attempts: int = setting(3, ge=1)
+    stop_iou: float = setting(float("inf"), ge=0.0)  # stop at the first seed projecting this well (inf: try all)
+    merge: bool = True  # False: keep the best cluster alone (the "without cluster merging" ablation)
+    merge_gap: float = setting(1.0, ge=0.0)  # inf: the paper's unconstrained merge
 
 
 @dataclass
@@ -229,25 +225,26 @@ def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Cam
                      int(len(clusters.s_geo)), count)
 
 
-#: How a localized cluster becomes a box: (box (7,), rank, S_IoU, details for the provenance). The pipeline passes
-#: the Proposal Selector; without one the fitted box stands (the "without selector" ablation).
-Placement = Callable[[Localized], tuple[np.ndarray, float, float, dict]]
+#: How a localized cluster becomes a box: (box (7,), rank, S_IoU, its evidence). The pipeline passes the Proposal
+#: Selector; without one the fitted box stands (the "without selector" ablation).
+Placement = Callable[[Localized], tuple[np.ndarray, float, float, Evidence]]
 
 
-def fitted_placement(loc: Localized) -> tuple[np.ndarray, float, float, dict]:
+def fitted_placement(loc: Localized) -> tuple[np.ndarray, float, float, Evidence]:
     """The localizer's own fitted box, ranked by its projected IoU."""
-    return loc.box, loc.s_iou, loc.s_iou, {"s_iou": loc.s_iou}
+    return loc.box, loc.s_iou, loc.s_iou, Evidence(s_iou=loc.s_iou)
 
 
 @dataclass
 class Localization:
-    """The best merge of :func:`localize`: the merged cluster, the box ``place`` made of it and from which seed."""
+    """The best merge of :func:`localize`: the merged cluster, the box ``place`` made of it (its rank, projected IoU
+    and evidence) and from which seed."""
 
     localized: Localized
     box: np.ndarray
     rank: float
     s_iou: float
-    details: dict
+    evidence: Evidence
     seed: int
 
 
@@ -277,9 +274,9 @@ def localize(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, camera: Came
     best = None
     for seed in range(min(cfg.seed_attempts, len(clusters.order))):
         loc = merge_clusters(clusters, seed, box2d, camera, prior, cfg)
-        box, rank, s_iou, details = place(loc)
+        box, rank, s_iou, evidence = place(loc)
         if best is None or rank > best.rank:
-            best = Localization(loc, box, rank, s_iou, details, seed)
+            best = Localization(loc, box, rank, s_iou, evidence, seed)
         if s_iou >= cfg.stop_iou:
             break
     return best

@@ -20,9 +20,7 @@ an existing file unless ``overwrite`` is set and the file is an earlier hqov3d e
 """
 from __future__ import annotations
 
-import copy
 import dataclasses
-import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,11 +28,12 @@ from pathlib import Path
 import numpy as np
 
 from hqov3d.classes import BASE_CLASSES, resolve_present, to_nuscenes_name
-from hqov3d.config import fingerprint
+from hqov3d.config import Settings, fingerprint, setting
 from hqov3d.data import DatasetSpec
 from hqov3d.data.io import load_pickle_safely
-from hqov3d.data.manifest import MANIFEST, Manifest, check_apart, prepare_output
-from hqov3d.data.records import FrameRecord, read_record, read_run_summary
+from hqov3d.data.manifest import MANIFEST, RunFolder
+from hqov3d.data.records import FrameRecord, read_record
+from hqov3d.data.run_summary import read_run_summary
 from hqov3d.data.training_infos import (
     EXPORT_FORMATS,
     EXPORT_VERSION,
@@ -44,7 +43,6 @@ from hqov3d.data.training_infos import (
     write_mmdet3d_infos,
     write_openpcdet_infos,
 )
-from hqov3d.data.training_sensors import mmdet3d_cam_instances
 from hqov3d.errors import DataError
 from hqov3d.files import write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
@@ -53,6 +51,7 @@ from hqov3d.pipeline.export_infos import (
     mmdet3d_frame_entry,
     openpcdet_frame_info,
     padded_openpcdet_frames,
+    v2_source_entry,
 )
 from hqov3d.pipeline.export_kitti import write_kitti_frame
 from hqov3d.pipeline.export_review import mark_entry
@@ -66,7 +65,7 @@ KITTI_SOURCES = ("kitti", "kitti-tracking", "argoverse")
 
 
 @dataclass
-class ExportConfig:
+class ExportConfig(Settings):
     """What ``export`` writes (its ``[export]`` table).
 
     Attributes:
@@ -76,15 +75,39 @@ class ExportConfig:
         decisions: a review decisions JSON of the run (None: no review).
     """
 
-    to: str = "mmdet3d"
+    to: str = setting("mmdet3d", choices=EXPORT_FORMATS)
     base_classes: tuple[str, ...] = BASE_CLASSES
-    score_threshold: float = 0.3
+    score_threshold: float = setting(0.3, ge=0.0, le=1.0)
     decisions: str | None = None
 
-    def __post_init__(self) -> None:
-        if self.to not in EXPORT_FORMATS:
-            raise ValueError(f"to must be one of {EXPORT_FORMATS}, got {self.to!r}")
-        self.base_classes = tuple(self.base_classes)
+
+@dataclass
+class ExportSummary:
+    """What ``export`` wrote (``<out>.summary.json``, or ``summary.json`` in a KITTI folder).
+
+    Attributes:
+        format, out: the export; frames: frames exported; frames_left_out (examples): frames without a complete
+        record (or data); labels: base / pseudo (/ reviewed) labels written; not_written: what was left out, by
+        reason; score_threshold, base_classes: the settings; dataset, predictions: the inputs; review: the
+        decisions file and its counts; openpcdet_padded_frames: frames whose sweeps were padded.
+    """
+
+    format: str
+    out: str
+    frames: int
+    frames_left_out: int
+    left_out_examples: list[str]
+    labels: dict[str, int]
+    not_written: dict[str, int]
+    score_threshold: float
+    base_classes: list[str]
+    dataset: dict
+    predictions: str
+    review: dict | None = None
+    openpcdet_padded_frames: int | None = None
+
+    def to_json(self) -> dict:
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
 
 
 class BaseClasses:
@@ -139,31 +162,30 @@ def _labelled(labels: FrameLabels, cats: dict[str, int]) -> FrameLabels:
     return dataclasses.replace(labels, names=names)
 
 
-def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt: str,
-               base_classes: tuple[str, ...], score_threshold: float = 0.3, progress: bool = True,
-               overwrite: bool = False, decisions: str | Path | None = None) -> dict:
+def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, cfg: ExportConfig | None = None,
+               progress: bool = True, overwrite: bool = False) -> ExportSummary:
     """Write the export; returns its summary (also ``<out>.summary.json`` or ``<out>/summary.json``).
 
-    ``decisions``: a review decisions file of this run (:mod:`hqov3d.pipeline.export_review`)."""
+    ``cfg.decisions``: a review decisions file of this run (:mod:`hqov3d.pipeline.export_review`)."""
     from tqdm import tqdm
 
     from hqov3d.data.mmdet3d import Mmdet3dInfoDataset
 
-    if fmt not in EXPORT_FORMATS:
-        raise ValueError(f"format must be one of {EXPORT_FORMATS}, got {fmt!r}")
+    cfg = cfg or ExportConfig()
+    fmt, base_classes, score_threshold, decisions = cfg.to, cfg.base_classes, cfg.score_threshold, cfg.decisions
     predictions, out = Path(predictions), Path(out)
     inputs = {"PRED": predictions, "DATA": spec.path, "data root": spec.data_root, "decisions": decisions}
-    check_apart(out, inputs, "export", folder=fmt == "kitti")
+    folder = RunFolder(out, "export", inputs, KITTI_EXPORT_FILES, folder=fmt == "kitti")
     run = read_run_summary(predictions)
     review = load_run_decisions(decisions, predictions)
     dataset = dataclasses.replace(spec, sweeps=1).open()  # counts and paths refer to the keyframe sweep
     if (fmt == "kitti") != (dataset.kind in KITTI_SOURCES):
         raise DataError(f"--format {fmt} does not fit {dataset.kind} data: KITTI (object, tracking) and Argoverse "
                         "data export as 'kitti', nuScenes-like data as 'mmdet3d' or 'openpcdet'", spec.path)
-    base = BaseClasses(base_classes, dataset, run.get("config", {}).get("classes"))
+    base = BaseClasses(base_classes, dataset, run.classes)
     if fmt == "kitti":  # only once the inputs are known to be good
-        prepare_output(out, Manifest("export", fingerprint([fmt, list(base_classes), score_threshold, run.get(
-            "fingerprint")] + ([review.to_json()] if review else [])), inputs), overwrite, KITTI_EXPORT_FILES)
+        folder.claim(fingerprint([fmt, list(base_classes), score_threshold, run.fingerprint]
+                                 + ([review.to_json()] if review else [])), overwrite=overwrite)
     else:
         check_info_target(out, overwrite)
     v2_source = isinstance(dataset, Mmdet3dInfoDataset) and dataset.layout == "v2"
@@ -214,7 +236,7 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
             log.warning("classes %s are not in the label map %s: written with label -1, which mmdetection3d "
                         "ignores", sorted(unknown), sorted(cats, key=cats.get))
         write_mmdet3d_infos(out, data_list, cats, {"version": EXPORT_VERSION, "pseudo_labels": {
-            "method": run.get("method"), "score_threshold": score_threshold, "base_classes": base.names,
+            "method": run.method, "score_threshold": score_threshold, "base_classes": base.names,
             "source": str(predictions.resolve()),
             **({"decisions": str(Path(decisions).resolve()), "review": review.counts()} if review else {})}})
     elif fmt == "openpcdet":
@@ -223,19 +245,16 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, fmt:
         left_out = set(missing)
         exported = [f for f in dataset.frame_ids() if f not in left_out]
         write_atomic(out / "ImageSets" / "train.txt", "".join(f + "\n" for f in exported))
-    summary = {"format": fmt, "out": str(out), "frames": len(dataset.frame_ids()) - len(missing),
-               "frames_left_out": len(missing), "left_out_examples": missing[:5], "labels": counts,
-               "not_written": dropped_total, "score_threshold": score_threshold, "base_classes": base.names,
-               "dataset": dataclasses.asdict(spec), "predictions": str(predictions.resolve())}
-    if review:
-        summary["review"] = {"decisions": str(Path(decisions).resolve()), **review.counts()}
-    if fmt == "openpcdet":  # OpenPCDet cannot draw more sweeps than a frame lists
-        summary["openpcdet_padded_frames"] = padded_openpcdet_frames(infos, log)
+    summary = ExportSummary(fmt, str(out), len(dataset.frame_ids()) - len(missing), len(missing), missing[:5], counts,
+                            dropped_total, score_threshold, base.names, dataclasses.asdict(spec),
+                            str(predictions.resolve()),
+                            {"decisions": str(Path(decisions).resolve()), **review.counts()} if review else None,
+                            # OpenPCDet cannot draw more sweeps than a frame lists
+                            padded_openpcdet_frames(infos, log) if fmt == "openpcdet" else None)
     if missing:
         log.warning("%d frames have no complete record in %s and are left out of the export (e.g. %s)",
                     len(missing), predictions, missing[:3])
-    summary_path = out / "summary.json" if fmt == "kitti" else out.with_name(out.name + ".summary.json")
-    write_atomic(summary_path, json.dumps(summary, indent=1))
+    folder.write_summary(summary)
     return summary
 
 
@@ -259,24 +278,3 @@ def check_info_target(out: Path, overwrite: bool) -> None:
                         f"{EXPORT_VERSION!r}): refusing to replace it; choose another --out", out)
     if not overwrite:
         raise DataError("exists (an earlier hqov3d export): pass --overwrite to replace it", out)
-
-
-def v2_source_entry(dataset, frame, labels: FrameLabels, cats: dict[str, int], base: BaseClasses) -> dict:
-    """A v2 source's own entry with the export's ``instances`` (``labels`` named as ``cats`` knows them): base-class
-    ground truth keeps the file's velocity (matched by its position in the file: ``frame.meta['ann_indices']``, so a
-    dropped bad box shifts nothing) and per-camera items; pseudo-labels get velocity 0 and their own
-    ``cam_instances`` items (:func:`hqov3d.data.training_sensors.mmdet3d_cam_instances`)."""
-    entry = copy.deepcopy(dataset.info_entry(frame.frame_id))
-    source = entry.get("instances", [])
-    gt_rows = [int(i) for i, name in zip(frame.meta["ann_indices"], frame.gt_names) if base(name)]
-    velocity = np.zeros((len(labels.boxes), 2))  # pseudo-labels: hqov3d boxes are static
-    for row, i in enumerate(gt_rows):  # base instances come first, in the frame's order
-        velocity[row] = np.asarray(source[i].get("velocity", (0.0, 0.0)), dtype=np.float64).reshape(-1)[:2]
-    instances = mmdet3d_instances(labels, cats, velocity)
-    entry["instances"] = instances
-    pseudo = mmdet3d_cam_instances([i for i in instances if i["is_pseudo"]], frame.cameras)
-    given = entry.get("cam_instances") or {}
-    entry["cam_instances"] = {cam: [{**c, "is_pseudo": False, "score": 1.0} for c in given.get(cam, []) if base(
-        dataset.categories.get(int(c.get("bbox_label_3d", -1)), "other"))] + pseudo.get(cam, [])
-        for cam in list(given) + [c for c in frame.cameras if c not in given]}
-    return entry

@@ -8,13 +8,14 @@ frame doubles as the ego frame (``lidar2ego`` = identity, ``ego2global`` = the L
 """
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
 
 from hqov3d.data.frame import Frame
 from hqov3d.data.nuscenes import LIDAR_CHANNEL
-from hqov3d.data.training_infos import FrameLabels, mmdet3d_entry, openpcdet_info
+from hqov3d.data.training_infos import FrameLabels, mmdet3d_entry, mmdet3d_instances, openpcdet_info
 from hqov3d.data.training_sensors import (
     CameraRecord,
     matrix_list,
@@ -101,3 +102,25 @@ def padded_openpcdet_frames(infos: list[dict], log) -> int:
         log.info("%d of %d frames have fewer than %d previous sweeps: padded as OpenPCDet's converter pads them "
                  "(the last sweep repeated, or the keyframe)", padded, len(infos), len(infos[0]["sweeps"]))
     return padded
+
+
+def v2_source_entry(dataset, frame, labels: FrameLabels, cats: dict[str, int], base) -> dict:
+    """A v2 source's own entry with the export's ``instances`` (``labels`` named as ``cats`` knows them): base-class
+    ground truth keeps the file's velocity (matched by its position in the file: ``frame.meta['ann_indices']``, so a
+    dropped bad box shifts nothing) and per-camera items; pseudo-labels get velocity 0 and their own
+    ``cam_instances`` items (:func:`hqov3d.data.training_sensors.mmdet3d_cam_instances`); ``base``: name -> whether
+    it is a base class."""
+    entry = copy.deepcopy(dataset.info_entry(frame.frame_id))
+    source = entry.get("instances", [])
+    gt_rows = [int(i) for i, name in zip(frame.meta["ann_indices"], frame.gt_names) if base(name)]
+    velocity = np.zeros((len(labels.boxes), 2))  # pseudo-labels: hqov3d boxes are static
+    for row, i in enumerate(gt_rows):  # base instances come first, in the frame's order
+        velocity[row] = np.asarray(source[i].get("velocity", (0.0, 0.0)), dtype=np.float64).reshape(-1)[:2]
+    instances = mmdet3d_instances(labels, cats, velocity)
+    entry["instances"] = instances
+    pseudo = mmdet3d_cam_instances([i for i in instances if i["is_pseudo"]], frame.cameras)
+    given = entry.get("cam_instances") or {}
+    entry["cam_instances"] = {cam: [{**c, "is_pseudo": False, "score": 1.0} for c in given.get(cam, []) if base(
+        dataset.categories.get(int(c.get("bbox_label_3d", -1)), "other"))] + pseudo.get(cam, [])
+        for cam in list(given) + [c for c in frame.cameras if c not in given]}
+    return entry

@@ -9,7 +9,8 @@ Output layout (``OUT``)::
     kitti/<frame id>.txt     KITTI label_2 files with a score column, for KITTI (object and tracking) data
     argoverse/<log>/per_sweep_annotations_amodal/tracked_object_labels_<ns>.json
                              Argoverse 1 label records with a score, for Argoverse data
-    summary.json             config, counts, mean stage timings, failed frames
+    summary.json             what ran, with which settings, counts, mean stage timings, failed frames
+                             (:class:`~hqov3d.data.run_summary.RunSummary`)
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ from hqov3d.data.label_files import (
     write_nuscenes_results,
 )
 from hqov3d.data.records import FrameRecord
+from hqov3d.data.run_summary import RunSummary
 from hqov3d.files import write_atomic
 
 log = logging.getLogger(__name__)
@@ -50,24 +52,25 @@ def _track_uuids(record: FrameRecord) -> list[str] | None:
     for an untracked box; None where the run has no tracks."""
     import uuid
 
-    if not any("track_id" in p.provenance for p in record.proposals):
+    ids = [p.track.track_id if p.track is not None else None for p in record.proposals]
+    if all(i is None for i in ids):
         return None
-    return [str(uuid.uuid5(uuid.NAMESPACE_OID, f"hqov3d-track/{p.provenance['track_id']}")) if "track_id" in
-            p.provenance else str(uuid.uuid5(uuid.NAMESPACE_OID, f"hqov3d/{record.frame_id}/{i}"))
-            for i, p in enumerate(record.proposals)]
+    return [str(uuid.uuid5(uuid.NAMESPACE_OID, f"hqov3d-track/{tid}")) if tid is not None else
+            str(uuid.uuid5(uuid.NAMESPACE_OID, f"hqov3d/{record.frame_id}/{i}")) for i, tid in enumerate(ids)]
 
 
 def _velocities(record: FrameRecord) -> np.ndarray | None:
-    """(N, 2) global velocities of a record's tracked boxes (``provenance["velocity"]``; NaN for the others), or
-    None where no box has one."""
-    vel = [p.provenance.get("velocity") for p in record.proposals]
+    """(N, 2) global velocities of a record's tracked boxes (NaN for the others), or None where no box has one."""
+    vel = [p.track.velocity if p.track is not None else None for p in record.proposals]
     if all(v is None for v in vel):
         return None
     return np.array([v if v is not None else (np.nan, np.nan) for v in vel], dtype=np.float64).reshape(-1, 2)
 
 
-def write_outputs(out: Path, frame_ids: list[str], records: dict[str, FrameRecord], method: str) -> dict:
-    """nuScenes results (when every frame has a global pose) and the counts/timings part of ``summary.json``."""
+def write_outputs(out: Path, frame_ids: list[str], records: dict[str, FrameRecord], summary: RunSummary
+                  ) -> RunSummary:
+    """The nuScenes results file (when every frame has a global pose) and ``summary``'s counts and mean stage
+    timings of the ok frames; returns ``summary``."""
     ok = [records[f] for f in frame_ids if records[f].ok]
     failed = {f: records[f].error for f in frame_ids if not records[f].ok}
     if ok and all(r.lidar2global is not None for r in ok):
@@ -76,16 +79,18 @@ def write_outputs(out: Path, frame_ids: list[str], records: dict[str, FrameRecor
             r = records[f]
             results[f] = (nuscenes_result_boxes(f, r.boxes, list(r.names), r.scores, r.lidar2global,
                                                 _velocities(r)) if r.proposals else [])
-        write_nuscenes_results(Path(out) / "results_nusc.json", results, {"hqov3d_method": method})
+        write_nuscenes_results(Path(out) / "results_nusc.json", results, {"hqov3d_method": summary.method})
     skipped: dict[str, int] = {}
     for r in ok:
         for s in r.skipped:
-            skipped[s["reason"]] = skipped.get(s["reason"], 0) + 1
+            skipped[s.reason] = skipped.get(s.reason, 0) + 1
     stages = sorted({k for r in ok for k in r.timings_ms})
     timing = {k: float(np.mean([r.timings_ms.get(k, 0.0) for r in ok])) for k in stages} if ok else {}
     if failed:
         log.warning("%d of %d frames failed (see %s): %s", len(failed), len(frame_ids), Path(out) / "summary.json",
                     next(iter(failed.values())))
-    return {"method": method, "frames": len(frame_ids), "failed": failed,
-            "detections": int(sum(r.detections for r in ok)), "proposals": int(sum(len(r.proposals) for r in ok)),
-            "skipped_detections": skipped, "mean_ms_per_frame": timing}
+    summary.frames, summary.failed, summary.skipped_detections, summary.mean_ms_per_frame = (
+        len(frame_ids), failed, skipped, timing)
+    summary.detections = int(sum(r.detections for r in ok))
+    summary.proposals = int(sum(len(r.proposals) for r in ok))
+    return summary

@@ -14,6 +14,8 @@ import os
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
+from hqov3d.errors import ConfigError
+
 log = logging.getLogger(__name__)
 
 
@@ -21,7 +23,7 @@ def _ray():
     try:
         import ray
     except ImportError:
-        raise RuntimeError("--backend ray needs Ray: pip install 'hqov3d[ray]'") from None
+        raise ConfigError("--backend ray needs Ray: pip install 'hqov3d[ray]'") from None
     return ray
 
 
@@ -31,14 +33,14 @@ def resolved(spec):
                                data_root=spec.data_root and str(Path(spec.data_root).resolve()))
 
 
-def map_frames(task: Callable[..., dict], items: Iterable[Any], shared: tuple, address: str | None = None,
-               num_cpus: int | None = None, max_retries: int = 2, max_in_flight: int | None = None,
-               frame_of: Callable[[Any], str] = str, num_gpus: float = 0.0) -> Iterator[tuple[Any, dict]]:
-    """Run ``task(*shared, item)`` for every item (a frame) as a Ray task; yield ``(item, record)`` as each ends.
+def map_items(task: Callable[..., list], items: Iterable[Any], shared: tuple, address: str | None = None,
+              num_cpus: int | None = None, max_retries: int = 2, max_in_flight: int | None = None,
+              num_gpus: float = 0.0) -> Iterator[tuple[Any, list | str]]:
+    """Run ``task(*shared, item)`` for every item (a :class:`~hqov3d.pipeline.runner.WorkItem`) as a Ray task; yield
+    ``(item, result)`` as each ends, ``result`` being the task's return value or, for a task that died, the reason.
 
     Args:
-        task: a module-level function (Ray imports it by name on the workers) returning the frame's record.
-        items: one per frame: its id, or whatever ``task`` takes; ``frame_of(item)`` names the frame.
+        task: a module-level function (Ray imports it by name on the workers).
         shared: arguments every task gets, put into the object store once.
         address: a running cluster (``ray://host:10001``, ``host:6379`` or ``auto``); None starts a local instance
             with ``num_cpus`` CPUs (all of this machine's when None) and stops it at the end, unless
@@ -60,7 +62,7 @@ def map_frames(task: Callable[..., dict], items: Iterable[Any], shared: tuple, a
         remote = ray.remote(num_cpus=1, num_gpus=num_gpus, max_retries=max_retries)(task)
         refs = [ray.put(arg) for arg in shared]
         limit = max_in_flight or max(2 * int(ray.cluster_resources().get("CPU", 1)), 1)
-        pending: dict[Any, str] = {}
+        pending: dict[Any, Any] = {}
         todo = iter(items)
         exhausted = False
         while pending or not exhausted:
@@ -75,12 +77,11 @@ def map_frames(task: Callable[..., dict], items: Iterable[Any], shared: tuple, a
             (ready,), _ = ray.wait(list(pending), num_returns=1)
             item = pending.pop(ready)
             try:
-                record = ray.get(ready)
+                result = ray.get(ready)
             except (ray.exceptions.RayError, OSError) as exc:
-                log.error("frame %s: ray task failed: %s", frame_of(item), exc)
-                record = {"frame_id": frame_of(item), "status": "failed",
-                          "error": f"ray task failed: {type(exc).__name__}: {str(exc)[:500]}"}
-            yield item, record
+                log.error("%s: ray task failed: %s", getattr(item, "name", item), exc)
+                result = f"ray task failed: {type(exc).__name__}: {str(exc)[:500]}"
+            yield item, result
     finally:
         if started_here:
             ray.shutdown()

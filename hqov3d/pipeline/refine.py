@@ -1,36 +1,38 @@
-"""``hqov3d refine``: run the trained ACA denoiser over a ``propose`` output folder.
+"""``hqov3d refine``: run the trained ACA denoiser over a ``propose`` (or ``track``) output folder.
 
 Writes the same layout as ``propose`` (:mod:`hqov3d.pipeline.outputs`) with each box refined, its confidence
 replaced by the fused score ``w * IoU_pred + (1 - w) * s`` (``s``: the proposal's confidence, or its 2D score with
-``fuse_with="2d"``, the paper's) and its provenance extended by ``box_before``, ``iou_pred``, ``score_before`` and
-``refined``. Frames are resumable as in ``propose`` (:mod:`hqov3d.pipeline.runner`). Proposals of frames that are
-not in DATA, or whose proposals failed, are recorded as failed with the reason; frames without proposals stay empty.
+``fuse_with="2d"``, the paper's) and its :class:`~hqov3d.data.evidence.Refinement` (box and score before, predicted
+IoU, whether it changed). Frames are resumable as in ``propose`` (:mod:`hqov3d.pipeline.runner`). Proposals of
+frames that are not in DATA, or whose proposals failed, are recorded as failed with the reason; frames without
+proposals stay empty.
 """
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from hqov3d.config import fingerprint
+from hqov3d.config import Settings, fingerprint, setting
 from hqov3d.data import DatasetSpec
+from hqov3d.data.evidence import Refinement
 from hqov3d.data.frame import Frame
-from hqov3d.data.manifest import Manifest, check_apart, prepare_output
-from hqov3d.data.records import FrameRecord, Proposal, read_record, read_records, read_run_summary
-from hqov3d.errors import DataError
-from hqov3d.files import write_atomic
+from hqov3d.data.manifest import RunFolder
+from hqov3d.data.records import FrameRecord, Proposal, read_record, read_records
+from hqov3d.data.run_summary import RunSummary, read_run_summary
+from hqov3d.errors import ConfigError, DataError
 from hqov3d.pipeline.outputs import write_outputs
-from hqov3d.pipeline.runner import BACKENDS, FrameJob, run_frames
+from hqov3d.pipeline.ray_backend import resolved
+from hqov3d.pipeline.runner import Job, RunOptions, WorkItem, frame_items, run_items
 
 FUSE_WITH = ("proposal", "2d")  # as the Refiner takes them; checked here too, before torch is imported
 
 
 @dataclass
-class RefineConfig:
+class RefineConfig(Settings):
     """How ``refine`` runs the denoiser (None: the checkpoint's own value).
 
     Attributes:
@@ -41,20 +43,20 @@ class RefineConfig:
         device: torch device (``cpu``, ``cuda``).
     """
 
-    t_start: int | None = None
-    steps: int | None = None
-    iou_weight: float | None = None
+    t_start: int | None = setting(None, ge=1)
+    steps: int | None = setting(None, ge=1)
+    iou_weight: float | None = setting(None, ge=0.0, le=1.0)
     gate: bool = True
-    fuse_with: str = "proposal"
+    fuse_with: str = setting("proposal", choices=FUSE_WITH)
     device: str = "cpu"
 
-    def __post_init__(self) -> None:
-        if self.fuse_with not in FUSE_WITH:
-            raise ValueError(f"fuse_with must be one of {FUSE_WITH}, got {self.fuse_with!r}")
+    def check(self) -> None:
+        if not (self.device == "cpu" or self.device.startswith("cuda")):
+            raise ConfigError(f"device must be cpu or cuda[:N], got {self.device!r}")
 
 
 @dataclass
-class RefineJob(FrameJob):
+class RefineJob(Job):
     """``refine`` on one frame, in whichever process runs it: the source record is read from ``proposals``."""
 
     spec: DatasetSpec
@@ -83,8 +85,9 @@ class RefineWorker:
         self.refiner = Refiner(checkpoint, cfg.device, cfg.t_start, cfg.steps, cfg.iou_weight, cfg.gate, cfg.fuse_with)
         self.known = set(self.dataset.frame_ids())
 
-    def process(self, record: FrameRecord) -> Frame:
-        fid = record.frame_id
+    def process(self, item: WorkItem, record) -> list[tuple[FrameRecord, Frame]]:
+        rec = record(item.name)
+        fid = rec.frame_id
         source = read_record(self.proposals, fid)
         if source is None:
             raise DataError("no readable record of this frame in the proposals", self.proposals, fid)
@@ -95,67 +98,58 @@ class RefineWorker:
         t0 = time.perf_counter()
         frame = self.dataset.load_frame(fid)
         t1 = time.perf_counter()
-        record.proposals = refined_proposals(self.refiner, frame, source.proposals)
+        rec.proposals = refined_proposals(self.refiner, frame, source.proposals)
         t2 = time.perf_counter()
-        record.dataset, record.detections, record.lidar2global = frame.dataset, source.detections, frame.lidar2global
-        record.skipped = source.skipped
-        record.timings_ms = {"load": (t1 - t0) * 1e3, "refine": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}
-        return frame
+        rec.dataset, rec.detections, rec.lidar2global = frame.dataset, source.detections, frame.lidar2global
+        rec.skipped = source.skipped
+        rec.timings_ms = {"load": (t1 - t0) * 1e3, "refine": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}
+        return [(rec, frame)]
 
 
 def refined_proposals(refiner, frame: Frame, props: list[Proposal]) -> list[Proposal]:
-    """A frame's proposals refined by a :class:`~hqov3d.denoiser.refiner.Refiner`, each with its box and score
-    before, the predicted IoU and whether it changed in the provenance."""
+    """A frame's proposals refined by a :class:`~hqov3d.denoiser.refiner.Refiner`, each with its
+    :class:`~hqov3d.data.evidence.Refinement` (box and score before, predicted IoU, whether it changed)."""
     boxes = np.array([p.box for p in props], dtype=np.float64).reshape(-1, 7)
-    scores = np.array([p.score if refiner.fuse_with == "proposal" else p.provenance.get("score_2d", p.score)
-                       for p in props])
+    scores = np.array([p.score if refiner.fuse_with == "proposal" or p.view is None or p.view.score_2d is None
+                       else p.view.score_2d for p in props])
     refined, iou, fused, changed = refiner.refine(frame, boxes, [p.name for p in props], scores)
-    return [Proposal(b, p.name, float(s), {**p.provenance, "box_before": p.box.tolist(), "score_before": p.score,
-                                           "iou_pred": float(q), "refined": bool(c)})
+    return [p.evolve(box=b, score=float(s), refinement=Refinement(p.box.tolist(), p.score, float(q), bool(c)))
             for p, b, q, s, c in zip(props, refined, iou, fused, changed)]
 
 
 def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path, out: str | Path,
-               cfg: RefineConfig | None = None, progress: bool = True, backend: str = "local",
-               ray_address: str | None = None, workers: int = 1, limit: int | None = None,
-               overwrite: bool = False) -> dict:
-    """Refine every frame's proposals; returns the summary (also ``out/summary.json``).
-
-    ``backend="ray"`` refines frames as Ray tasks (a local instance of ``workers`` CPUs when ``ray_address`` is
-    None), ``workers`` > 1 locally in worker processes; the files written are the same.
-    """
-    from hqov3d.pipeline.ray_backend import resolved
-
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    cfg = cfg or RefineConfig()
+               cfg: RefineConfig | None = None, run: RunOptions | None = None, progress: bool = True,
+               overwrite: bool = False) -> RunSummary:
+    """Refine every frame's proposals; returns the summary (also ``out/summary.json``). ``run``: workers, limit and
+    backend (:mod:`hqov3d.pipeline.runner`); every way writes the same files."""
+    cfg, run = cfg or RefineConfig(), run or RunOptions()
     proposals, out = Path(proposals), Path(out)
     inputs = {"PROPOSALS": proposals, "DATA": spec.path, "data root": spec.data_root, "checkpoint": checkpoint}
-    check_apart(out, inputs, "refine")
-    src_summary = read_run_summary(proposals, "a propose output folder")
+    folder = RunFolder(out, "refine", inputs)
+    source_summary = read_run_summary(proposals, "a propose or track output folder")
     source = read_records(proposals)
     worker = RefineWorker(spec, checkpoint, cfg, proposals)  # the local run's, and the settings it resolves
     refiner = worker.refiner
     settings = {"checkpoint": refiner.meta["fingerprint"], "t_start": refiner.t_start, "steps": refiner.steps,
                 "iou_weight": refiner.iou_weight, "gate": refiner.gate, "fuse_with": refiner.fuse_with,
-                "proposals": src_summary.get("fingerprint")}
-    method = f"{src_summary.get('method', '?')}+aca"
+                "proposals": source_summary.fingerprint}
+    method = f"{source_summary.method}+aca"
     frame_ids = [f for f in source if source[f].ok] + [f for f in source if not source[f].ok]
-    frame_ids = frame_ids[:limit] if limit else frame_ids
-    prepare_output(out, Manifest("refine", fingerprint(settings), inputs,
-                                 list(frame_ids)), overwrite)
-    remote = backend == "ray"
+    frame_ids = frame_ids[:run.limit] if run.limit else frame_ids
+    fp = fingerprint(settings)
+    folder.claim(fp, frame_ids, overwrite)
+    remote = run.backend == "ray"
     job = RefineJob(resolved(spec) if remote else spec, str(Path(checkpoint).resolve() if remote else checkpoint),
-                    cfg, str(proposals.resolve() if remote else proposals), fingerprint(settings), method,
+                    cfg, str(proposals.resolve() if remote else proposals), fp, method,
                     str(out.resolve() if remote else out))
-    records, processed, wall = run_frames(job, frame_ids, workers, backend, ray_address, progress, desc="refine",
-                                          local_worker=worker)
-    boxes_done = sum(len(records[f].proposals) for f in processed if records[f].ok)
-    summary = write_outputs(out, frame_ids, records, method)
-    summary.update(dataset=dataclasses.asdict(spec), fingerprint=job.fingerprint, settings=settings,
-                   processed=len(processed), proposals_from=str(proposals.resolve()), wall_seconds=wall,
-                   config={"classes": src_summary.get("config", {}).get("classes", []),
-                           "refine": dataclasses.asdict(cfg)},
-                   boxes_per_second=boxes_done / wall if boxes_done and wall > 0 else None)
-    write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str))
+    result = run_items(job, frame_items(frame_ids), run, progress, desc="refine", local_worker=worker)
+    boxes_done = sum(len(result.records[f].proposals) for f in result.processed if result.records[f].ok)
+    summary = RunSummary("refine", method, fp, source_summary.classes, source_summary.class_members,
+                         dataclasses.asdict(spec), dataclasses.asdict(cfg), source_summary.propose_config,
+                         str(proposals.resolve()), settings, wall_seconds=result.wall_seconds,
+                         processed=len(result.processed), workers=run.workers, backend=run.backend,
+                         boxes_per_second=boxes_done / result.wall_seconds
+                         if boxes_done and result.wall_seconds > 0 else None)
+    write_outputs(out, frame_ids, result.records, summary)
+    folder.write_summary(summary)
     return summary

@@ -1,12 +1,15 @@
-"""One frame runner for every per-frame command (``propose``, ``refine``): skip the frames a previous run of the same
-configuration finished, process the rest here, in worker processes or as Ray tasks, write each frame's record
-(and its native label files, :mod:`hqov3d.pipeline.outputs`) as soon as it is done.
+"""One runner for every command that writes frame records (``propose``, ``refine``, ``track``): skip the work a
+previous run of the same configuration finished, do the rest here, in worker processes or as Ray tasks, and write
+each frame's record (and its native label files, :mod:`hqov3d.pipeline.outputs`) as soon as it is done.
 
-A frame whose record exists with the same configuration fingerprint is not processed again; a frame that failed (bad
-input) is retried on the next run. One frame's failure is logged and recorded; the run goes on.
+Work comes in :class:`WorkItem` units: one frame (``propose``, ``refine``) or one sequence (``track``, whose frames
+are tracked together). An item whose frames all have a record of the same configuration fingerprint is not done
+again; an item that failed (bad input) is retried on the next run. One item's failure is logged and recorded for
+each of its frames; the run goes on. A failure to write (a full disk) stops the run at once, and the next run
+resumes there.
 
-A command describes its per-frame work as a :class:`FrameJob`: a picklable description that every process turns
-into its own worker once (:meth:`FrameJob.build`: open the dataset, load the models), then calls per frame.
+A command describes its work as a :class:`Job`: a picklable description that every process turns into its own
+worker once (:meth:`Job.build`: open the dataset, load the models), then calls per item.
 """
 from __future__ import annotations
 
@@ -16,10 +19,11 @@ import os
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Callable, Iterable, Protocol
 
+from hqov3d.config import Settings, setting
 from hqov3d.data.frame import Frame
 from hqov3d.data.records import FrameRecord, read_record
 from hqov3d.errors import DataError
@@ -31,8 +35,8 @@ BACKENDS = ("local", "ray")
 
 
 @dataclass
-class RunOptions:
-    """How a frame run is spread (the ``run`` table of ``propose`` and ``refine``).
+class RunOptions(Settings):
+    """How a run is spread (the ``run`` table of ``propose``, ``refine`` and ``track``).
 
     Attributes:
         workers: processes on this machine (``local``), or CPUs of the local Ray instance (``ray``).
@@ -41,29 +45,37 @@ class RunOptions:
         address: the Ray cluster (None: start a local instance).
     """
 
-    workers: int = 1
-    limit: int | None = None
-    backend: str = "local"
+    workers: int = setting(1, ge=1)
+    limit: int | None = setting(None, ge=1)
+    backend: str = setting("local", choices=BACKENDS)
     address: str | None = None
 
-    def __post_init__(self) -> None:
-        if self.backend not in BACKENDS:
-            raise ValueError(f"run.backend must be one of {BACKENDS}, got {self.backend!r}")
-        if self.workers < 1 or (self.limit is not None and self.limit < 1):
-            raise ValueError(f"run.workers and run.limit must be >= 1, got {self.workers} and {self.limit}")
+
+@dataclass(frozen=True)
+class WorkItem:
+    """A unit of work: ``name`` (a frame id, or a sequence's name) and the frames it writes records for."""
+
+    name: str
+    frames: tuple[str, ...]
 
 
-class FrameWorker(Protocol):
-    def process(self, record: FrameRecord) -> Frame:
-        """Fill ``record`` (an ``ok`` stub naming the frame) with the frame's results; return the loaded frame.
+def frame_items(frame_ids: Iterable[str]) -> list[WorkItem]:
+    """One item per frame."""
+    return [WorkItem(f, (f,)) for f in frame_ids]
+
+
+class Worker(Protocol):
+    def process(self, item: WorkItem, record: Callable[[str], FrameRecord]) -> list[tuple[FrameRecord, Frame | None]]:
+        """The records of the item's frames, filled from ``record(frame_id)`` (an ``ok`` stub naming the frame),
+        each with its loaded frame (None where it failed to load: its record says why).
 
         Raises:
-            DataError: bad input; the frame is recorded as failed and skipped.
+            DataError: bad input for the whole item (every frame of it is recorded as failed, and skipped).
         """
 
 
-class FrameJob:
-    """What a command does to each frame; subclasses are picklable dataclasses.
+class Job:
+    """What a command does to each item; subclasses are picklable dataclasses.
 
     Attributes (of every subclass):
         fingerprint: the configuration's fingerprint, stored in every record and required to resume one.
@@ -75,8 +87,12 @@ class FrameJob:
     method: str
     out: str
 
-    def build(self) -> FrameWorker:
+    def build(self) -> Worker:
         raise NotImplementedError
+
+    def record(self, frame_id: str) -> FrameRecord:
+        """A fresh ``ok`` record of this job for ``frame_id``."""
+        return FrameRecord(frame_id, self.fingerprint, self.method)
 
     @property
     def num_gpus(self) -> float:
@@ -85,43 +101,61 @@ class FrameJob:
 
 
 @dataclass
+class RunResult:
+    """Records by frame id (every frame of the run), the frames processed now and the wall time in seconds."""
+
+    records: dict[str, FrameRecord]
+    processed: list[str] = field(default_factory=list)
+    wall_seconds: float = 0.0
+
+
+@dataclass
 class _Built:
-    fingerprint: str | None = None
-    worker: FrameWorker | None = None
-    threads: object = None  # a pool worker's thread limit, alive as long as the process
+    key: str | None = None
+    worker: Worker | None = None
+    threads: Any = None  # a pool worker's thread limit, alive as long as the process
 
 
-_PROCESS = _Built()  # this process's worker: built once per job, reused by every frame it processes
+_PROCESS = _Built()  # this process's worker: built once per job, reused by every item it processes
 
 
-def _key(job: FrameJob) -> str:
+def _key(job: Job) -> str:
     return f"{job.fingerprint}:{job.out}"
 
 
-def _worker(job: FrameJob) -> FrameWorker:
-    if _PROCESS.fingerprint != _key(job):
-        _PROCESS.worker, _PROCESS.fingerprint = job.build(), _key(job)
+def _worker(job: Job) -> Worker:
+    if _PROCESS.key != _key(job):
+        _PROCESS.worker, _PROCESS.key = job.build(), _key(job)
     return _PROCESS.worker
 
 
-def process_frame(job: FrameJob, frame_id: str) -> FrameRecord:
-    """Process one frame in any process (a pool worker, a Ray task) and write its record; returns the record."""
-    record = FrameRecord(frame_id, job.fingerprint, job.method)
+def process_item(job: Job, item: WorkItem) -> list[dict]:
+    """Process one item in any process (a pool worker, a Ray task) and write its frames' records; returns what was
+    written (the records' JSON)."""
     try:
-        frame = _worker(job).process(record)
-        write_native_labels(Path(job.out), frame, record)
-    except Exception as exc:
-        mark_failed(record, exc)
-    try:
-        written = record.write(job.out)
-    except OSError as exc:  # a full disk, lost permissions: stop the run, which resumes here once fixed
-        raise DataError(f"cannot write the frame's record ({exc.strerror or exc}); the run stops and resumes from "
-                        "this frame once the problem is fixed", job.out, frame_id) from exc
-    # what every later step sees is what the file holds (rounded): a fresh run and a resumed one agree exactly
-    return FrameRecord.from_json(written)
+        done = _worker(job).process(item, job.record)
+    except Exception as exc:  # noqa: BLE001  (one item's failure is recorded; the run goes on)
+        done = []
+        for fid in item.frames:
+            rec = job.record(fid)
+            mark_failed(rec, exc)
+            done.append((rec, None))
+    written = []
+    for record, frame in done:
+        if frame is not None and record.ok:
+            try:
+                write_native_labels(Path(job.out), frame, record)
+            except Exception as exc:  # noqa: BLE001
+                mark_failed(record, exc)
+        try:
+            written.append(record.write(job.out))
+        except OSError as exc:  # a full disk, lost permissions: stop the run, which resumes here once fixed
+            raise DataError(f"cannot write the frame's record ({exc.strerror or exc}); the run stops and resumes "
+                            "from this frame once the problem is fixed", job.out, record.frame_id) from exc
+    return written
 
 
-def mark_failed(record: FrameRecord, exc: Exception) -> None:
+def mark_failed(record: FrameRecord, exc: BaseException) -> None:
     """Record a frame's failure: bad input (DataError) as a logged skip, anything else (a bug) with its traceback;
     either way the run goes on and the next run retries the frame."""
     if isinstance(exc, DataError):
@@ -143,12 +177,6 @@ def remove_stale_temporaries(out: Path) -> int:
     return stale
 
 
-def _init_pool_worker(job: FrameJob, parent: int) -> None:
-    """A pool worker (:func:`setup_pool_process`) with its job's worker built once."""
-    setup_pool_process(parent)
-    _worker(job)
-
-
 def setup_pool_process(parent: int) -> None:
     """Make a pool process of parent pid ``parent`` (started with spawn) a good one: it dies with its parent, and
     it uses one BLAS/OpenMP thread, since N spinning thread pools on N cores slow every worker down several times
@@ -157,6 +185,13 @@ def setup_pool_process(parent: int) -> None:
 
     _die_with_parent(parent)
     _PROCESS.threads = threadpool_limits(limits=1)
+
+
+def _init_pool_worker(job: Job | None, parent: int) -> None:
+    """A pool worker (:func:`setup_pool_process`), with its job's worker built once."""
+    setup_pool_process(parent)
+    if job is not None:
+        _worker(job)
 
 
 def _die_with_parent(parent: int) -> None:
@@ -183,59 +218,76 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="hqov3d-parent-watch").start()
 
 
-def run_frames(job: FrameJob, frame_ids: list[str], workers: int = 1, backend: str = "local",
-               ray_address: str | None = None, progress: bool = True, desc: str = "frames",
-               local_worker: FrameWorker | None = None) -> tuple[dict[str, FrameRecord], list[str], float]:
-    """Run ``job`` over ``frame_ids`` (resuming); returns (records by frame id, the frames processed now, seconds).
+def parallel_map(fn: Callable, items: list, workers: int, job: Job | None = None) -> Iterable[tuple[Any, Any]]:
+    """``(item, fn(item))`` for every item, in ``workers`` spawned processes (:func:`setup_pool_process`; ``job``'s
+    worker built once in each) as they finish; here, in order, when ``workers`` is 1. An exception (a full disk,
+    Ctrl-C) cancels what has not started and is raised."""
+    if workers <= 1 or len(items) <= 1:
+        for item in items:
+            yield item, fn(item)
+        return
+    # spawn, not fork: the parent may hold OpenMP/BLAS thread pools (DBSCAN, torch) a forked child inherits locked
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_init_pool_worker, initargs=(job, os.getpid())) as pool:
+        futures = {pool.submit(fn, item): item for item in items}
+        try:
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
 
-    ``backend="local"`` runs ``workers`` processes on this machine (this process when 1); ``"ray"`` runs frames as
-    Ray tasks on the cluster at ``ray_address`` (a local Ray instance of ``workers`` CPUs when None), see
-    :mod:`hqov3d.pipeline.ray_backend`. Both write the same files. ``local_worker``: ``job``'s worker, already built
-    by the caller in this process (a local run then does not build it again).
-    """
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+
+def _done(out: Path, item: WorkItem, fingerprint: str) -> list[FrameRecord] | None:
+    """The item's records when a run of this fingerprint finished every frame of it, else None."""
+    records = []
+    for fid in item.frames:
+        rec = read_record(out, fid)
+        if rec is None or not rec.ok or rec.fingerprint != fingerprint:
+            return None
+        records.append(rec)
+    return records
+
+
+def run_items(job: Job, items: list[WorkItem], run: RunOptions | None = None, progress: bool = True,
+              desc: str = "frames", local_worker: Worker | None = None) -> RunResult:
+    """Run ``job`` over ``items`` (resuming), ``run.workers`` processes on this machine (this process when 1) or, with
+    ``run.backend == "ray"``, as Ray tasks on the cluster at ``run.address`` (a local Ray instance of ``workers``
+    CPUs when None; :mod:`hqov3d.pipeline.ray_backend`). Every way writes the same files. ``local_worker``: ``job``'s
+    worker, already built by the caller in this process (a local run then does not build it again)."""
+    from functools import partial
+
     from tqdm import tqdm
 
+    run = run or RunOptions()
     out = Path(job.out)
     out.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(out)
-    records = {}
-    for f in frame_ids:
-        done = read_record(out, f)
-        if done is not None and done.ok and done.fingerprint == job.fingerprint:
-            records[f] = done
-    todo = [f for f in frame_ids if f not in records]
+    records: dict[str, FrameRecord] = {}
+    todo = []
+    for item in items:
+        done = _done(out, item, job.fingerprint)
+        if done is None:
+            todo.append(item)
+        else:
+            records.update((r.frame_id, r) for r in done)
     if records:
-        log.info("resuming: %d of %d frames already done", len(records), len(frame_ids))
+        log.info("resuming: %d of %d frames already done", len(records), sum(len(i.frames) for i in items))
     start = time.perf_counter()
-    bar = tqdm(total=len(todo), desc=desc, unit="frame", disable=not progress)
-    if backend == "ray" and todo:
-        from hqov3d.pipeline.ray_backend import map_frames
+    bar = tqdm(total=sum(len(i.frames) for i in todo), desc=desc, unit="frame", disable=not progress)
+    if run.backend == "ray" and todo:
+        from hqov3d.pipeline.ray_backend import map_items
 
-        for fid, rec in map_frames(process_frame, todo, (job,), address=ray_address, num_cpus=workers,
-                                   num_gpus=job.num_gpus):
-            records[fid] = rec if isinstance(rec, FrameRecord) else FrameRecord.from_json(
-                {"fingerprint": job.fingerprint, "method": job.method, **rec})
-            bar.update()
-    elif workers > 1 and len(todo) > 1:
-        # spawn, not fork: the parent may hold OpenMP/BLAS thread pools (DBSCAN, torch) that a forked child
-        # would inherit locked
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_init_pool_worker, initargs=(job, os.getpid())) as pool:
-            futures = {pool.submit(process_frame, job, f): f for f in todo}
-            try:
-                for fut in as_completed(futures):
-                    records[futures[fut]] = fut.result()
-                    bar.update()
-            except BaseException:  # a full disk, Ctrl-C: stop now, not after every queued frame has failed too
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
+        results = map_items(process_item, todo, (job,), address=run.address, num_cpus=run.workers,
+                            num_gpus=job.num_gpus)
     else:
-        # a fresh worker (and dataset object) for every local run, or the caller's
-        _PROCESS.fingerprint, _PROCESS.worker = (None, None) if local_worker is None else (_key(job), local_worker)
-        for f in todo:
-            records[f] = process_frame(job, f)
-            bar.update()
+        if run.workers <= 1 or len(todo) <= 1:  # a fresh worker (and dataset object) for every local run
+            _PROCESS.key, _PROCESS.worker = (None, None) if local_worker is None else (_key(job), local_worker)
+        results = parallel_map(partial(process_item, job), todo, run.workers, job)
+    for item, written in results:
+        if isinstance(written, str):  # the item's task died (Ray): every frame of it failed
+            written = [{**job.record(f).to_json(), "status": "failed", "error": written} for f in item.frames]
+        records.update((d["frame_id"], FrameRecord.from_json(d)) for d in written)
+        bar.update(len(item.frames))
     bar.close()
-    return records, todo, time.perf_counter() - start
+    return RunResult(records, [f for i in todo for f in i.frames], time.perf_counter() - start)

@@ -8,7 +8,7 @@ import numpy as np
 
 from hqov3d.data.frame import Frame
 from hqov3d.errors import DataError
-from hqov3d.localizer import GroundConfig, GroundModel
+from hqov3d.localizer import GroundConfig, split_ground
 from hqov3d.tracker import SequenceFrame
 
 KITTI_TRACKING_HZ = 10.0
@@ -64,8 +64,7 @@ def sequences(items: list[tuple], max_gap_s: float, max_ego_speed: float = MAX_E
 def sequence_frame(frame: Frame, ground_cfg: GroundConfig) -> SequenceFrame:
     if frame.lidar2global is None:
         raise DataError(NO_POSE, frame.source or None, frame.frame_id)
-    ground = GroundModel.fit(frame.xyz, ground_cfg)
-    keep = ~ground.is_ground(frame.xyz)
+    ground, keep = split_ground(frame.xyz, ground_cfg)
     points = frame.xyz[keep].astype(np.float64)
     lags = (frame.points[keep, frame.point_channels.index("time_lag")].astype(np.float64)
             if "time_lag" in frame.point_channels else None)

@@ -34,9 +34,9 @@ def base_proposals(spec: DatasetSpec, base_names: frozenset[str], out: Path, pro
         log.info("%s has no camera images: its frames train on Gaussian noise around the boxes alone", spec.path)
         return {}
     summary = run_propose(spec, ProposeConfig(classes=tuple(sorted(base_names))), out, progress=progress)
-    if summary["failed"]:
-        log.info("%s: %d frames give no proposals to train on (e.g. %s)", spec.path, len(summary["failed"]),
-                 next(iter(summary["failed"].items())))
+    if summary.failed:
+        log.info("%s: %d frames give no proposals to train on (e.g. %s)", spec.path, len(summary.failed),
+                 next(iter(summary.failed.items())))
     return read_proposals(out)
 
 

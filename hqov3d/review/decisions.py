@@ -18,14 +18,16 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from hqov3d.data.io import read_json
 from hqov3d.data.records import FrameRecord, Proposal, read_records
+from hqov3d.data.run_summary import read_run_summary
 from hqov3d.errors import DataError
+from hqov3d.geometry.boxes import wrap_angle
 
 SCHEMA = "hqov3d-review-decisions"
 VERSION = 1
@@ -140,27 +142,22 @@ def _decision(d: object, classes: list[str] | None, fail) -> Decision:
 def read_decisions(path: str | Path, records: dict[str, FrameRecord], classes: list[str] | None,
                    fingerprint: str | None) -> Decisions:
     """Read and validate a decisions file (see :func:`parse_decisions`)."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as exc:
-        raise DataError(f"cannot read the decisions file: {exc}", path) from exc
-    return parse_decisions(data, records, classes, fingerprint, str(path))
+    return parse_decisions(read_json(path, "decisions file"), records, classes, fingerprint, str(path))
 
 
 def run_identity(run: str | Path) -> tuple[str | None, list[str] | None]:
-    """(fingerprint, classes) of a run folder from its ``summary.json`` (None where it does not say)."""
+    """(fingerprint, classes) of a run folder from its summary (None where it has none)."""
     try:
-        summary = json.loads((Path(run) / "summary.json").read_text())
-    except (OSError, ValueError):
+        summary = read_run_summary(run)
+    except DataError:
         return None, None
-    classes = summary.get("config", {}).get("classes") or list(summary.get("classes") or []) or None
-    return summary.get("fingerprint"), classes
+    return summary.fingerprint, list(summary.classes) or None
 
 
 def turned(box: np.ndarray, degrees: int) -> np.ndarray:
     """(7,) ``box`` with its yaw turned by ``degrees``, wrapped to [-pi, pi)."""
     out = np.array(box, dtype=np.float64)
-    out[6] = (out[6] + np.radians(degrees) + np.pi) % (2 * np.pi) - np.pi
+    out[6] = wrap_angle(out[6] + np.radians(degrees))
     return out
 
 
@@ -174,9 +171,8 @@ def apply_decisions(record: FrameRecord, decisions: Decisions | None) -> tuple[F
         if d is not None and d.action == "reject":
             continue
         if d is not None:
-            prov = {**p.provenance, "review": d.to_json()}
-            p = Proposal(turned(p.box, d.yaw_offset) if d.yaw_offset else p.box.copy(), d.name or p.name, p.score,
-                         prov)
+            p = p.evolve(box=turned(p.box, d.yaw_offset) if d.yaw_offset else p.box.copy(), name=d.name or p.name,
+                         diagnostics={**p.diagnostics, "review": d.to_json()})
         kept.append(p)
         reviewed.append(d is not None)
     return dataclasses.replace(record, proposals=kept), reviewed

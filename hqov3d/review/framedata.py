@@ -19,7 +19,7 @@ from hqov3d.data.records import FrameRecord
 from hqov3d.errors import DataError
 from hqov3d.files import safe_name, write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
-from hqov3d.review.decisions import proposal_key
+from hqov3d.review.decisions import ACTIONS, SCHEMA, VERSION, YAW_OFFSETS, proposal_key
 
 
 def frame_key(frame_id: str) -> str:
@@ -88,7 +88,7 @@ def frame_payload(frame: Frame, record: FrameRecord, out: Path, bev_range: float
     key = frame_key(frame.frame_id)
     pts = proposal_points(frame, record)
     proposals = [{"key": proposal_key(i, p), "box": [round(float(v), 4) for v in p.box], "name": p.name,
-                  "score": round(float(p.score), 5), "pts": int(n), "prov": _json_safe(p.provenance)}
+                  "score": round(float(p.score), 5), "pts": int(n), "prov": _json_safe(p.provenance())}
                  for i, (p, n) in enumerate(zip(record.proposals, pts))]
     gt = [{"box": [round(float(v), 4) for v in b], "name": n} for b, n in zip(frame.gt_boxes, frame.gt_names)]
     cameras = []
@@ -117,10 +117,42 @@ def index_entry(frame_id: str, record: FrameRecord, gt_count: int, classes: list
     predicted IoU, key] for the filters (points from the provenance: the box as proposed)."""
     rows = []
     for i, p in enumerate(record.proposals):
-        iou = p.provenance.get("iou_pred")
-        pts = p.provenance.get("points_in_box")
+        iou = p.refinement.iou_pred if p.refinement is not None else None
+        pts = p.evidence.points_in_box if p.evidence is not None else None
         rows.append([classes.index(p.name) if p.name in classes else -1, round(float(p.score), 4),
                      None if pts is None else int(pts), None if iou is None else round(float(iou), 4),
                      proposal_key(i, p)])
     return {"id": frame_id, "f": f"frames/{frame_key(frame_id)}.js", "gt": int(gt_count), "p": rows,
             "ok": record.ok, **({} if record.ok else {"error": record.error})}
+
+
+STATIC = Path(__file__).parent / "static"
+ASSETS = ("views.js", "review.js", "review.css")  # the page's own code: no third-party files to license
+
+
+def install_page(out: Path) -> None:
+    """The page itself into ``out``: ``index.html`` and ``assets/`` (copied from the package)."""
+    import shutil
+
+    (out / "assets").mkdir(parents=True, exist_ok=True)
+    for name in ASSETS:
+        shutil.copyfile(STATIC / name, out / "assets" / name)
+    shutil.copyfile(STATIC / "index.html", out / "index.html")
+
+
+def _palette(names: list[str]) -> dict[str, str]:
+    from hqov3d.viz import class_color
+
+    return {n: "#%02x%02x%02x" % class_color(n) for n in names}
+
+
+def write_index(out: Path, run: str, fingerprint: str | None, method: str, dataset: str, kind: str,
+                classes: list[str], names: list[str], entries: list[dict]) -> Path:
+    """``out/index.js``: the run, its classes and colours (every name in ``names``), the decision vocabulary and the
+    frame list (:func:`index_entry` rows)."""
+    index = {"schema": SCHEMA, "version": VERSION, "run": run, "fingerprint": fingerprint, "method": method,
+             "dataset": dataset, "kind": kind, "classes": classes, "colors": _palette(names), "actions": list(ACTIONS),
+             "yaw_offsets": list(YAW_OFFSETS), "frames": entries}
+    path = out / "index.js"
+    write_atomic(path, "window.HQOV3D_REVIEW_INDEX = " + json.dumps(index, separators=(",", ":")) + ";\n")
+    return path

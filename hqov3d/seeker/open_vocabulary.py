@@ -13,25 +13,12 @@ import numpy as np
 
 from hqov3d.data.frame import Frame
 from hqov3d.errors import DataError
-from hqov3d.geometry.iou import iou_2d
+from hqov3d.geometry.iou import nms_2d
 from hqov3d.seeker.labels import resolve_label
 from hqov3d.seeker.types import Detection2D
 
 log = logging.getLogger(__name__)
 MODEL_TYPES = {"grounding-dino": "grounding-dino", "owlv2": "owlv2"}
-
-
-def nms_2d(boxes: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
-    """Indices kept by greedy non-maximum suppression of (N, 4) boxes."""
-    order = np.argsort(-scores, kind="stable")
-    overlap = iou_2d(boxes[order], boxes[order]) if len(boxes) else np.zeros((0, 0))
-    alive = np.ones(len(order), bool)
-    keep = []
-    for a in range(len(order)):
-        if alive[a]:
-            keep.append(order[a])
-            alive &= overlap[a] <= iou
-    return np.array(keep, dtype=int)
 
 
 class OpenVocabularySeeker:

@@ -6,7 +6,9 @@ from typing import Protocol
 
 import numpy as np
 
+from hqov3d.config import Settings, setting
 from hqov3d.data.frame import Frame
+from hqov3d.errors import ConfigError
 
 SEEKERS = ("gt2d", "file", "grounding-dino", "owlv2")
 MASKS = ("box", "sam", "oracle")
@@ -58,7 +60,7 @@ class Detection2D:
 
 
 @dataclass
-class SeekerConfig:
+class SeekerConfig(Settings):
     """Where 2D boxes and masks come from.
 
     Attributes:
@@ -77,24 +79,22 @@ class SeekerConfig:
         prompts: class -> prompt text for the open-vocabulary detectors (default: the class name with spaces).
     """
 
-    seeker: str = "gt2d"
-    masks: str = "box"
+    seeker: str = setting("gt2d", choices=SEEKERS)
+    masks: str = setting("box", choices=MASKS)
     detections: str | None = None
     model_dir: str | None = None
     sam_dir: str | None = None
-    score_threshold: float = 0.3
-    text_threshold: float = 0.25
-    min_box_pixels: float = 4.0
-    gt2d_min_points: int = 1
+    score_threshold: float = setting(0.3, ge=0.0, le=1.0)
+    text_threshold: float = setting(0.25, ge=0.0, le=1.0)
+    min_box_pixels: float = setting(4.0, ge=0.0)
+    gt2d_min_points: int = setting(1, ge=0)
     skip_invalid: bool = False
     device: str = "cpu"
     prompts: dict[str, str] = field(default_factory=dict)
 
-    def __post_init__(self) -> None:
-        if self.seeker not in SEEKERS:
-            raise ValueError(f"seeker must be one of {SEEKERS}, got {self.seeker!r}")
-        if self.masks not in MASKS:
-            raise ValueError(f"masks must be one of {MASKS}, got {self.masks!r}")
+    def check(self) -> None:
+        if not (self.device == "cpu" or self.device.startswith("cuda")):
+            raise ConfigError(f"device must be cpu or cuda[:N], got {self.device!r}")
 
 
 class Seeker(Protocol):

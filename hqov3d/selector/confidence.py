@@ -22,27 +22,31 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hqov3d.config import Settings, setting
+from hqov3d.data.evidence import Evidence
+from hqov3d.errors import ConfigError
+
 MODES = ("calibrated", "2d", "2d_x_total")
 
 
 @dataclass
-class ConfidenceConfig:
+class ConfidenceConfig(Settings):
     """``mode``: ``calibrated``, ``2d`` or ``2d_x_total``; ``imcv`` / ``baseline`` / ``baseline_ray`` (for method
     ``baseline-ray``): (w_iou, w_pts, w_n, b) of each generator's logistic model (see the module docstring)."""
 
-    mode: str = "calibrated"
-    imcv: tuple[float, ...] = (2.51, 0.67, 1.03, -5.17)
-    baseline: tuple[float, ...] = (4.04, 0.53, 0.34, -5.24)
-    baseline_ray: tuple[float, ...] = (3.69, 2.16, 0.48, -6.06)
+    mode: str = setting("calibrated", choices=MODES)
+    imcv: tuple[float, ...] = setting((2.51, 0.67, 1.03, -5.17), length=4)
+    baseline: tuple[float, ...] = setting((4.04, 0.53, 0.34, -5.24), length=4)
+    baseline_ray: tuple[float, ...] = setting((3.69, 2.16, 0.48, -6.06), length=4)
 
-    def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"confidence.mode must be one of {MODES}, got {self.mode!r}")
+    def check(self) -> None:
         for name in ("imcv", "baseline", "baseline_ray"):
-            weights = tuple(float(v) for v in getattr(self, name))
-            if len(weights) != 4 or not np.all(np.isfinite(weights)):
-                raise ValueError(f"confidence.{name} must be 4 finite numbers (w_iou, w_pts, w_n, b), got {weights}")
-            setattr(self, name, weights)
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ConfigError(f"{name} must be 4 finite numbers (w_iou, w_pts, w_n, b), got {getattr(self, name)}")
+
+    def weights(self, method: str) -> tuple[float, ...]:
+        """(w_iou, w_pts, w_n, b) of box generator ``method`` (``imcv``, ``baseline``, ``baseline-ray``)."""
+        return {"imcv": self.imcv, "baseline": self.baseline, "baseline-ray": self.baseline_ray}[method]
 
 
 def box_evidence_probability(s_iou: np.ndarray, s_pts: np.ndarray, points_in_box: np.ndarray,
@@ -54,13 +58,20 @@ def box_evidence_probability(s_iou: np.ndarray, s_pts: np.ndarray, points_in_box
     return 1.0 / (1.0 + np.exp(-z))
 
 
-def proposal_confidence(score_2d: float, provenance: dict, method: str, cfg: ConfidenceConfig) -> float:
-    """The confidence of one proposal from its 2D score and provenance (``s_iou``, ``s_pts``, ``s_total``,
-    ``points_in_box``)."""
+def proposal_confidence(score_2d: float, evidence: Evidence, method: str, cfg: ConfidenceConfig) -> float:
+    """The confidence of one proposal from its 2D score and its generator's evidence (``s_iou``, ``s_pts``,
+    ``s_total``, ``points_in_box``).
+
+    Raises:
+        ValueError: evidence without the projected IoU or the points in the box, which every generator measures.
+    """
     if cfg.mode == "2d":
         return float(score_2d)
+    if evidence.s_iou is None or evidence.points_in_box is None:
+        raise ValueError(f"a confidence needs the box's projected IoU and its points, got {evidence}")
+    # the localizer's own box (the "without selector" ablation) has no coverage score: it counts as none
+    s_pts = 0.0 if evidence.s_pts is None else evidence.s_pts
     if cfg.mode == "2d_x_total":
-        return float(score_2d) * float(provenance.get("s_total", provenance.get("s_iou", 0.0)))
-    p = box_evidence_probability(provenance.get("s_iou", 0.0), provenance.get("s_pts", 0.0),
-                                 provenance.get("points_in_box", 0), getattr(cfg, method.replace("-", "_")))
+        return float(score_2d) * float(evidence.s_iou if evidence.s_total is None else evidence.s_total)
+    p = box_evidence_probability(evidence.s_iou, s_pts, evidence.points_in_box, cfg.weights(method))
     return float(score_2d) * float(p)

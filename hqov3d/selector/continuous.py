@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hqov3d.config import Settings, setting
+from hqov3d.errors import ConfigError
 from hqov3d.geometry.boxes import wrap_angle
 from hqov3d.geometry.camera import Camera
 from hqov3d.localizer.ground import GroundModel
@@ -35,40 +37,30 @@ from hqov3d.selector.fit_terms import fit_terms
 
 
 @dataclass
-class ContinuousFitConfig:
+class ContinuousFitConfig(Settings):
     """Settings of the continuous fit (see the module docstring)."""
 
-    starts: int = 2
-    population: int = 16
-    iterations: int = 6
-    elite: int = 4
+    starts: int = setting(2, ge=1)
+    population: int = setting(16, ge=2)
+    iterations: int = setting(6, ge=0)
+    elite: int = setting(4, ge=1)
     size_range: tuple[float, float] = (0.85, 1.15)
-    max_shift: float = 1.5
-    sigma_xy: float = 0.25
-    sigma_yaw: float = 0.12
-    sigma_size: float = 0.04
-    w_free: float = 0.0
-    w_edge: float = 0.1
-    edge_length: float = 3.0  # w_edge x min(1, prior's longest side / this); 0: w_edge for every class
-    cap: float = 0.5
-    max_points: int = 64
+    max_shift: float = setting(1.5, ge=0.0)
+    sigma_xy: float = setting(0.25, gt=0.0)
+    sigma_yaw: float = setting(0.12, gt=0.0)
+    sigma_size: float = setting(0.04, gt=0.0)
+    w_free: float = setting(0.0, ge=0.0)
+    w_edge: float = setting(0.1, ge=0.0)
+    edge_length: float = setting(3.0, ge=0.0)  # w_edge x min(1, prior's longest side / this); 0: w_edge for all
+    cap: float = setting(0.5, gt=0.0)
+    max_points: int = setting(64, ge=1)
 
-    def __post_init__(self) -> None:
-        for name, least in (("starts", 1), ("population", 2), ("max_points", 1), ("iterations", 0)):
-            if int(getattr(self, name)) < least:
-                raise ValueError(f"selector fit {name} must be >= {least}, got {getattr(self, name)}")
-        if not 1 <= self.elite <= self.population:
-            raise ValueError(f"selector fit elite must be in [1, population = {self.population}], got {self.elite}")
-        for name in ("sigma_xy", "sigma_yaw", "sigma_size", "cap"):
-            if not float(getattr(self, name)) > 0:
-                raise ValueError(f"selector fit {name} must be > 0, got {getattr(self, name)}")
-        for name in ("max_shift", "w_free", "w_edge", "edge_length"):
-            if not float(getattr(self, name)) >= 0:
-                raise ValueError(f"selector fit {name} must be >= 0, got {getattr(self, name)}")
-        lo, hi = (float(v) for v in self.size_range)
+    def check(self) -> None:
+        if self.elite > self.population:
+            raise ConfigError(f"elite must be in [1, population = {self.population}], got {self.elite}")
+        lo, hi = self.size_range
         if not 0 < lo <= 1 <= hi:
-            raise ValueError(f"selector fit size_range must satisfy 0 < lo <= 1 <= hi, got {self.size_range}")
-        self.size_range = (lo, hi)
+            raise ConfigError(f"size_range must satisfy 0 < lo <= 1 <= hi, got {self.size_range}")
 
 
 def subsample(points: np.ndarray, max_points: int) -> tuple[np.ndarray, np.ndarray]:

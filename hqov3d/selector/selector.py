@@ -29,6 +29,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hqov3d.config import Settings, setting
+from hqov3d.data.evidence import Evidence
+from hqov3d.errors import ConfigError
 from hqov3d.geometry.boxes import box_frame_xy, points_in_boxes, wrap_angle
 from hqov3d.geometry.camera import Camera
 from hqov3d.localizer.ground import GroundModel
@@ -36,20 +39,26 @@ from hqov3d.selector.continuous import ContinuousFitConfig, FitProblem, fit_many
 
 
 @dataclass
-class SelectorConfig:
+class SelectorConfig(Settings):
     """Selector settings; ``alpha_pts`` weighs coverage against projected IoU (alpha_IoU = 1 - alpha_pts)."""
 
-    size_scales: tuple[float, ...] = (0.9, 1.0, 1.1)
-    num_yaws: int = 24
-    face_offsets: tuple[float, ...] = (0.0, 0.15, 0.3)
-    alpha_pts: float = 0.5
+    size_scales: tuple[float, ...] = setting((0.9, 1.0, 1.1), gt=0.0)
+    num_yaws: int = setting(24, ge=0)
+    face_offsets: tuple[float, ...] = setting((0.0, 0.15, 0.3), ge=0.0)
+    alpha_pts: float = setting(0.5, ge=0.0, le=1.0)
     include_fitted_yaw: bool = True
-    points_margin: float = 0.05
-    min_iou: float = 0.3  # a winner projecting this badly onto its 2D box is not the detected object
+    points_margin: float = setting(0.05, ge=0.0)
+    min_iou: float = setting(0.3, ge=0.0, le=1.0)  # a winner projecting worse onto its 2D box is not the object
     enabled: bool = True  # False: keep the localizer's fitted box (the "without selector" ablation)
-    max_points: int = 64  # coverage is scored on at most this many of a cluster's points (an even subsample)
+    max_points: int = setting(64, ge=1)  # coverage is scored on at most this many of a cluster's points
     refine: bool = True  # the continuous fit after the lattice (False: the lattice's best, the paper's selector)
     fit: ContinuousFitConfig = field(default_factory=ContinuousFitConfig)
+
+    def check(self) -> None:
+        if not self.size_scales or not self.face_offsets:
+            raise ConfigError("size_scales and face_offsets must each hold at least one value")
+        if self.num_yaws == 0 and not self.include_fitted_yaw:
+            raise ConfigError("num_yaws = 0 needs include_fitted_yaw (no yaw to try otherwise)")
 
 
 @dataclass
@@ -65,6 +74,11 @@ class Selection:
     candidates: int
     starts: np.ndarray | None = None
     fit_gain: float | None = None
+
+    def evidence(self) -> Evidence:
+        """The selection's scores as a proposal's evidence."""
+        return Evidence(s_pts=self.s_pts, s_iou=self.s_iou, s_total=self.s_total, candidates=self.candidates,
+                        fit_gain=self.fit_gain)
 
 
 def candidate_boxes(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, sensor: np.ndarray,

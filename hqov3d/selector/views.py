@@ -19,7 +19,7 @@ class ViewProposal:
     """One camera's proposal before duplicates across cameras are resolved.
 
     Attributes:
-        proposal: the box with its provenance (``camera`` among it).
+        proposal: the box with its view (its camera) and evidence.
         rank: the method's own score of the box (S_total for IMCV); groups are led by the best.
         points: (K,) indices of its cluster's points in the frame's non-ground points (IMCV; None for the baseline).
         views: the (2D box (4,), camera) it was selected from.
@@ -55,7 +55,7 @@ def best_of_groups(items: list[ViewProposal], iou: float) -> list[Proposal]:
     out = []
     for group in overlap_groups(items, iou):
         prop = items[group[0]].proposal
-        prop.provenance["views"] = len(group)
+        prop.evidence.views = len(group)
         out.append(prop)
     return out
 
@@ -78,7 +78,7 @@ def view_groups(items: list[ViewProposal], points: np.ndarray, iou: float, merge
 
     def info(group):
         pts = points[np.unique(np.concatenate([items[i].points for i in group]))]
-        return pts, {items[i].proposal.provenance["camera"] for i in group}, items[group[0]].proposal.name
+        return pts, {items[i].proposal.view.camera for i in group}, items[group[0]].proposal.name
 
     state = [info(g) for g in groups]
     changed = True
@@ -114,15 +114,16 @@ def fuse_views(items: list[ViewProposal], points: np.ndarray, ground: GroundMode
     out = []
     for group in view_groups(items, points, iou, merge_gap, limits):
         prop = items[group[0]].proposal
-        prop.provenance["views"] = len(group)
+        ev = prop.evidence
+        ev.views = len(group)
         if len(group) > 1 and cfg.enabled:
             pts = points[np.unique(np.concatenate([items[i].points for i in group]))]
             views = [v for i in group for v in items[i].views]
             sel = select(pts, fit_box(pts), views, priors[prop.name], ground, cfg)
             prop.box = sel.box
-            prop.provenance.update(s_pts=sel.s_pts, s_iou=sel.s_iou, s_total=sel.s_total, candidates=sel.candidates,
-                                   cameras=[items[i].proposal.provenance["camera"] for i in group])
+            ev.s_pts, ev.s_iou, ev.s_total, ev.candidates = sel.s_pts, sel.s_iou, sel.s_total, sel.candidates
+            ev.cameras = [items[i].proposal.view.camera for i in group]
             if sel.fit_gain is not None:
-                prop.provenance["fit_gain"] = sel.fit_gain
+                ev.fit_gain = sel.fit_gain
         out.append(prop)
     return out

@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hqov3d.config import Settings, setting
+from hqov3d.errors import ConfigError
 from hqov3d.geometry.transforms import pose_matrix
 
 IMAGE_SIZE = (1600, 900)
@@ -36,7 +38,7 @@ LIDAR_ROTATION = (0.70710678, 0.0, 0.0, -0.70710678)
 
 
 @dataclass(frozen=True)
-class LidarSpec:
+class LidarSpec(Settings):
     """A spinning multi-beam LiDAR (defaults: Velodyne HDL-32E as on nuScenes' vehicles).
 
     Attributes:
@@ -49,13 +51,17 @@ class LidarSpec:
             certainty; weaker returns fall off with the square of the range.
     """
 
-    elevations_deg: tuple[float, ...] = tuple(np.linspace(-30.67, 10.67, 32).round(3))
-    azimuth_steps: int = 1084
-    min_range: float = 1.0
-    max_range: float = 80.0
-    range_noise: float = 0.02
-    dropout: float = 0.01
-    reference_range: float = 45.0
+    elevations_deg: tuple[float, ...] = setting(tuple(np.linspace(-30.67, 10.67, 32).round(3)), ge=-90.0, le=90.0)
+    azimuth_steps: int = setting(1084, ge=1, le=100_000)
+    min_range: float = setting(1.0, ge=0.0)
+    max_range: float = setting(80.0, gt=0.0)
+    range_noise: float = setting(0.02, ge=0.0)
+    dropout: float = setting(0.01, ge=0.0, le=1.0)
+    reference_range: float = setting(45.0, gt=0.0)
+
+    def check(self) -> None:
+        if not self.elevations_deg or not self.min_range < self.max_range:
+            raise ConfigError("elevations_deg needs a beam, and min_range must be below max_range")
 
     def directions(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Unit ray directions in the LiDAR frame, beam-major within each azimuth column.

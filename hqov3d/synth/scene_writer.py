@@ -5,7 +5,6 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from PIL import Image
@@ -13,15 +12,13 @@ from PIL import Image
 from hqov3d.files import write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes, transform_boxes
 from hqov3d.geometry.transforms import invert_rigid, rotation_to_quaternion
+from hqov3d.synth.config import SynthConfig
 from hqov3d.synth.layout import CATEGORY, Scene, sample_scene
 from hqov3d.synth.lidar import scan
 from hqov3d.synth.render import SceneMesh
 from hqov3d.synth.rig import LIDAR_ROTATION, LIDAR_TRANSLATION, camera_specs, lidar2ego
 from hqov3d.synth.shapes import Primitives, object_shape, place
 from hqov3d.synth.stats import load_stats
-
-if TYPE_CHECKING:
-    from hqov3d.synth.world import SynthConfig
 
 TABLES = ("attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map", "sample",
           "sample_annotation", "sample_data", "scene", "sensor", "visibility")

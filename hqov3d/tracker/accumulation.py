@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hqov3d.geometry.boxes import points_in_boxes, transform_boxes, wrap_angle
+from hqov3d.data.evidence import TrackInfo, View
+from hqov3d.geometry.boxes import half_turn, points_in_boxes, transform_boxes, wrap_angle
 from hqov3d.geometry.camera import Camera
 from hqov3d.geometry.transforms import invert_rigid
 from hqov3d.localizer import GroundModel
@@ -22,7 +23,7 @@ from hqov3d.selector import SelectorConfig, rate_boxes, select
 from hqov3d.selector.continuous import fit_continuous
 from hqov3d.tracker.association import Track
 from hqov3d.tracker.config import TrackConfig
-from hqov3d.tracker.consensus import TrackModel, half_turn
+from hqov3d.tracker.consensus import TrackModel
 
 
 @dataclass
@@ -49,11 +50,12 @@ def object_pose(pose: np.ndarray, lidar2global: np.ndarray) -> np.ndarray:
     return invert_rigid(lidar2global) @ obj2global
 
 
-def frame_view(provenance: dict, frame: SequenceFrame) -> tuple[np.ndarray, Camera] | None:
-    """The (2D box (4,), camera) a proposal was detected in, from its provenance, where its frame has that camera."""
-    if provenance.get("camera") not in frame.cameras or "box2d" not in provenance:
+def frame_view(view: View | None, frame: SequenceFrame) -> tuple[np.ndarray, Camera] | None:
+    """The (2D box (4,), camera) a proposal was detected in (its :class:`~hqov3d.data.evidence.View`), where its
+    frame has that camera."""
+    if view is None or view.camera not in frame.cameras or view.box2d is None:
         return None
-    return np.asarray(provenance["box2d"], dtype=np.float64), frame.cameras[provenance["camera"]]
+    return np.asarray(view.box2d, dtype=np.float64), frame.cameras[view.camera]
 
 
 def near(points: np.ndarray, centre: np.ndarray, reach: float) -> np.ndarray:
@@ -98,13 +100,14 @@ def moved_camera(camera: Camera, transform: np.ndarray) -> Camera:
 
 
 def reselect(track: Track, model: TrackModel, poses: list[np.ndarray], frames: list[SequenceFrame],
-             provenances: list[dict], prior: np.ndarray, selector: SelectorConfig, cfg: TrackConfig
-             ) -> tuple[np.ndarray, dict]:
-    """The track's box in its object frame, (7,) ``[dx, dy, dz, l, w, h, dyaw]``, and what the reselection saw.
+             views_seen: list[View | None], prior: np.ndarray, selector: SelectorConfig, cfg: TrackConfig
+             ) -> tuple[np.ndarray, TrackInfo]:
+    """The track's box in its object frame, (7,) ``[dx, dy, dz, l, w, h, dyaw]``, and what the reselection saw
+    (points gathered, and its scores where it reselected).
 
     Args:
         poses: per observation, the (4, 4) object -> LiDAR transform of its frame (:func:`object_pose`).
-        provenances: per observation, its proposal's provenance (``camera``, ``box2d`` give its view).
+        views_seen: per observation, its proposal's 2D view.
     """
     consensus = np.concatenate([[0.0, 0.0, 0.0], model.size, [0.0]])
     # each observation's box back from the global frame (on a tilted pose this differs a little from the
@@ -112,16 +115,17 @@ def reselect(track: Track, model: TrackModel, poses: list[np.ndarray], frames: l
     own = np.array([transform_boxes(np.asarray(o.box)[None], invert_rigid(frames[o.frame].lidar2global))[0]
                     for o in track.observations])
     local, counts = gather_points(track, model, poses, frames, own, cfg.margin_m)
-    info = {"points_accumulated": int(len(local)), "frames_with_points": int((counts > 0).sum())}
+    info = TrackInfo(points_accumulated=int(len(local)), frames_with_points=int((counts > 0).sum()),
+                     reselected=False)
     order = np.argsort(-model.weights, kind="stable")
     ref = int(order[0])
     views = []
     for i in order:
-        view = frame_view(provenances[i], frames[track.observations[i].frame])
+        view = frame_view(views_seen[i], frames[track.observations[i].frame])
         if len(views) < cfg.max_views and view is not None:
             views.append((view[0], moved_camera(view[1], poses[i] @ invert_rigid(poses[ref]))))
     if len(local) == 0 or not views:
-        return consensus, {**info, "reselected": False}
+        return consensus, info
     pose = poses[ref]
     points = local @ pose[:3, :3].T + pose[:3, 3]
     start = transform_boxes(consensus[None], pose)[0]
@@ -132,32 +136,32 @@ def reselect(track: Track, model: TrackModel, poses: list[np.ndarray], frames: l
     sel = select(points, start, views, prior, ground, selector)
     _, _, start_total = rate_boxes(points, start[None], views, selector)
     if sel.s_total < start_total[0]:
-        return consensus, {**info, "reselected": False}
+        return consensus, info
     box = transform_boxes(sel.box[None], invert_rigid(pose))[0]
     dyaw = float(half_turn(box[6]))
     if abs(dyaw) > np.pi / 4:  # the same solid turned by a right angle: length and width swap
         box[[3, 4]] = box[[4, 3]]
         dyaw = float(half_turn(dyaw - np.pi / 2))
     box[6] = 0.0 if model.moving else wrap_angle(dyaw)
-    return box, {**info, "reselected": True, "s_pts": sel.s_pts, "s_iou": sel.s_iou, "s_total": sel.s_total,
-                 "views": len(views)}
+    return box, dataclasses.replace(info, reselected=True, s_pts=sel.s_pts, s_iou=sel.s_iou, s_total=sel.s_total,
+                                    views=len(views))
 
 
-def place_in_frames(boxes: np.ndarray, track: Track, frames: list[SequenceFrame], provenances: list[dict],
+def place_in_frames(boxes: np.ndarray, track: Track, frames: list[SequenceFrame], views_seen: list[View | None],
                     selector: SelectorConfig, shift: float) -> np.ndarray:
     """(T, 7) the track's boxes, each moved (size and heading kept) within ``shift`` metres to fit its own frame's
     returns and 2D box: the track knows the object's size and heading, each frame where it is.
 
     Args:
         boxes: (T, 7) the track's box in each observation's LiDAR frame.
-        provenances: per observation, its proposal's provenance (``camera``, ``box2d``: the frame's view).
+        views_seen: per observation, its proposal's 2D view (the frame's).
     """
     fit = dataclasses.replace(selector.fit, starts=1, size_range=(1.0, 1.0), sigma_yaw=1e-9, sigma_size=1e-9,
                               max_shift=shift)
     out = boxes.copy()
-    for k, (obs, prov, box) in enumerate(zip(track.observations, provenances, boxes)):
+    for k, (obs, seen, box) in enumerate(zip(track.observations, views_seen, boxes)):
         frame = frames[obs.frame]
-        view = frame_view(prov, frame)
+        view = frame_view(seen, frame)
         if view is None:
             continue
         close = frame.points[near(frame.points, box, 0.5 * np.hypot(box[3], box[4]) + shift + selector.points_margin)]

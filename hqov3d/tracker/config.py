@@ -2,9 +2,9 @@
 frame by frame."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-from hqov3d.errors import ConfigError
+from hqov3d.config import Settings, setting
 
 #: m/s the slower classes of nuScenes, KITTI and Argoverse move at most (a walker, a parked cone).
 SLOW_CLASSES: dict[str, float] = {
@@ -14,7 +14,7 @@ SLOW_CLASSES: dict[str, float] = {
 
 
 @dataclass
-class TrackConfig:
+class TrackConfig(Settings):
     """How proposals of consecutive frames become tracks, and tracks one box each.
 
     Attributes:
@@ -41,37 +41,20 @@ class TrackConfig:
             track's lowest score.
     """
 
-    gate_m: float = 1.5
-    gate_per_m: float = 0.25
-    max_speed: float = 15.0
-    max_speeds: dict[str, float] = field(default_factory=lambda: dict(SLOW_CLASSES))
-    min_hits: int = 2
-    max_misses: int = 2
-    moving_speed: float = 0.3
-    moving_distance: float = 1.0
-    drift_distance: float = 0.9
-    window: int = 3
-    margin_m: float = 0.05
-    max_views: int = 6
-    keep_dense: int = 0
-    frame_shift: float = 0.5
-    evidence_weight: float = 0.5
+    gate_m: float = setting(1.5, gt=0.0)
+    gate_per_m: float = setting(0.25, ge=0.0)
+    max_speed: float = setting(15.0, gt=0.0)
+    max_speeds: dict[str, float] = setting(factory=lambda: dict(SLOW_CLASSES), gt=0.0)
+    min_hits: int = setting(2, ge=1)
+    max_misses: int = setting(2, ge=0)
+    moving_speed: float = setting(0.3, ge=0.0)
+    moving_distance: float = setting(1.0, ge=0.0)
+    drift_distance: float = setting(0.9, ge=0.0)
+    window: int = setting(3, ge=1)
+    margin_m: float = setting(0.05, gt=0.0)
+    max_views: int = setting(6, ge=1)
+    keep_dense: int = setting(0, ge=0)
+    frame_shift: float = setting(0.5, ge=0.0)
+    evidence_weight: float = setting(0.5, ge=0.0, le=1.0)
     fill_gaps: bool = False
-    gap_score: float = 0.5
-
-    def __post_init__(self) -> None:
-        self.max_speeds = {str(k): float(v) for k, v in self.max_speeds.items()}
-        if any(not v > 0 for v in self.max_speeds.values()):
-            raise ConfigError(f"track.max_speeds must be > 0, got {self.max_speeds}")
-        for name in ("gate_m", "max_speed", "margin_m"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"track.{name} must be > 0, got {getattr(self, name)}")
-        if self.frame_shift < 0:
-            raise ConfigError(f"track.frame_shift must be >= 0, got {self.frame_shift}")
-        if self.keep_dense < 0:
-            raise ConfigError(f"track.keep_dense must be >= 0, got {self.keep_dense}")
-        if self.min_hits < 1 or self.max_misses < 0 or self.window < 1 or self.max_views < 1:
-            raise ConfigError("track.min_hits, track.window and track.max_views must be >= 1, track.max_misses >= 0")
-        for name in ("evidence_weight", "gap_score"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ConfigError(f"track.{name} must be in [0, 1], got {getattr(self, name)}")
+    gap_score: float = setting(0.5, ge=0.0, le=1.0)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hqov3d.geometry.boxes import wrap_angle
+from hqov3d.geometry.boxes import half_turn, wrap_angle
 from hqov3d.tracker.association import Track
 from hqov3d.tracker.config import TrackConfig
 
@@ -35,11 +35,6 @@ def axial_mean(angles: np.ndarray, weights: np.ndarray) -> float:
     """Weighted mean of (N,) headings modulo pi (a box and its half-turn are one solid), in [-pi/2, pi/2)."""
     return float(half_turn(np.arctan2((weights * np.sin(2 * angles)).sum(),
                                       (weights * np.cos(2 * angles)).sum()) / 2))
-
-
-def half_turn(angle: np.ndarray) -> np.ndarray:
-    """Angles (any shape) modulo pi, in ``[-pi/2, pi/2)``."""
-    return (np.asarray(angle, dtype=np.float64) + np.pi / 2) % np.pi - np.pi / 2
 
 
 def _linear_fit(t: np.ndarray, xyz: np.ndarray, w: np.ndarray, at: float) -> tuple[np.ndarray, np.ndarray]:

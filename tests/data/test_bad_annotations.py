@@ -115,7 +115,7 @@ def test_argoverse_box_with_a_missing_field_is_an_error(tmp_path):
 
 
 def test_nuscenes_bad_sample_annotation_drops_only_that_box(tmp_path, caplog):
-    from hqov3d.synth.world import SynthConfig, generate_world
+    from hqov3d.pipeline.synth import SynthConfig, generate_world
 
     root = tmp_path / "synth"
     generate_world(root, SynthConfig(scenes=1, samples_per_scene=1, sweeps_per_sample=0, seed=3), progress=False)

@@ -33,7 +33,7 @@ def test_real_point_files_are_plausible_and_in_scan_order(pattern, features):
 
 
 def test_synthetic_world_points_are_plausible(tmp_path):
-    from hqov3d.synth.world import SynthConfig, generate_world
+    from hqov3d.pipeline.synth import SynthConfig, generate_world
 
     generate_world(tmp_path, SynthConfig(scenes=1, samples_per_scene=1, sweeps_per_sample=1, seed=5), progress=False)
     files = sorted(tmp_path.glob("s*/LIDAR_TOP/*.pcd.bin"))  # samples/ and sweeps/

@@ -49,7 +49,7 @@ def test_a_rank_without_frames_steps_with_weight_zero(monkeypatch):
 @pytest.fixture(scope="module")
 def odd_world(tmp_path_factory):
     """A synthetic world whose train split holds 7 frames (one scene of 7 keyframes; the other scene is val)."""
-    from hqov3d.synth.world import SynthConfig, generate_world
+    from hqov3d.pipeline.synth import SynthConfig, generate_world
 
     out = tmp_path_factory.mktemp("odd_world")
     generate_world(out, SynthConfig(scenes=2, samples_per_scene=7, sweeps_per_sample=2, seed=7), progress=False)

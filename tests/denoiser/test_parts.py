@@ -111,7 +111,7 @@ def test_rank_intensity_means_the_same_on_any_sensor_scale():
     np.testing.assert_allclose(a[ch], c[ch], atol=1e-6)
     assert 0.4 < a[ch][a[rank.z_bins] > 0].mean() < 0.6
     assert not bev_input(pts, reflect, BevConfig(extent=25.0, cell=0.5, intensity="none"))[ch].any()
-    with pytest.raises(ValueError, match="bev.intensity"):
+    with pytest.raises(ValueError, match="intensity must be one of"):
         BevConfig(intensity="loud")
 
 

@@ -112,7 +112,7 @@ def test_refine_writes_the_propose_formats(synth_world, trained, tmp_path):
     run_propose(spec, ProposeConfig(classes=("truck", "car", "pedestrian", "traffic_cone")), props, progress=False)
     refined = tmp_path / "refined"
     summary = run_refine(props, spec, out, refined, progress=False)
-    assert summary["failed"] == {} and summary["proposals"] > 0
+    assert summary.failed == {} and summary.proposals > 0
     for rec_path in (refined / "frames").glob("*.json"):
         rec = json.loads(rec_path.read_text())
         for p in rec["proposals"]:
@@ -126,9 +126,9 @@ def test_refine_writes_the_propose_formats(synth_world, trained, tmp_path):
     results = json.loads((refined / "results_nusc.json").read_text())["results"]
     assert set(results) == {json.loads(p.read_text())["frame_id"] for p in (props / "frames").glob("*.json")}
     again = run_refine(props, spec, out, refined, progress=False)
-    assert again["processed"] == 0  # resumable
+    assert again.processed == 0  # resumable
     paper = run_refine(props, spec, out, tmp_path / "paper", RefineConfig(gate=False, fuse_with="2d"), progress=False)
-    assert paper["failed"] == {}
+    assert paper.failed == {}
     for rec_path in (tmp_path / "paper" / "frames").glob("*.json"):
         for p in json.loads(rec_path.read_text())["proposals"]:
             prov = p["provenance"]
@@ -143,7 +143,7 @@ def test_refine_bad_input(synth_world, trained, tmp_path):
     run_propose(DatasetSpec(str(synth_world), split="synth_train"), ProposeConfig(classes=("car",)), props,
                 progress=False)
     summary = run_refine(props, val, out, tmp_path / "r", progress=False)  # frames of another split
-    assert len(summary["failed"]) == 4 and all("the frame is not in" in e for e in summary["failed"].values())
+    assert len(summary.failed) == 4 and all("the frame is not in" in e for e in summary.failed.values())
     none = tmp_path / "none"
     run_propose(val, ProposeConfig(classes=("bus",), seeker=SeekerConfig(gt2d_min_points=10**6)), none,
                 progress=False)

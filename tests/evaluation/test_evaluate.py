@@ -11,9 +11,16 @@ from hqov3d.cli import app
 from hqov3d.data import DatasetSpec, open_dataset
 from hqov3d.errors import DataError
 from hqov3d.evaluation.quality import QualityAccumulator
-from hqov3d.evaluation.report import evaluate
+from hqov3d.pipeline.evaluate import EvaluateConfig, run_evaluate
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.selector.confidence import ConfidenceConfig
+
+
+def evaluate(dataset, pred, classes, out, split=None, pictures=True, **options):
+    """``run_evaluate`` with the classes and a few settings as arguments (as these tests call it)."""
+    return run_evaluate(dataset, pred, out, EvaluateConfig(classes=tuple(classes), pictures=pictures, **options),
+                        split=split)
+
 
 
 def _gt_records(ds, classes, jitter=0.0):

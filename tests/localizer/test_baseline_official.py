@@ -14,12 +14,11 @@ from hqov3d.baseline import (
     depth_range,
     frustum_corners,
     frustum_search,
-    nms_2d,
 )
 from hqov3d.data.frame import Frame
 from hqov3d.geometry.boxes import points_in_boxes
 from hqov3d.geometry.camera import Camera
-from hqov3d.geometry.iou import bev_iou
+from hqov3d.geometry.iou import bev_iou, nms_2d
 from hqov3d.pipeline.propose import ProposeConfig, propose_frame
 from hqov3d.seeker import Detection2D
 from tests.localizer.scenes import CAMERA, LIDAR2CAM, K, road_points, surface_points
@@ -179,10 +178,11 @@ def test_2d_nms_is_per_class_at_04_higher_score_first_ties_in_input_order():
     # IoU with a: 1 (a tie in score), 62/138 = 0.449 (> 0.4), 50/150 = 0.333 (<= 0.4), another class
     scores = np.array([0.9, 0.9, 0.8, 0.7, 0.85])
     labels = ["truck", "truck", "truck", "truck", "bus"]
-    np.testing.assert_array_equal(nms_2d(boxes, scores, labels, 0.4), [0, 4, 3])
-    np.testing.assert_array_equal(nms_2d(boxes, scores, labels, 0.5), [0, 4, 2])
-    np.testing.assert_array_equal(nms_2d(boxes[[1, 0]], np.array([0.9, 0.95]), ["truck"] * 2, 0.4), [1])
-    assert len(nms_2d(np.zeros((0, 4)), np.zeros(0), [], 0.4)) == 0
+    np.testing.assert_array_equal(nms_2d(boxes, scores, 0.4, labels), [0, 4, 3])
+    np.testing.assert_array_equal(nms_2d(boxes, scores, 0.5, labels), [0, 4, 2])
+    np.testing.assert_array_equal(nms_2d(boxes, scores, 0.4), [0, 3])  # one label: the bus box is suppressed too
+    np.testing.assert_array_equal(nms_2d(boxes[[1, 0]], np.array([0.9, 0.95]), 0.4, ["truck"] * 2), [1])
+    assert len(nms_2d(np.zeros((0, 4)), np.zeros(0), 0.4, [])) == 0
 
 
 def _frame(points: np.ndarray) -> Frame:
@@ -201,18 +201,18 @@ def test_propose_keeps_one_box_per_2d_box_with_nms_per_camera_and_the_score_thre
     dets = [_det("CAM", box2d, 0.9), _det("CAM", shifted, 0.8), _det("CAM2", shifted, 0.8),
             _det("CAM", box2d, 0.44, "truck"), _det("CAM2", box2d, 0.9)]
     out = propose_frame(frame, dets, ProposeConfig(classes=("car", "truck"), method="baseline"))
-    props = out["proposals"]
-    assert [(p.provenance["camera"], p.provenance["score_2d"]) for p in props] == [
+    props = out.proposals
+    assert [(p.view.camera, p.view.score_2d) for p in props] == [
         ("CAM", 0.9), ("CAM2", 0.9)]  # CAM2's shifted box lost to CAM2's own box; nothing merged across cameras
-    reasons = {(s["camera"], s["score_2d"]): s["reason"] for s in out["skipped"]}
+    reasons = {(s.view.camera, s.view.score_2d): s.reason for s in out.skipped}
     assert reasons[("CAM", 0.8)].startswith("2D NMS") and reasons[("CAM2", 0.8)].startswith("2D NMS")
     assert reasons[("CAM", 0.44)] == "2D score below 0.45"
     np.testing.assert_allclose(props[0].box, props[1].box)  # the same car twice, from two identical cameras
     # every point in the 2D box is searched, the road's too
-    assert props[0].provenance["points_in_2d_box"] == int(_in_box(frame.xyz.astype(np.float64), box2d).sum())
-    assert props[0].provenance["points_in_2d_box"] > int(_in_box(car, box2d).sum()) + 100
+    assert props[0].evidence.frustum.points_in_2d_box == int(_in_box(frame.xyz.astype(np.float64), box2d).sum())
+    assert props[0].evidence.frustum.points_in_2d_box > int(_in_box(car, box2d).sum()) + 100
     ray = propose_frame(frame, [_det("CAM", box2d, 0.9), _det("CAM2", box2d, 0.9)],
                         ProposeConfig(classes=("car",), method="baseline-ray"))
-    assert len(ray["proposals"]) == 1 and ray["proposals"][0].provenance["views"] == 2  # the variant merges them
-    for prop in props + ray["proposals"]:
+    assert len(ray.proposals) == 1 and ray.proposals[0].evidence.views == 2  # the variant merges them
+    for prop in props + ray.proposals:
         assert 0.0 < prop.score < 0.9  # the calibrated confidence, from each method's weights

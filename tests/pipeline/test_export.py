@@ -12,7 +12,7 @@ from hqov3d.data import DatasetSpec, open_dataset
 from hqov3d.data.io import load_pickle_safely
 from hqov3d.data.records import record_path
 from hqov3d.errors import DataError
-from hqov3d.pipeline.export import run_export
+from hqov3d.pipeline.export import ExportConfig, run_export
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 
 MMDET3D_ORDER = ("car", "truck", "trailer", "bus", "construction_vehicle", "bicycle", "motorcycle", "pedestrian",
@@ -36,14 +36,14 @@ def demo_run(nuscenes_demo_info, tmp_path_factory):
 def test_info_exports_round_trip_on_the_real_frame(nuscenes_demo_info, demo_run, tmp_path, fmt):
     spec = DatasetSpec(str(nuscenes_demo_info))
     out = tmp_path / f"{fmt}.pkl"
-    summary = run_export(demo_run, spec, out, fmt, BASE_CLASSES, 0.3, progress=False)
+    summary = run_export(demo_run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES, score_threshold=0.3), progress=False)
     source = spec.open()
     fid = source.frame_ids()[0]
     ann = source.annotations(fid)
     base = np.isin(np.array(ann.names, dtype=object), BASE_CLASSES)
     pseudo_boxes, pseudo_names = _pseudo(demo_run, fid, 0.3)
-    assert len(pseudo_boxes) > 0 and summary["labels"] == {"base": int(base.sum()), "pseudo": len(pseudo_boxes)}
-    assert summary["not_written"]["novel_ground_truth_withheld"] == int((~base).sum()) > 0
+    assert len(pseudo_boxes) > 0 and summary.labels == {"base": int(base.sum()), "pseudo": len(pseudo_boxes)}
+    assert summary.not_written["novel_ground_truth_withheld"] == int((~base).sum()) > 0
 
     again = open_dataset(out, data_root=nuscenes_demo_info.parent)
     got = again.annotations(fid)
@@ -55,7 +55,7 @@ def test_info_exports_round_trip_on_the_real_frame(nuscenes_demo_info, demo_run,
     assert frame.timestamp == pytest.approx(original.timestamp, abs=1e-6)  # seconds in both formats
     if fmt == "openpcdet":  # the demo has no sweep files: padded with the keyframe, as OpenPCDet's converter does
         info = load_pickle_safely(out)[0]
-        assert len(info["sweeps"]) == 9 and summary["openpcdet_padded_frames"] == 1
+        assert len(info["sweeps"]) == 9 and summary.openpcdet_padded_frames == 1
         assert all(s["lidar_path"] == info["lidar_path"] and s["transform_matrix"] is None and s["time_lag"] == 0
                    for s in info["sweeps"])
         assert info["gt_boxes"].shape == (len(got.boxes), 9)
@@ -67,7 +67,7 @@ def test_info_exports_round_trip_on_the_real_frame(nuscenes_demo_info, demo_run,
 
 def test_mmdet3d_export_matches_the_demo_structure(nuscenes_demo_info, demo_run, tmp_path):
     out = tmp_path / "infos.pkl"
-    run_export(demo_run, DatasetSpec(str(nuscenes_demo_info)), out, "mmdet3d", BASE_CLASSES, 0.3, progress=False)
+    run_export(demo_run, DatasetSpec(str(nuscenes_demo_info)), out, ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.3), progress=False)
     demo, mine = load_pickle_safely(nuscenes_demo_info), load_pickle_safely(out)  # the restricted unpickler
     assert set(mine) == set(demo) and mine["metainfo"]["categories"] == demo["metainfo"]["categories"]
     d, m = demo["data_list"][0], mine["data_list"][0]
@@ -94,8 +94,8 @@ def test_synthetic_world_exports_new_entries_that_load(synth_world, tmp_path):
     victim = spec.open().frame_ids()[1]
     record_path(run, victim).unlink()  # a frame without a record is left out, not exported half labelled
     out = tmp_path / "infos.pkl"
-    summary = run_export(run, spec, out, "mmdet3d", BASE_CLASSES, 0.3, progress=False)
-    assert summary["frames_left_out"] == 1
+    summary = run_export(run, spec, out, ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.3), progress=False)
+    assert summary.frames_left_out == 1
     source, again = spec.open(), open_dataset(out, data_root=synth_world)
     assert victim not in again.frame_ids() and len(again.frame_ids()) == len(source.frame_ids()) - 1
     infos = load_pickle_safely(out)
@@ -123,8 +123,8 @@ def test_kitti_label_export_round_trips(kitti_root, tmp_path):
     run = tmp_path / "run"
     run_propose(spec, ProposeConfig(classes=("Cyclist", "Truck")), run, progress=False)
     out = tmp_path / "export"
-    summary = run_export(run, spec, out, "kitti", ("Car", "Pedestrian"), 0.3, progress=False)
-    assert summary["labels"]["base"] == 7 and summary["labels"]["pseudo"] >= 1
+    summary = run_export(run, spec, out, ExportConfig(to="kitti", base_classes=("Car", "Pedestrian"), score_threshold=0.3), progress=False)
+    assert summary.labels["base"] == 7 and summary.labels["pseudo"] >= 1
     root = tmp_path / "kitti_again"
     root.mkdir()
     for sub in ("calib", "velodyne", "image_2"):
@@ -147,15 +147,12 @@ def test_kitti_label_export_round_trips(kitti_root, tmp_path):
 
 def test_export_bad_input(nuscenes_demo_info, demo_run, kitti_root, tmp_path):
     with pytest.raises(DataError, match="does not fit"):
-        run_export(demo_run, DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x", "kitti", BASE_CLASSES,
-                   progress=False)
+        run_export(demo_run, DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x", ExportConfig(to="kitti", base_classes=BASE_CLASSES), progress=False)
     with pytest.raises(DataError, match="does not fit"):
-        run_export(demo_run, DatasetSpec(str(kitti_root)), tmp_path / "x.pkl", "mmdet3d", BASE_CLASSES,
-                   progress=False)
+        run_export(demo_run, DatasetSpec(str(kitti_root)), tmp_path / "x.pkl", ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES), progress=False)
     (tmp_path / "not_a_run").mkdir()
     with pytest.raises(DataError, match="no summary.json"):
-        run_export(tmp_path / "not_a_run", DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x.pkl", "mmdet3d",
-                   BASE_CLASSES)
+        run_export(tmp_path / "not_a_run", DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x.pkl", ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES))
     assert not (tmp_path / "x").exists()  # nothing written before the inputs were checked
     with pytest.raises(ValueError, match="format"):
-        run_export(demo_run, DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x.pkl", "coco", BASE_CLASSES)
+        run_export(demo_run, DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x.pkl", ExportConfig(to="coco", base_classes=BASE_CLASSES))

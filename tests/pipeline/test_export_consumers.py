@@ -22,7 +22,7 @@ from hqov3d.data.io import load_pickle_safely
 from hqov3d.data.training_sensors import OPENPCDET_MAX_SWEEPS, mmdet3d_cam_instances
 from hqov3d.geometry.iou import iou_2d_paired
 from hqov3d.geometry.transforms import invert_rigid
-from hqov3d.pipeline.export import run_export
+from hqov3d.pipeline.export import ExportConfig, run_export
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 
 #: mmdetection3d's NuScenesDataset ``data_prefix`` for points (its configs' values; BaseDataset joins data_root).
@@ -33,7 +33,7 @@ TOL = {"rtol": 2.5e-7, "atol": 1e-6}  # float32 rounding of the same float64 val
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     """A synthetic world (two keyframes, two non-key sweeps before each), a propose run, and both info exports."""
-    from hqov3d.synth.world import SynthConfig, generate_world
+    from hqov3d.pipeline.synth import SynthConfig, generate_world
 
     tmp = tmp_path_factory.mktemp("consumers")
     world = tmp / "world"
@@ -41,8 +41,7 @@ def exported(tmp_path_factory):
     run_propose(DatasetSpec(str(world)), ProposeConfig(), tmp / "run", progress=False)
     out = {}
     for fmt in ("mmdet3d", "openpcdet"):
-        summary = run_export(tmp / "run", DatasetSpec(str(world)), tmp / f"{fmt}.pkl", fmt, BASE_CLASSES, 0.3,
-                             progress=False)
+        summary = run_export(tmp / "run", DatasetSpec(str(world)), tmp / f"{fmt}.pkl", ExportConfig(to=fmt, base_classes=BASE_CLASSES, score_threshold=0.3), progress=False)
         out[fmt] = (load_pickle_safely(tmp / f"{fmt}.pkl"), summary)
     loaders = {}
 
@@ -152,7 +151,7 @@ def test_openpcdet_sweeps_stack_the_loaders_points(exported):
         with pytest.raises(ValueError):  # it cannot draw more sweeps than are listed
             openpcdet_points(world, info, n + 2, rng)
         assert all(np.array_equal(p["transform_matrix"], info["sweeps"][-1]["transform_matrix"]) for p in padding)
-    assert summary["openpcdet_padded_frames"] == len(infos)  # two sweeps per keyframe here: every frame is padded
+    assert summary.openpcdet_padded_frames == len(infos)  # two sweeps per keyframe here: every frame is padded
 
 
 def test_openpcdet_pads_a_frame_without_sweeps_with_its_keyframe():

@@ -11,7 +11,7 @@ from hqov3d.classes import BASE_CLASSES
 from hqov3d.data import DatasetSpec
 from hqov3d.data.io import load_pickle_safely
 from hqov3d.errors import DataError
-from hqov3d.pipeline.export import run_export
+from hqov3d.pipeline.export import ExportConfig, run_export
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 
 TOL = {"rtol": 2.5e-7, "atol": 2e-6}  # float32 rounding of the same float64 transforms
@@ -22,7 +22,7 @@ def exports(synth_world, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sweep_exports")
     run_propose(DatasetSpec(str(synth_world)), ProposeConfig(), tmp / "run", progress=False)
     for fmt in ("mmdet3d", "openpcdet"):
-        run_export(tmp / "run", DatasetSpec(str(synth_world)), tmp / f"{fmt}.pkl", fmt, BASE_CLASSES, progress=False)
+        run_export(tmp / "run", DatasetSpec(str(synth_world)), tmp / f"{fmt}.pkl", ExportConfig(to=fmt, base_classes=BASE_CLASSES), progress=False)
     return synth_world, tmp
 
 

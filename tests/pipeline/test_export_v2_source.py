@@ -11,7 +11,7 @@ from hqov3d.classes import BASE_CLASSES, NOVEL_CLASSES
 from hqov3d.data import DatasetSpec
 from hqov3d.data.io import load_pickle_safely
 from hqov3d.errors import DataError
-from hqov3d.pipeline.export import run_export
+from hqov3d.pipeline.export import ExportConfig, run_export
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 
 FID = "ca9a282c9e77460f8360f564131a8af5"
@@ -43,7 +43,7 @@ def test_velocities_follow_their_boxes_after_a_dropped_box(source, tmp_path):
     assert bad not in frame.meta["ann_indices"] and len(frame.meta["ann_indices"]) == len(raw["data_list"][0][
         "instances"]) - 1
     out = tmp_path / "infos.pkl"
-    run_export(run, spec, out, "mmdet3d", BASE_CLASSES, progress=False)
+    run_export(run, spec, out, ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES), progress=False)
     entry = load_pickle_safely(out)["data_list"][0]
     gt = [i for i in entry["instances"] if not i["is_pseudo"]]
     pseudo = [i for i in entry["instances"] if i["is_pseudo"]]
@@ -58,7 +58,7 @@ def test_velocities_follow_their_boxes_after_a_dropped_box(source, tmp_path):
 def test_pseudo_labels_get_cam_instances_of_their_own(source, tmp_path):
     spec, run, raw, _, _ = source
     out = tmp_path / "infos.pkl"
-    run_export(run, spec, out, "mmdet3d", BASE_CLASSES, progress=False)
+    run_export(run, spec, out, ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES), progress=False)
     entry = load_pickle_safely(out)["data_list"][0]
     cameras = spec.open().load_frame(FID).cameras
     labels = {v: k for k, v in raw["metainfo"]["categories"].items()}
@@ -90,23 +90,23 @@ def test_an_existing_file_is_replaced_only_when_it_is_an_earlier_export(source, 
     out.write_bytes(b"someone's own infos")
     for overwrite in (False, True):
         with pytest.raises(DataError, match="not an hqov3d export") as err:
-            run_export(run, spec, out, fmt, BASE_CLASSES, progress=False, overwrite=overwrite)
+            run_export(run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES), progress=False, overwrite=overwrite)
         assert err.value.path == str(out) and out.read_bytes() == b"someone's own infos"
     out.unlink()
-    run_export(run, spec, out, fmt, BASE_CLASSES, progress=False)
+    run_export(run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES), progress=False)
     first = out.read_bytes()
     with pytest.raises(DataError, match="--overwrite"):
-        run_export(run, spec, out, fmt, BASE_CLASSES, progress=False)
-    run_export(run, spec, out, fmt, BASE_CLASSES, 0.5, progress=False, overwrite=True)
+        run_export(run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES), progress=False)
+    run_export(run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES, score_threshold=0.5), progress=False, overwrite=True)
     assert out.read_bytes() != first  # replaced: another threshold
     summary = out.with_name(out.name + ".summary.json")
     summary.unlink()  # an mmdet3d export still says it is ours in its metainfo; an OpenPCDet one cannot
     if fmt == "mmdet3d":
-        run_export(run, spec, out, fmt, BASE_CLASSES, progress=False, overwrite=True)
+        run_export(run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES), progress=False, overwrite=True)
     else:
         with pytest.raises(DataError, match="not an hqov3d export"):
-            run_export(run, spec, out, fmt, BASE_CLASSES, progress=False, overwrite=True)
+            run_export(run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES), progress=False, overwrite=True)
     folder = tmp_path / "folder.pkl"
     folder.mkdir()
     with pytest.raises(DataError, match="not a file"):
-        run_export(run, spec, folder, fmt, BASE_CLASSES, progress=False, overwrite=True)
+        run_export(run, spec, folder, ExportConfig(to=fmt, base_classes=BASE_CLASSES), progress=False, overwrite=True)

@@ -9,6 +9,7 @@ import pytest
 
 from hqov3d.classes import NUSCENES_CLASSES
 from hqov3d.data import DatasetSpec, open_dataset
+from hqov3d.data.run_summary import read_run_summary
 from hqov3d.errors import DataError
 from hqov3d.evaluation import QualityAccumulator
 from hqov3d.pipeline.propose import ProposeConfig, propose_frame, run_propose
@@ -70,9 +71,9 @@ def test_cli_outputs_nuscenes_results_and_provenance(nuscenes_demo_info, tmp_pat
     prov = rec["proposals"][0]["provenance"]
     for key in ("camera", "box2d", "score_2d", "s_geo", "s_iou", "s_pts", "s_total"):
         assert key in prov
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["proposals"] == len(boxes[token]) and summary["failed"] == {}
-    assert {"ground", "localizer", "selector", "seeker", "total"} <= set(summary["mean_ms_per_frame"])
+    summary = read_run_summary(out)
+    assert summary.proposals == len(boxes[token]) and summary.failed == {}
+    assert {"ground", "localizer", "selector", "seeker", "total"} <= set(summary.mean_ms_per_frame)
 
 
 def _records(out):
@@ -86,21 +87,21 @@ def test_resume_workers_and_determinism(synth_world, tmp_path):
     cfg = ProposeConfig(classes=("car", "pedestrian", "truck"))
     one, two = tmp_path / "one", tmp_path / "two"
     first = run_propose(spec, cfg, one, workers=1, progress=False)
-    assert first["processed"] == 6
+    assert first.processed == 6
     run_propose(spec, cfg, two, workers=2, progress=False)
     assert _records(one) == _records(two)
     assert (one / "results_nusc.json").read_bytes() == (two / "results_nusc.json").read_bytes()
     again = run_propose(spec, cfg, one, workers=1, progress=False)
-    assert again["processed"] == 0
+    assert again.processed == 0
     victim = sorted((one / "frames").glob("*.json"))[3]
     victim.unlink()
     resumed = run_propose(spec, cfg, one, workers=1, progress=False)
-    assert resumed["processed"] == 1 and _records(one) == _records(two)
+    assert resumed.processed == 1 and _records(one) == _records(two)
     assert not list((one / "frames").glob(".hqov3d-*.tmp"))
     with pytest.raises(DataError, match="another configuration"):  # never mistaken for finished work, nor mixed
         run_propose(spec, ProposeConfig(classes=("car",)), one, workers=1, progress=False)
     other = run_propose(spec, ProposeConfig(classes=("car",)), one, workers=1, progress=False, overwrite=True)
-    assert other["processed"] == 6
+    assert other.processed == 6
 
 
 def test_kitti_label_output(kitti_root, tmp_path):
@@ -150,7 +151,7 @@ def test_bad_frame_is_recorded_and_the_run_goes_on(nuscenes_demo_info, tmp_path)
                     root / "samples" / cam)
     (root / "infos.pkl").write_bytes(pickle.dumps(info))
     summary = run_propose(DatasetSpec(str(root / "infos.pkl")), ProposeConfig(), tmp_path / "out", progress=False)
-    assert list(summary["failed"]) == ["b" * 32] and "truncated point file" in summary["failed"]["b" * 32]
+    assert list(summary.failed) == ["b" * 32] and "truncated point file" in summary.failed["b" * 32]
     results = json.loads((tmp_path / "out" / "results_nusc.json").read_text())["results"]
     assert set(results) == {good["token"], "b" * 32} and results["b" * 32] == []
 
@@ -159,7 +160,7 @@ def test_empty_detections_file(nuscenes_demo_info, tmp_path):
     (tmp_path / "none.jsonl").write_text("")
     cfg = ProposeConfig(seeker=SeekerConfig(seeker="file", detections=str(tmp_path / "none.jsonl")))
     summary = run_propose(DatasetSpec(str(nuscenes_demo_info)), cfg, tmp_path / "out", progress=False)
-    assert summary["proposals"] == 0 and summary["failed"] == {}
+    assert summary.proposals == 0 and summary.failed == {}
     results = json.loads((tmp_path / "out" / "results_nusc.json").read_text())["results"]
     assert results == {"ca9a282c9e77460f8360f564131a8af5": []}
 

@@ -10,6 +10,7 @@ import pytest
 
 from hqov3d.classes import NOVEL_CLASSES
 from hqov3d.data import DatasetSpec
+from hqov3d.data.run_summary import read_run_summary
 from hqov3d.denoiser.train import train_denoiser
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.refine import run_refine
@@ -38,15 +39,15 @@ def test_ray_backend_matches_local_for_propose_and_refine(synth_world, tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert _boxes(ray_out) == _boxes(local) and len(_boxes(local)) == 6
     assert (ray_out / "results_nusc.json").read_bytes() == (local / "results_nusc.json").read_bytes()
-    summary = json.loads((ray_out / "summary.json").read_text())
-    assert summary["backend"] == "ray" and summary["processed"] == 6 and not summary["failed"]
+    summary = read_run_summary(ray_out)
+    assert summary.backend == "ray" and summary.processed == 6 and not summary.failed
 
     ckpt = tmp_path / "ckpt"
     train_denoiser(DatasetSpec(str(synth_world), split="synth_train"), small_denoiser_config(epochs=1), ckpt,
                    progress=False)
     run_refine(local, spec, ckpt, tmp_path / "ref-local", progress=False)
     summary = run_refine(local, spec, ckpt, tmp_path / "ref-ray", progress=False, backend="ray", workers=2)
-    assert summary["processed"] == 6 and not summary["failed"]
+    assert summary.processed == 6 and not summary.failed
     # torch's CPU kernels sum in an order that depends on the thread count (Ray runs a task on 1 thread):
     # refined boxes agree to float precision, not bit for bit
     ray_boxes, local_boxes = _boxes(tmp_path / "ref-ray"), _boxes(tmp_path / "ref-local")
@@ -57,7 +58,7 @@ def test_ray_backend_matches_local_for_propose_and_refine(synth_world, tmp_path)
             assert n1 == n2 and s1 == pytest.approx(s2, abs=1e-4)
             np.testing.assert_allclose(b1, b2, atol=1e-4)
     again = run_propose(spec, cfg, ray_out, progress=False, backend="ray", workers=2)
-    assert again["processed"] == 0  # resumption is the same as with the local backend
+    assert again.processed == 0  # resumption is the same as with the local backend
 
 
 def test_unknown_backend():

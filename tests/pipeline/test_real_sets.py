@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from hqov3d.cli import app
 from hqov3d.data import DatasetSpec, open_dataset
+from hqov3d.data.run_summary import read_run_summary
 from hqov3d.evaluation.quality import evaluate_output
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from tests.conftest import DATA, need, small_denoiser_config
@@ -120,7 +121,7 @@ def test_kitti_tracking_imcv_beats_the_baseline(tmp_path):
     q = {}
     for method in ("baseline", "imcv"):
         summary = run_propose(spec, ProposeConfig(classes=classes, method=method), tmp_path / method, progress=False)
-        assert not summary["failed"] and summary["frames"] == 10
+        assert not summary.failed and summary.frames == 10
         q[method] = evaluate_output(ds, tmp_path / method, classes)["all"]
     assert q["imcv"]["gt"] == 74
     assert q["imcv"]["mean_gt_bev_iou"] > q["baseline"]["mean_gt_bev_iou"] + 0.05, q
@@ -134,9 +135,9 @@ def test_class_names_as_typed_on_kitti(tmp_path):
     need(KITTI)
     res = runner.invoke(app, ["propose", str(KITTI), "--classes", "car,PEDESTRIAN", "--out", str(tmp_path / "p")])
     assert res.exit_code == 0, res.output
-    summary = json.loads((tmp_path / "p" / "summary.json").read_text())
-    assert summary["classes"] == {"car": ["Car"], "PEDESTRIAN": ["Pedestrian"]}
-    assert summary["proposals"] > 0
+    summary = read_run_summary(tmp_path / "p")
+    assert summary.class_members == {"car": ["Car"], "PEDESTRIAN": ["Pedestrian"]}
+    assert summary.proposals > 0
     names = {p["name"] for f in (tmp_path / "p" / "frames").glob("*.json")
              for p in json.loads(f.read_text())["proposals"]}
     assert names == {"car", "PEDESTRIAN"}
@@ -165,8 +166,8 @@ def test_lidar_only_frames_fail_propose_with_the_reason_and_train(tmp_path):
     assert res.exit_code == 0 and "frames       6" in res.output and "no image_2/" in res.output, res.output
     summary = run_propose(DatasetSpec(str(LIDAR_ONLY)), ProposeConfig(classes=("Car",)), tmp_path / "p",
                           progress=False)
-    assert len(summary["failed"]) == 6
-    assert all("no camera image" in reason for reason in summary["failed"].values())
+    assert len(summary.failed) == 6
+    assert all("no camera image" in reason for reason in summary.failed.values())
     from hqov3d.denoiser.train import train_denoiser
 
     cfg = small_denoiser_config(base_classes=("Car", "Pedestrian", "Cyclist"), novel_classes=("Van", "Truck"),
@@ -188,7 +189,7 @@ def test_missing_scans_are_reported_by_info_and_propose(tmp_path):
     assert res.exit_code == 0 and "frames       9" in res.output and "0000_000004" in res.output, res.output
     summary = run_propose(DatasetSpec(str(dst.parent)), ProposeConfig(classes=("Car", "Van")), tmp_path / "p",
                           progress=False)
-    assert summary["frames"] == 9 and list(summary["missing_frames"]) == ["0000_000004"]
+    assert summary.frames == 9 and list(summary.missing_frames) == ["0000_000004"]
 
 
 @pytest.mark.slow

@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 from hqov3d.cli import app
 from hqov3d.data import DatasetSpec
 from hqov3d.data.records import read_records
+from hqov3d.data.run_summary import read_run_summary
 from hqov3d.denoiser.train import train_denoiser
 from hqov3d.errors import DataError
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
@@ -47,8 +48,8 @@ def test_track_command_writes_tracked_records_and_resumes(synth_world, proposals
         kept = [p for p in props if p.provenance["kept_frame_box"]]
         assert all(np.array_equal(p.box, np.round(p.provenance["box_frame"], 5)) for p in kept)
     assert sum(len(r.proposals) for r in got.values()) == sum(len(r.proposals) for r in src.values())
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["method"] == "imcv+track" and (out / "results_nusc.json").is_file()
+    summary = read_run_summary(out)
+    assert summary.method == "imcv+track" and (out / "results_nusc.json").is_file()
     before = {f: (out / "frames" / f"{f}.json").read_bytes() for f in got}
     res = runner.invoke(app, ["track", str(proposals), "--data", str(synth_world), "--out", str(out)])
     assert res.exit_code == 0, res.output
@@ -78,7 +79,7 @@ def test_propose_temporal_and_the_denoiser_after_the_consensus(synth_world, prop
     refined = tmp_path / "refined"
     summary = run_track(proposals, DatasetSpec(str(synth_world)), refined,
                         TrackingConfig(checkpoint=str(ckpt)), progress=False)
-    assert summary["method"] == "imcv+track+aca"
+    assert summary.method == "imcv+track+aca"
     props = [p for r in read_records(refined).values() for p in r.proposals]
     assert props and all("iou_pred" in p.provenance for p in props)
     tracked = [p for p in props if "track_id" in p.provenance]
@@ -101,7 +102,7 @@ def test_argoverse_log_is_one_sequence_with_tracks(tmp_path):
     per_frame = tmp_path / "p"
     run_propose(DatasetSpec(str(root)), ProposeConfig(classes=("VEHICLE",)), per_frame, limit=6, progress=False)
     summary = run_track(per_frame, DatasetSpec(str(root)), tmp_path / "t", progress=False)
-    assert summary["sequences"] == 1 and summary["tracks"] > 0
+    assert summary.sequences == 1 and summary.tracks > 0
     lengths = [p.provenance.get("track_frames", 1) for r in read_records(tmp_path / "t").values()
                for p in r.proposals]
     assert max(lengths) >= 4  # parked and moving cars seen in most of the 6 sweeps
@@ -125,7 +126,7 @@ def test_sequences_split_by_key_and_clock_jumps():
 def test_worker_processes_write_what_one_process_writes(synth_world, proposals, tmp_path):
     one = run_track(proposals, DatasetSpec(str(synth_world)), tmp_path / "one", progress=False)
     two = run_track(proposals, DatasetSpec(str(synth_world)), tmp_path / "two", progress=False, workers=2)
-    assert one["tracks"] == two["tracks"] > 0 and two["workers"] == 2
+    assert one.tracks == two.tracks > 0 and two["workers"] == 2
     for f in read_records(tmp_path / "one"):
         assert (tmp_path / "one" / "frames" / f"{f}.json").read_bytes() == \
             (tmp_path / "two" / "frames" / f"{f}.json").read_bytes()
@@ -150,7 +151,7 @@ def test_resume_retracks_only_what_is_missing_or_failed_and_gives_the_same_ids(s
     rec = json.loads(frames[1].read_text())
     frames[1].write_text(json.dumps({**rec, "status": "failed", "error": "disk full", "proposals": []}))
     summary = run_track(proposals, DatasetSpec(str(synth_world)), out, progress=False)
-    assert 0 < summary["tracked_now"] < summary["frames"]  # only the sequences of those two frames again
+    assert 0 < summary.tracked_now < summary.frames  # only the sequences of those two frames again
     assert {f.name: f.read_bytes() for f in sorted((out / "frames").glob("*.json"))} == before
 
 
@@ -163,7 +164,7 @@ def test_failed_proposals_and_unknown_classes(synth_world, proposals, tmp_path):
     files[0].write_text(json.dumps({"frame_id": rec["frame_id"], "fingerprint": rec["fingerprint"],
                                     "method": rec["method"], "status": "failed", "error": "truncated point file"}))
     summary = run_track(bad, DatasetSpec(str(synth_world)), tmp_path / "t", progress=False)
-    assert summary["failed"] == {rec["frame_id"]: "proposals of this frame failed: truncated point file"}
+    assert summary.failed == {rec["frame_id"]: "proposals of this frame failed: truncated point file"}
     assert len(read_records(tmp_path / "t")) == len(files)
     rec = json.loads(files[1].read_text())
     rec["proposals"][0]["name"] = "gizmo"

@@ -193,7 +193,7 @@ def test_info_file_without_camera_entries_is_loud(tmp_path, caplog):
     assert ds.summary().details["images"] == "1 of 1 frames have no camera entries"
     summary = run_propose(DatasetSpec(str(data / "infos.pkl")), ProposeConfig(classes=NOVEL_CLASSES),
                           tmp_path / "out", progress=False)
-    assert set(summary["failed"]) == {TOKEN} and "no camera" in summary["failed"][TOKEN]  # not "ok" with 0 boxes
+    assert set(summary.failed) == {TOKEN} and "no camera" in summary.failed[TOKEN]  # not "ok" with 0 boxes
     assert digest(data) == before
 
 

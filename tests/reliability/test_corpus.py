@@ -27,13 +27,19 @@ from hqov3d.classes import NOVEL_CLASSES
 from hqov3d.data import DatasetSpec
 from hqov3d.data.io import load_pickle_safely
 from hqov3d.errors import DataError
-from hqov3d.evaluation.report import evaluate
+from hqov3d.pipeline.evaluate import EvaluateConfig, run_evaluate
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.seeker import SeekerConfig
 from tests.conftest import NUSCENES_DEMO_INFO
 
 GOOD = "ca9a282c9e77460f8360f564131a8af5"
 BAD = "bad0bad0bad0bad0bad0bad0bad0bad0"
+
+def evaluate(dataset, pred, classes, out, split=None, pictures=True, **options):
+    """``run_evaluate`` with the classes and a few settings as arguments (as these tests call it)."""
+    return run_evaluate(dataset, pred, out, EvaluateConfig(classes=tuple(classes), pictures=pictures, **options),
+                        split=split)
+
 
 
 @dataclass
@@ -222,15 +228,15 @@ def test_bad_input_corpus(case: Case, tmp_path, caplog):
     good = json.loads((out / "frames" / f"{GOOD}.json").read_text())
     assert good["status"] == "ok" and good["proposals"], "the good frame beside the bad one must not be lost"
     if case.ends == "frame":
-        assert set(summary["failed"]) == {BAD}
-        message = summary["failed"][BAD]
+        assert set(summary.failed) == {BAD}
+        message = summary.failed[BAD]
         assert re.search(case.says, message) and BAD in message, message  # the reason, the sample ...
         assert "bad.pcd.bin" in message or "infos.pkl" in message, message  # ... and the file
         # the next run retries the failed frame (and only it)
         again = run_propose(spec, ProposeConfig(classes=NOVEL_CLASSES), out, progress=False)
-        assert again["processed"] == 1
+        assert again.processed == 1
     else:
-        assert not summary["failed"]
+        assert not summary.failed
         assert any(re.search(case.says, r.getMessage()) for r in caplog.records), \
             [r.getMessage() for r in caplog.records]
 
@@ -248,7 +254,7 @@ def test_detections_outside_the_image_and_unknown_labels_are_skipped(tmp_path, c
     caplog.set_level(logging.WARNING)
     cfg = ProposeConfig(classes=NOVEL_CLASSES, seeker=SeekerConfig(seeker="file", detections=str(dets)))
     summary = run_propose(DatasetSpec(str(path), data_root=str(w.root)), cfg, tmp_path / "out", progress=False)
-    assert not summary["failed"] and summary["proposals"] == 0 and summary["detections"] == 0
+    assert not summary.failed and summary.proposals == 0 and summary.detections == 0
     messages = [r.getMessage() for r in caplog.records]
     for says in (r"not-a-sample", r"dropped 2 detections outside the image", r"label 'spaceship' matches none",
                  r"no camera 'CAM_NOWHERE'"):

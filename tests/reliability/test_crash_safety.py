@@ -16,6 +16,7 @@ from safetensors.torch import load_file
 
 from hqov3d.classes import NUSCENES_CLASSES
 from hqov3d.data import DatasetSpec
+from hqov3d.data.run_summary import read_run_summary
 from hqov3d.denoiser.train import train_denoiser
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.refine import run_refine
@@ -66,8 +67,8 @@ def test_killed_propose_resumes_to_the_uninterrupted_output(synth_world, tmp_pat
     (frames / ".hqov3d-0123.json.abcd.tmp").write_text('{"half": ')  # what a kill inside a write leaves behind
     proc = subprocess.run(CLI + ["propose", *args, "--out", str(killed)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    summary = json.loads((killed / "summary.json").read_text())
-    assert summary["processed"] == 6 - done and not summary["failed"]
+    summary = read_run_summary(killed)
+    assert summary.processed == 6 - done and not summary.failed
     assert _proposals(killed) == _proposals(whole)
     assert (killed / "results_nusc.json").read_bytes() == (whole / "results_nusc.json").read_bytes()
     assert not _temporaries(killed)

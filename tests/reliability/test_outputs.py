@@ -20,6 +20,7 @@ from typer.testing import CliRunner
 
 from hqov3d.cli import app
 from hqov3d.data.records import FrameRecord, Proposal, read_record
+from hqov3d.data.run_summary import read_run_summary
 from hqov3d.files import safe_name, write_atomic
 from tests.conftest import KITTI_ROOT, need
 
@@ -195,4 +196,4 @@ def test_the_same_data_by_another_path_resumes(kitti, tmp_path, monkeypatch):
     assert _propose(kitti, run).exit_code == 0
     monkeypatch.chdir(kitti.parent)
     res = _propose(kitti.relative_to(kitti.parent), run)  # ./kitti instead of /abs/kitti
-    assert res.exit_code == 0 and json.loads((run / "summary.json").read_text())["processed"] == 0, res.output
+    assert res.exit_code == 0 and read_run_summary(run).processed == 0, res.output

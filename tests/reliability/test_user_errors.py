@@ -14,10 +14,17 @@ from hqov3d.data import DatasetSpec
 from hqov3d.data.label_files import MAX_BOXES_PER_SAMPLE, nuscenes_result_boxes
 from hqov3d.data.records import FrameRecord, Proposal
 from hqov3d.errors import DataError
+from hqov3d.pipeline.evaluate import EvaluateConfig, run_evaluate
 from tests.conftest import DATA, KITTI_ROOT, need
 from tests.reliability.test_outputs import checksums
 
 CLI = [sys.executable, "-m", "hqov3d.cli"]
+
+def evaluate(dataset, pred, classes, out, split=None, pictures=True, **options):
+    """``run_evaluate`` with the classes and a few settings as arguments (as these tests call it)."""
+    return run_evaluate(dataset, pred, out, EvaluateConfig(classes=tuple(classes), pictures=pictures, **options),
+                        split=split)
+
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
@@ -76,7 +83,6 @@ def test_a_run_where_every_frame_failed_exits_non_zero(tmp_path):
 
 
 def test_evaluate_says_which_frames_failed_and_scores_a_partial_run(tmp_path):
-    from hqov3d.evaluation.report import evaluate
     from hqov3d.pipeline.propose import ProposeConfig, run_propose
 
     kitti = need(KITTI_ROOT)
@@ -123,7 +129,7 @@ def test_a_full_disk_stops_the_run_cleanly_and_it_resumes(tmp_path, monkeypatch)
     assert len(list((run / "frames").glob("*.json"))) == 2 and not list(run.rglob(".hqov3d-*.tmp"))
     monkeypatch.setattr(FrameRecord, "write", real_write)
     summary = run_propose(spec, cfg, run, progress=False)
-    assert summary["processed"] == 4 and not summary["failed"]
+    assert summary.processed == 4 and not summary.failed
 
 
 def test_an_internal_error_in_a_frame_is_recorded_readably(tmp_path, monkeypatch):
@@ -137,14 +143,13 @@ def test_an_internal_error_in_a_frame_is_recorded_readably(tmp_path, monkeypatch
     monkeypatch.setattr(propose, "propose_frame", broken)
     summary = propose.run_propose(DatasetSpec(str(kitti)), propose.ProposeConfig(classes=("Car",)), tmp_path / "p",
                                   limit=1, progress=False)
-    error = summary["failed"]["000000"]
+    error = summary.failed["000000"]
     assert error.startswith("internal error of hqov3d on this frame (ZeroDivisionError: division by zero)")
     rec = json.loads((tmp_path / "p" / "frames" / "000000.json").read_text())
     assert "Traceback" in rec["traceback"]
 
 
 def test_a_corrupt_record_is_named(tmp_path):
-    from hqov3d.evaluation.report import evaluate
 
     kitti = need(KITTI_ROOT)
     run = tmp_path / "p"

@@ -47,7 +47,7 @@ def browser():
 def page_dir(synth_world, review_run, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("review_page") / "page"
     from hqov3d.data import DatasetSpec
-    from hqov3d.review.build import build_review
+    from hqov3d.pipeline.review import build_review
 
     build_review(review_run, DatasetSpec(str(synth_world)), out, progress=False)
     return out

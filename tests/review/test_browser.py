@@ -18,7 +18,7 @@ from hqov3d.classes import BASE_CLASSES
 from hqov3d.data import DatasetSpec
 from hqov3d.data.io import load_pickle_safely
 from hqov3d.data.records import read_records
-from hqov3d.pipeline.export import run_export
+from hqov3d.pipeline.export import ExportConfig, run_export
 
 READY = "window.__review && window.__review.ready && document.body.dataset.ready === '1'"
 
@@ -91,10 +91,9 @@ def test_review_in_a_real_browser_then_export(browser, synth_world, review_run, 
     page.close()
 
     spec = DatasetSpec(str(synth_world))
-    plain = run_export(review_run, spec, tmp_path / "plain.pkl", "mmdet3d", BASE_CLASSES, 0.0, progress=False)
-    summary = run_export(review_run, spec, tmp_path / "rev.pkl", "mmdet3d", BASE_CLASSES, 0.0, progress=False,
-                         decisions=tmp_path / "decisions.json")
-    assert summary["labels"]["pseudo"] == plain["labels"]["pseudo"] - 1
+    plain = run_export(review_run, spec, tmp_path / "plain.pkl", ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.0), progress=False)
+    summary = run_export(review_run, spec, tmp_path / "rev.pkl", ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.0, decisions=tmp_path / "decisions.json"), progress=False)
+    assert summary.labels["pseudo"] == plain.labels["pseudo"] - 1
     before = {e["token"]: e for e in load_pickle_safely(tmp_path / "plain.pkl")["data_list"]}
     infos = load_pickle_safely(tmp_path / "rev.pkl")
     cats = {v: k for k, v in infos["metainfo"]["categories"].items()}

@@ -13,7 +13,7 @@ from hqov3d.cli import app
 from hqov3d.data import DatasetSpec
 from hqov3d.data.records import read_records
 from hqov3d.errors import DataError
-from hqov3d.review.build import ReviewConfig, build_review
+from hqov3d.pipeline.review import ReviewConfig, build_review
 
 
 def _js(path, prefix):
@@ -37,7 +37,7 @@ def test_page_files_and_resume(synth_world, review_run, page_dir):
         assert cam["img"] and (page_dir / cam["img"]).is_file() and cam["w"] <= 800  # copied: no dataset path
     assert all(k in (page_dir / "index.html").read_text() for k in ("index.js", "assets/review.js"))
     again = build_review(review_run, DatasetSpec(str(synth_world)), page_dir, progress=False)
-    assert again["resumed"] and again["written"] == 0
+    assert again.resumed and again.written == 0
 
 
 def test_review_refuses_inputs_and_other_pages(synth_world, review_run, page_dir, tmp_path):

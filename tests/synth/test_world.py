@@ -11,8 +11,8 @@ from PIL import Image
 
 from hqov3d.data import open_dataset
 from hqov3d.geometry.boxes import count_points_in_boxes
+from hqov3d.pipeline.synth import SynthConfig, generate_world
 from hqov3d.synth.stats import load_stats
-from hqov3d.synth.world import SynthConfig, generate_world
 
 
 def test_devkit_loads_tables_and_splits(synth_world):
@@ -165,7 +165,7 @@ def test_deterministic_and_resumable(tmp_path):
     generate_world(b, SynthConfig(**{**cfg.__dict__, "workers": 2}), progress=False)
     assert _digest(a) == _digest(b)  # same bytes whatever the worker count
     again = generate_world(a, cfg, progress=False)
-    assert again["generated_frames"] == 0 and _digest(a) == _digest(b)
+    assert again.generated_frames == 0 and _digest(a) == _digest(b)
     (a / ".synth_parts" / "scene_0001.json").unlink()  # as if killed before scene 1 finished
     resumed = generate_world(a, cfg, progress=False)
     assert resumed["generated_frames"] == 1 and _digest(a) == _digest(b)
@@ -174,13 +174,13 @@ def test_deterministic_and_resumable(tmp_path):
 def test_generation_speed_reported(tmp_path):
     cfg = SynthConfig(scenes=1, samples_per_scene=1, sweeps_per_sample=0)
     summary = generate_world(tmp_path, cfg, progress=False)
-    assert summary["frames"] == summary["generated_frames"] == 1
+    assert summary.frames == summary.generated_frames == 1
     # the speed is the frames generated over the wall time spent on them, which covers the one scene's time
-    assert len(summary["scene_seconds"]) == 1 and 0 < summary["scene_seconds"][0] <= summary["seconds"]
-    assert summary["frames_per_second"] == pytest.approx(1 / summary["seconds"])
+    assert len(summary.scene_seconds) == 1 and 0 < summary.scene_seconds[0] <= summary.seconds
+    assert summary.frames_per_second == pytest.approx(1 / summary.seconds)
     # the point count reported is that of the frame written
     ds = open_dataset(tmp_path)
-    assert summary["points_per_frame"]["mean"] == len(ds.load_frame(ds.frame_ids()[0]).points) > 25_000
+    assert summary.points_per_frame["mean"] == len(ds.load_frame(ds.frame_ids()[0]).points) > 25_000
     # nothing generated on a rerun: no speed to report
     again = generate_world(tmp_path, cfg, progress=False)
-    assert again["generated_frames"] == 0 and again["frames_per_second"] is None and again["scene_seconds"] == []
+    assert again.generated_frames == 0 and again.frames_per_second is None and again.scene_seconds == []

@@ -11,30 +11,28 @@ atomically). Nothing is written into the run or the dataset.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from hqov3d.config import fingerprint
+from tqdm import tqdm
+
+from hqov3d.config import Settings, fingerprint, setting
 from hqov3d.data import DatasetSpec
-from hqov3d.data.manifest import MANIFEST, Manifest, check_apart, prepare_output
-from hqov3d.data.records import read_records, read_run_summary
+from hqov3d.data.manifest import MANIFEST, RunFolder
+from hqov3d.data.records import read_records
+from hqov3d.data.run_summary import read_run_summary
 from hqov3d.errors import DataError
-from hqov3d.files import write_atomic
-from hqov3d.review.decisions import ACTIONS, SCHEMA, VERSION, YAW_OFFSETS
-from hqov3d.review.framedata import frame_key, frame_payload, index_entry, write_frame_script
+from hqov3d.review.decisions import VERSION
+from hqov3d.review.framedata import frame_key, frame_payload, index_entry, install_page, write_frame_script, write_index
 
 log = logging.getLogger(__name__)
-STATIC = Path(__file__).parent / "static"
-ASSETS = ("views.js", "review.js", "review.css")  # the page's own code: no third-party files to license
 #: What ``review`` writes in its folder (the only files ``--overwrite`` deletes there; decisions.json stays).
 REVIEW_FILES = ("index.html", "index.js", "assets/*", "frames/*.js", "images/*/*.jpg", "summary.json", MANIFEST)
 
 
 @dataclass
-class ReviewConfig:
+class ReviewConfig(Settings):
     """What ``review`` writes (its ``[review]`` table).
 
     Attributes:
@@ -45,36 +43,19 @@ class ReviewConfig:
         limit: only the first N frames of the run (None: all).
     """
 
-    bev_range: float = 80.0
-    max_points: int = 60000
-    image_width: int = 800
-    jpeg_quality: int = 80
-    limit: int | None = None
-
-    def __post_init__(self) -> None:
-        if not 1 <= self.jpeg_quality <= 95:
-            raise ValueError(f"jpeg_quality must be within 1-95, got {self.jpeg_quality}")
-        if self.bev_range <= 0 or self.max_points < 1 or self.image_width < 16:
-            raise ValueError("bev_range must be > 0, max_points >= 1 and image_width >= 16")
-        if self.limit is not None and self.limit < 1:
-            raise ValueError(f"limit must be >= 1, got {self.limit}")
-
-
-def _palette(names: list[str]) -> dict[str, str]:
-    from hqov3d.viz import class_color
-
-    return {n: "#%02x%02x%02x" % class_color(n) for n in names}
+    bev_range: float = setting(80.0, gt=0.0, le=327.0)  # the page stores points as int16 centimetres
+    max_points: int = setting(60000, ge=1)
+    image_width: int = setting(800, ge=16, le=8192)
+    jpeg_quality: int = setting(80, ge=1, le=95)
+    limit: int | None = setting(None, ge=1)
 
 
 def build_review(run: str | Path, spec: DatasetSpec, out: str | Path, cfg: ReviewConfig | None = None,
-                 overwrite: bool = False, progress: bool = True) -> dict:
+                 overwrite: bool = False, progress: bool = True) -> ReviewSummary:
     """Write the review page of run folder ``run`` on dataset ``spec`` into ``out``; returns its summary."""
-    from tqdm import tqdm
-
     cfg = cfg or ReviewConfig()
     run, out = Path(run), Path(out)
-    inputs = {"RUN": run, "DATA": spec.path, "data root": spec.data_root}
-    check_apart(out, inputs, "review")
+    folder = RunFolder(out, "review", {"RUN": run, "DATA": spec.path, "data root": spec.data_root}, REVIEW_FILES)
     summary = read_run_summary(run)
     records = read_records(run)
     if not records:
@@ -87,18 +68,12 @@ def build_review(run: str | Path, spec: DatasetSpec, out: str | Path, cfg: Revie
         raise DataError(f"{len(unknown)} frames of the run are not in {dataset.root} (e.g. {unknown[:3]}); pass the "
                         "dataset and split the run used", run)
     order = order[: cfg.limit] if cfg.limit else order
-    classes = list(summary.get("config", {}).get("classes") or sorted({p.name for r in records.values()
-                                                                       for p in r.proposals}))
-    run_fp = summary.get("fingerprint")
+    classes = list(summary.classes) or sorted({p.name for r in records.values() for p in r.proposals})
     # the records themselves too: a run redone with the same config must not resume onto the old frame files
-    fp = fingerprint([run_fp, str(run.resolve()), dataclasses.asdict(spec), dataclasses.asdict(cfg), VERSION,
-                      [records[f].to_json() for f in sorted(records)]])
-    resumed = prepare_output(out, Manifest("review", fp, {k: str(v) for k, v in inputs.items() if v}, order),
-                             overwrite, REVIEW_FILES)
-    (out / "assets").mkdir(exist_ok=True)
-    for name in ASSETS:
-        shutil.copyfile(STATIC / name, out / "assets" / name)
-    shutil.copyfile(STATIC / "index.html", out / "index.html")
+    fp = fingerprint([summary.fingerprint, str(run.resolve()), dataclasses.asdict(spec), dataclasses.asdict(cfg),
+                      VERSION, [records[f].to_json() for f in sorted(records)]])
+    resumed = folder.claim(fp, order, overwrite)
+    install_page(out)
     entries, written, failed, names = [], 0, {}, set(classes)
     for fid in tqdm(order, desc="review page", unit="frame", disable=not progress):
         rec = records[fid]
@@ -117,13 +92,27 @@ def build_review(run: str | Path, spec: DatasetSpec, out: str | Path, cfg: Revie
         write_frame_script(out, frame_payload(frame, rec, out, cfg.bev_range, cfg.max_points, cfg.image_width,
                                               cfg.jpeg_quality))
         written += 1
-    index = {"schema": SCHEMA, "version": VERSION, "run": str(run.resolve()), "fingerprint": run_fp,
-             "method": summary.get("method"), "dataset": str(dataset.root), "kind": dataset.kind,
-             "classes": classes, "colors": _palette(sorted(names)), "actions": list(ACTIONS),
-             "yaw_offsets": list(YAW_OFFSETS), "frames": entries}
-    write_atomic(out / "index.js", "window.HQOV3D_REVIEW_INDEX = " + json.dumps(index, separators=(",", ":"))
-                 + ";\n")
-    result = {"run": str(run), "out": str(out), "frames": len(order), "written": written,
-              "resumed": resumed, "failed": failed, "classes": classes, "config": dataclasses.asdict(cfg)}
-    write_atomic(out / "summary.json", json.dumps(result, indent=1))
+    write_index(out, str(run.resolve()), summary.fingerprint, summary.method, str(dataset.root), dataset.kind,
+                classes, sorted(names), entries)
+    result = ReviewSummary(str(run), str(out), len(order), written, resumed, failed, classes,
+                           dataclasses.asdict(cfg))
+    folder.write_summary(result)
     return result
+
+
+@dataclass
+class ReviewSummary:
+    """What ``review`` wrote (``REVIEW_DIR/summary.json``): the frames of the page, how many frame files were
+    written now, whether it resumed, frames without page data (frame id -> reason), the classes, the config."""
+
+    run: str
+    out: str
+    frames: int
+    written: int
+    resumed: bool
+    failed: dict[str, str]
+    classes: list[str]
+    config: dict
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)

@@ -1,0 +1,126 @@
+"""HQ-OV3D's IMCV Proposal Generator as one box generator: per detection the Object Localizer with every seed placed
+by the Proposal Selector's lattice (seeds that merge into the same points share one placement), then one continuous
+fit for all of the frame's detections in a single search, the projected-IoU test, and one box per object across
+cameras (:func:`hqov3d.selector.fuse_views`)."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from hqov3d.data.evidence import ClusterEvidence, View
+from hqov3d.data.records import Proposal, SkippedDetection
+from hqov3d.geometry.camera import Camera
+from hqov3d.localizer import Localization, LocalizerConfig, fitted_placement, localize, size_limit
+from hqov3d.pipeline.generators.base import FrameInput, detection_view, timer
+from hqov3d.seeker import Detection2D
+from hqov3d.selector import Selection, SelectorConfig, ViewProposal, fit_problem, fuse_views, refine_selections, select
+
+
+@dataclass
+class _Pending:
+    """A detection localized and placed on the lattice, waiting for the frame's one batched continuous fit."""
+
+    best: Localization
+    selection: Selection | None
+    det: Detection2D
+    camera: Camera
+    view: View
+    context: np.ndarray | None
+
+
+@dataclass
+class IMCVGenerator:
+    """IMCV with its localizer and selector settings; ``nms_iou``: boxes of one class overlapping more in BEV are
+    views of one object."""
+
+    localizer: LocalizerConfig
+    selector: SelectorConfig
+    nms_iou: float = 0.1
+    method: ClassVar[str] = "imcv"
+
+    def generate(self, inp: FrameInput) -> tuple[list[Proposal], list[SkippedDetection]]:
+        outcomes: list[tuple[View, _Pending | ViewProposal | None, str | None]] = []
+        for det in inp.detections:
+            view = detection_view(det)
+            item, reason = self._localize(det, inp, view)
+            outcomes.append((view, item, reason))
+        pending = [i for i, (_, item, _) in enumerate(outcomes) if item is not None]
+        for i, (item, reason) in zip(pending, self._finish([outcomes[i][1] for i in pending], inp)):
+            outcomes[i] = (outcomes[i][0], item, reason)
+        found = [item for _, item, _ in outcomes if item is not None]
+        skipped = [SkippedDetection(view, reason) for view, item, reason in outcomes if item is None]
+        t = timer()
+        classes = {f.proposal.name for f in found}
+        limits = {c: size_limit(inp.priors[c], self.localizer.size_tolerance) for c in classes}
+        kept = fuse_views(found, inp.points, inp.ground, self.nms_iou, self.localizer.merge_gap, limits,
+                          {c: inp.priors[c] for c in classes}, self.selector)
+        inp.timings["nms"] += t()
+        return kept, skipped
+
+    def _localize(self, det: Detection2D, inp: FrameInput, view: View) -> tuple[_Pending | None, str | None]:
+        """The localizer and the lattice for one detection."""
+        t = timer()
+        cam, proj, prior = inp.frame.cameras[det.camera], inp.projection(det.camera), inp.priors[det.class_name]
+        inside = np.flatnonzero(proj.in_image)
+        inside = inside[det.contains(proj.uv[inside])]
+        select_ms = [0.0]
+        lattice: dict[bytes, Selection] = {}  # the lattice's selection per merged point set
+
+        def key(loc) -> bytes:
+            return np.sort(loc.indices).tobytes()
+
+        def place(loc):
+            if not self.selector.enabled:
+                return fitted_placement(loc)
+            t_sel = timer()
+            sel = lattice.get(key(loc))
+            if sel is None:
+                sel = lattice[key(loc)] = select(loc.points, loc.box, [(det.box, cam)], prior, inp.ground,
+                                                 self.selector, refine=False)
+            select_ms[0] += t_sel()
+            return sel.box, sel.s_total, sel.s_iou, sel.evidence()
+
+        best = localize(inp.points[inside], proj.uv[inside], det.box, cam, prior, self.localizer, place,
+                        indices=inside)
+        inp.timings["localizer"] += t() - select_ms[0]
+        inp.timings["selector"] += select_ms[0]
+        if best is None:
+            return None, "no LiDAR points in the mask"
+        context = None  # the other returns in the mask: only the free-space term reads them
+        if self.selector.fit.w_free != 0:
+            context = inp.points[np.setdiff1d(inside, best.localized.indices, assume_unique=True)]
+        return _Pending(best, lattice.get(key(best.localized)), det, cam, view, context), None
+
+    def _finish(self, pending: list[_Pending], inp: FrameInput) -> list[tuple[ViewProposal | None, str | None]]:
+        """The continuous fit of every pending detection in one search, the projected-IoU test, the proposals."""
+        t = timer()
+        fit = [i for i, p in enumerate(pending) if p.selection is not None and self.selector.refine]
+        if fit:
+            problems = [fit_problem(pending[i].best.localized.points, pending[i].selection,
+                                    [(pending[i].det.box, pending[i].camera)], inp.priors[pending[i].det.class_name],
+                                    pending[i].context) for i in fit]
+            for i, sel in zip(fit, refine_selections(problems, [pending[i].selection for i in fit], inp.ground,
+                                                     self.selector)):
+                best = pending[i].best
+                if sel.s_iou < self.selector.min_iou <= best.s_iou:
+                    # the fit traded projected IoU for coverage below the test the lattice's box passes: keep it
+                    best.evidence = dataclasses.replace(best.evidence, fit_rejected=True)
+                    continue
+                best.box, best.rank, best.s_iou, best.evidence = sel.box, sel.s_total, sel.s_iou, sel.evidence()
+        inp.timings["selector"] += t()
+        out: list[tuple[ViewProposal | None, str | None]] = []
+        for p in pending:
+            best, loc = p.best, p.best.localized
+            if best.s_iou < self.selector.min_iou:
+                out.append((None, f"no cluster's box projects onto the 2D box with IoU >= {self.selector.min_iou}"))
+                continue
+            cluster = ClusterEvidence(loc.s_geo, loc.s_iou, loc.candidates, loc.clusters, loc.merged,
+                                      int(len(loc.points)), best.seed)
+            evidence = dataclasses.replace(best.evidence, cluster=cluster)
+            prop = Proposal(np.asarray(best.box, dtype=np.float64), p.det.class_name, float(p.det.score), p.view,
+                            evidence)
+            out.append((ViewProposal(prop, best.rank, loc.indices, [(p.det.box, p.camera)]), None))
+        return out
