@@ -52,6 +52,7 @@ def test_bad_path_is_a_clear_error(tmp_path):
     assert "does not exist" in str(res.exception)
 
 
+@pytest.mark.slow
 def test_entry_point_exit_code_and_message(tmp_path):
     import subprocess
     import sys

@@ -7,17 +7,14 @@ import pytest
 from hqov3d.classes import ARGOVERSE_CLASSES, KITTI_CLASSES, NATIVE_PRIORS, size_prior, to_nuscenes_name
 from hqov3d.data import open_dataset
 from hqov3d.data.statistics import size_statistics
-from tests.conftest import DATA
+from tests.support.shared import DATA, need
 
 SOURCES = {"kitti": ("kitti", "kitti_lidar_only", "kitti_tracking"), "argoverse": ("argoverse1/sample_log",)}
 
 
 @pytest.mark.parametrize("vocab", sorted(SOURCES))
 def test_measured_priors_match_the_shared_boxes(vocab):
-    folders = [DATA / f for f in SOURCES[vocab]]
-    missing = [str(f) for f in folders if not f.exists()]
-    if missing:
-        pytest.skip(f"real sample data not found at {missing} (set HQOV3D_SHARED to the shared/ folder)")
+    folders = [need(DATA / f) for f in SOURCES[vocab]]
     stats = size_statistics([open_dataset(f) for f in folders])
     names = KITTI_CLASSES if vocab == "kitti" else ARGOVERSE_CLASSES
     measured = [n for n in names if NATIVE_PRIORS.get(n, (None, ""))[1] == "measured"]

@@ -18,9 +18,9 @@ from hqov3d.errors import DataError
 from hqov3d.geometry.boxes import count_points_in_boxes, points_in_boxes
 from hqov3d.geometry.projection import project_points
 from hqov3d.geometry.transforms import check_rigid, pose_matrix
-from tests.conftest import DATA
+from tests.support.files import LOG, log_copy
+from tests.support.shared import need
 
-LOG = DATA / "argoverse1" / "sample_log"
 CAM = "stereo_front_left"
 README_COUNTS = {"VEHICLE": 838, "ON_ROAD_OBSTACLE": 205, "PEDESTRIAN": 87, "LARGE_VEHICLE": 73,
                  "OTHER_MOVER": 15, "MOTORCYCLE": 11, "BICYCLIST": 3}
@@ -28,8 +28,7 @@ README_COUNTS = {"VEHICLE": 838, "ON_ROAD_OBSTACLE": 205, "PEDESTRIAN": 87, "LAR
 
 @pytest.fixture(scope="module")
 def argo_log() -> Path:
-    if not (LOG / "lidar").is_dir():
-        pytest.skip(f"the Argoverse 1 sample log is not at {LOG} (set HQOV3D_SHARED to the shared/ folder)")
+    need(LOG / "lidar")
     return LOG
 
 
@@ -41,25 +40,6 @@ def ds(argo_log) -> ArgoverseDataset:
 @pytest.fixture(scope="module")
 def frames(ds) -> list:
     return [ds.load_frame(f) for f in ds.frame_ids()]
-
-
-def _log_copy(tmp: Path, name: str = "log_copy", replace: dict[str, bytes] | None = None) -> Path:
-    """A log folder in ``tmp`` whose files are symlinks to the real log's, except ``replace`` (relative path ->
-    bytes, written as real files); the shared folder is never written."""
-    replace = replace or {}
-    out = tmp / name
-    for src in LOG.rglob("*"):
-        rel = src.relative_to(LOG)
-        dst = out / rel
-        if src.is_dir():
-            dst.mkdir(parents=True, exist_ok=True)
-            continue
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        if str(rel) in replace:
-            dst.write_bytes(replace[str(rel)])
-        else:
-            dst.symlink_to(src)
-    return out
 
 
 def test_all_frames_load_with_points_poses_and_cameras(ds, frames):
@@ -91,6 +71,7 @@ def test_box_counts_match_the_readme(ds):
 
 
 def test_lidar2global_is_rigid_and_matches_the_pose_files(ds, frames):
+    assert len(frames) == len(ds.frame_ids()) == 20
     for fid, fr in zip(ds.frame_ids(), frames):
         pose = json.loads((LOG / "poses" / f"city_SE3_egovehicle_{fid}.json").read_text())
         expected = pose_matrix(pose["translation"], pose["rotation"])  # pyquaternion: an independent conversion
@@ -102,6 +83,7 @@ def test_lidar2global_is_rigid_and_matches_the_pose_files(ds, frames):
 def test_points_land_in_the_image_where_the_camera_looks(frames):
     """LiDAR points ahead of the car (inside the camera's field of view in the egovehicle frame) project into
     the image; points behind it never do."""
+    assert len(frames) == 20
     for fr in frames:
         cam = fr.camera(CAM)
         xyz = fr.xyz.astype(np.float64)
@@ -234,8 +216,8 @@ def test_detect_format_and_split(argo_log):
 
 
 def test_two_logs_and_duplicate_sweeps(argo_log, tmp_path):
-    _log_copy(tmp_path, "log_a")
-    _log_copy(tmp_path, "log_b")
+    log_copy(tmp_path, "log_a")
+    log_copy(tmp_path, "log_b")
     assert detect_format(tmp_path) == "argoverse"
     with pytest.raises(DataError, match="sweep .* is in logs log_a and log_b; .* must be unique"):
         open_dataset(tmp_path)  # the same sweeps twice
@@ -245,7 +227,7 @@ def test_two_logs_and_duplicate_sweeps(argo_log, tmp_path):
 
 def test_missing_labels_missing_sweeps_and_far_images(argo_log, tmp_path):
     ids = ArgoverseDataset(argo_log).frame_ids()
-    root = _log_copy(tmp_path)
+    root = log_copy(tmp_path)
     (root / "lidar" / f"PC_{ids[0]}.ply").unlink()
     (root / "per_sweep_annotations_amodal" / f"tracked_object_labels_{ids[1]}.json").unlink()
     ds = ArgoverseDataset(root, max_image_gap_s=0.001)
@@ -265,7 +247,7 @@ def _ply_bytes(fields: str, count: int | str, body: bytes, fmt: str = "binary_li
 def test_truncated_ply_body(argo_log, tmp_path):
     ids = ArgoverseDataset(argo_log).frame_ids()
     name = f"lidar/PC_{ids[2]}.ply"
-    ds = ArgoverseDataset(_log_copy(tmp_path, replace={name: (argo_log / name).read_bytes()[:-100]}))
+    ds = ArgoverseDataset(log_copy(tmp_path, replace={name: (argo_log / name).read_bytes()[:-100]}))
     with pytest.raises(DataError, match="truncated PLY body") as err:
         ds.load_frame(ids[2])
     assert f"PC_{ids[2]}.ply" in str(err.value) and f"frame {ids[2]}" in str(err.value)
@@ -277,7 +259,7 @@ def test_absurd_vertex_count_fails_before_allocating(argo_log, tmp_path):
     name = f"lidar/PC_{ids[0]}.ply"
     raw = (argo_log / name).read_bytes()
     count = raw.split(b"element vertex ")[1].split(b"\n")[0]
-    ds = ArgoverseDataset(_log_copy(tmp_path, replace={name: raw.replace(count, b"1000000000000", 1)}))
+    ds = ArgoverseDataset(log_copy(tmp_path, replace={name: raw.replace(count, b"1000000000000", 1)}))
     tracemalloc.start()
     try:
         with pytest.raises(DataError, match="declares 1000000000000 vertices") as err:
@@ -292,7 +274,7 @@ def test_absurd_vertex_count_fails_before_allocating(argo_log, tmp_path):
 def test_calibration_without_the_stereo_camera(argo_log, tmp_path):
     calib = json.loads((argo_log / "vehicle_calibration_info.json").read_text())
     calib["camera_data_"] = [c for c in calib["camera_data_"] if c["key"] != f"image_raw_{CAM}"]
-    ds = ArgoverseDataset(_log_copy(tmp_path, replace={"vehicle_calibration_info.json": json.dumps(calib).encode()}))
+    ds = ArgoverseDataset(log_copy(tmp_path, replace={"vehicle_calibration_info.json": json.dumps(calib).encode()}))
     fid = ds.frame_ids()[0]
     with pytest.raises(DataError, match=f"no calibration entry 'image_raw_{CAM}'") as err:
         ds.load_frame(fid)
@@ -305,7 +287,7 @@ def test_malformed_label_json_and_tilted_box(argo_log, tmp_path):
     name = f"per_sweep_annotations_amodal/tracked_object_labels_{ids[0]}.json"
     boxes = json.loads((argo_log / name).read_text())
     boxes[2]["rotation"] = {"x": 0.5, "y": 0.0, "z": 0.0, "w": math.sqrt(0.75)}  # 60 degrees of roll
-    ds = ArgoverseDataset(_log_copy(tmp_path, replace={name: json.dumps(boxes).encode()}))
+    ds = ArgoverseDataset(log_copy(tmp_path, replace={name: json.dumps(boxes).encode()}))
     with pytest.raises(DataError, match="box 2: roll/pitch tilt"):
         ds.annotations(ids[0])
     (tmp_path / "log_copy" / name).write_text('[{"center": ')
@@ -320,7 +302,7 @@ def test_nonfinite_points_error_or_drop(argo_log, tmp_path):
     head = raw.index(b"end_header\n") + len(b"end_header\n")
     data = read_ply_vertices(argo_log / name).copy()
     data["x"][[3, 10, 20]] = [np.nan, np.inf, np.nan]
-    root = _log_copy(tmp_path, replace={name: raw[:head] + data.tobytes()})
+    root = log_copy(tmp_path, replace={name: raw[:head] + data.tobytes()})
     with pytest.raises(DataError, match="3 of .* points have NaN/inf"):
         ArgoverseDataset(root).load_frame(ids[0])
     assert len(ArgoverseDataset(root, nonfinite="drop").load_frame(ids[0]).points) == len(data) - 3

@@ -15,9 +15,8 @@ from hqov3d.data.argoverse import ArgoverseDataset
 from hqov3d.data.io import load_pickle_safely
 from hqov3d.data.kitti import KittiDataset
 from hqov3d.errors import DataError
-from tests.conftest import MINI_INFOS, NUSCENES_DEMO_INFO, need
-from tests.data.test_argoverse import LOG, _log_copy
-from tests.reliability.test_bounded_input import FRAME, TOKEN, digest, kitti_copy
+from tests.support.files import FRAME, LOG, TOKEN, digest, kitti_copy, log_copy
+from tests.support.shared import MINI_INFOS, NUSCENES_DEMO_INFO, need
 
 
 def _dropped(caplog) -> list[str]:
@@ -90,7 +89,7 @@ def _argo_label_copy(tmp_path, index: int, edit) -> tuple[ArgoverseDataset, str,
     name = f"per_sweep_annotations_amodal/tracked_object_labels_{ids[index]}.json"
     boxes = json.loads((LOG / name).read_text())
     edit(boxes[5])
-    return ArgoverseDataset(_log_copy(tmp_path, replace={name: json.dumps(boxes).encode()})), ids[index], boxes
+    return ArgoverseDataset(log_copy(tmp_path, replace={name: json.dumps(boxes).encode()})), ids[index], boxes
 
 
 @pytest.mark.parametrize("field, value", [("length", float("nan")), ("width", 0.0), ("height", -1.0)])

@@ -8,7 +8,7 @@ from PIL import Image
 from hqov3d.data.io import MAX_IMAGE_SIDE, image_size_of
 from hqov3d.data.kitti import KittiDataset
 from hqov3d.errors import DataError
-from tests.reliability.test_bounded_input import FRAME, digest, kitti_copy
+from tests.support.files import FRAME, digest, kitti_copy
 
 
 def test_absurd_image_header_is_refused(tmp_path, monkeypatch):

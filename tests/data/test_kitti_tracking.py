@@ -16,7 +16,7 @@ from hqov3d.errors import DataError
 from hqov3d.geometry.boxes import count_points_in_boxes, points_in_boxes
 from hqov3d.geometry.iou import iou_2d_paired
 from hqov3d.seeker.gt2d import GroundTruthSeeker
-from tests.conftest import DATA, need
+from tests.support.shared import DATA, need
 
 TRACKING = DATA / "kitti_tracking" / "training"
 LIDAR_ONLY = DATA / "kitti_lidar_only" / "training"
@@ -80,6 +80,7 @@ def test_class_counts_and_dontcare(tracking, frames):
 def test_track_ids_follow_the_same_object(frames):
     ids = list(frames)
     assert frames[LEFT[0]].gt_track_ids == ("0", "1", "2") and frames[LEFT[2]].gt_track_ids == ("0", "1", "3")
+    followed = 0
     for a, b in pairwise(ids):
         fa, fb = frames[a], frames[b]
         gap = fb.meta["frame_index"] - fa.meta["frame_index"]  # 10 Hz scans
@@ -92,6 +93,8 @@ def test_track_ids_follow_the_same_object(frames):
                 # the same object: the nearest box of the next frame, < 10 m/s away (ego: ~7 m/s), same size
                 assert dist[i].argmin() == j and dist[i, j] < 1.0 * gap, (a, track, dist[i])
                 np.testing.assert_allclose(fa.gt_boxes[i, 3:6], fb.gt_boxes[j, 3:6])
+                followed += 1
+    assert followed == 58  # the objects seen in both frames of the 8 pairs 4 or fewer scans apart
 
 
 def test_projected_3d_labels_match_their_2d_boxes_in_image_02(frames):

@@ -11,7 +11,7 @@ from hqov3d.data import open_dataset
 from hqov3d.data.io import load_pickle_safely, read_point_file
 from hqov3d.data.point_layout import fitting_features, implausible, scan_order_ratio, sniff_not_points
 from hqov3d.errors import DataError
-from tests.conftest import DATA, KITTI_ROOT, NUSCENES_DEMO_INFO, need
+from tests.support.shared import DATA, KITTI_ROOT, NUSCENES_DEMO_INFO, need
 
 NUSCENES = ("x", "y", "z", "intensity", "ring")
 

@@ -26,6 +26,7 @@ def test_projected_3d_labels_overlap_their_2d_boxes(kitti_root):
 
 def test_labels_round_trip_and_alpha(kitti_root):
     ds = open_dataset(kitti_root)
+    assert len(ds.frame_ids()) == 6
     for fid in ds.frame_ids():
         frame = ds.load_frame(fid)
         lab = parse_kitti_labels(kitti_root / "label_2" / f"{fid}.txt", fid)

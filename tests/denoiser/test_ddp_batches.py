@@ -12,8 +12,8 @@ from hqov3d.denoiser.diffusion import cosine_alpha_bar
 from hqov3d.denoiser.model import AcaDenoiser
 from hqov3d.denoiser.train import rank_steps
 from hqov3d.denoiser.train_step import train_step
-from tests.conftest import small_denoiser_config, small_denoiser_toml
-from tests.denoiser.torchrun import train_with_ddp_and_alone
+from tests.support.denoiser import small_denoiser_config, small_denoiser_toml
+from tests.support.torchrun import train_with_ddp_and_alone
 
 
 @pytest.mark.parametrize(("world", "batch"),  # train_denoiser refuses a global batch smaller than the process count
@@ -122,7 +122,7 @@ def test_torchrun_batch_of_three_matches_one_process(odd_world, tmp_path):
     misweighted frame: 34-46%)."""
     metas = train_with_ddp_and_alone(odd_world, small_denoiser_toml(box_points=8), tmp_path,
                                      "--set", "train.batch_frames=3")
-    assert metas[1]["trained_on"]["frames"] == 7
+    assert metas[1]["trained_on"]["frames"] == 7 and len(metas[1]["history"]) == 2  # the small denoiser's 2 epochs
     for a, b in zip(metas[0]["history"], metas[1]["history"], strict=True):
         assert a["steps"] == b["steps"] == 3  # 7 frames, 3 per global step
         for key in ("loss", "l1", "vfl", "quality"):

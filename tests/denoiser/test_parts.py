@@ -11,7 +11,7 @@ from hqov3d.denoiser.boxcodec import apply_tangent, residual_to_tangent, tangent
 from hqov3d.denoiser.config import BevConfig, DenoiserConfig, ModelConfig
 from hqov3d.denoiser.diffusion import cosine_alpha_bar, ddim_timesteps, noise_level
 from hqov3d.denoiser.losses import varifocal
-from tests.geometry.strategies import boxes
+from tests.support.strategies import boxes
 
 
 @settings(max_examples=60, deadline=None)

@@ -15,7 +15,7 @@ from hqov3d.denoiser.train import train_denoiser
 from hqov3d.denoiser.train_step import frame_targets
 from hqov3d.geometry.iou import bev_iou_paired
 from hqov3d.pipeline.train import run_train_denoiser
-from tests.conftest import small_denoiser_config
+from tests.support.denoiser import small_denoiser_config
 
 
 def pairs_cfg(copies=3, epochs=1) -> DenoiserConfig:

@@ -19,8 +19,8 @@ from hqov3d.errors import DataError
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.refine import RefineConfig, run_refine
 from hqov3d.seeker import SeekerConfig
-from tests.conftest import small_denoiser_config, small_denoiser_toml
-from tests.denoiser.torchrun import train_with_ddp_and_alone
+from tests.support.denoiser import small_denoiser_config, small_denoiser_toml
+from tests.support.torchrun import train_with_ddp_and_alone
 
 
 @pytest.fixture(scope="module")
@@ -113,6 +113,7 @@ def test_refine_writes_the_propose_formats(synth_world, trained, tmp_path):
     refined = tmp_path / "refined"
     summary = run_refine(props, spec, out, refined, progress=False)
     assert summary["failed"] == {} and summary["proposals"] > 0
+    checked = {"proposals": 0, "gate_kept": 0}
     for rec_path in (refined / "frames").glob("*.json"):
         rec = json.loads(rec_path.read_text())
         for p in rec["proposals"]:
@@ -121,19 +122,25 @@ def test_refine_writes_the_propose_formats(synth_world, trained, tmp_path):
             # fused with the proposal's own confidence by default
             assert p["score"] == pytest.approx(0.6 * prov["iou_pred"] + 0.4 * prov["score_before"], abs=1e-5)
             assert 0.0 <= prov["iou_pred"] <= 1.0
+            checked["proposals"] += 1
             if not prov["refined"]:  # the gate kept the proposal as it was
                 assert p["box"] == pytest.approx(prov["box_before"], abs=1e-4)
+                checked["gate_kept"] += 1
+    assert checked["proposals"] == summary["proposals"] and checked["gate_kept"] > 0, checked
     results = json.loads((refined / "results_nusc.json").read_text())["results"]
     assert set(results) == {json.loads(p.read_text())["frame_id"] for p in (props / "frames").glob("*.json")}
     again = run_refine(props, spec, out, refined, progress=False)
     assert again["processed"] == 0  # resumable
     paper = run_refine(props, spec, out, tmp_path / "paper", RefineConfig(gate=False, fuse_with="2d"), progress=False)
     assert paper["failed"] == {}
+    checked = 0
     for rec_path in (tmp_path / "paper" / "frames").glob("*.json"):
         for p in json.loads(rec_path.read_text())["proposals"]:
             prov = p["provenance"]
             assert prov["refined"] and p["score"] == pytest.approx(0.6 * prov["iou_pred"] + 0.4 * prov["score_2d"],
                                                                    abs=1e-5)
+            checked += 1
+    assert checked == paper["proposals"] == summary["proposals"]
 
 
 def test_refine_bad_input(synth_world, trained, tmp_path):

@@ -17,7 +17,7 @@ from hqov3d.geometry.boxes import (
     wrap_angle,
 )
 from hqov3d.geometry.projection import transform_points
-from tests.geometry.strategies import boxes, rigid_any, rigid_z
+from tests.support.strategies import boxes, rigid_any, rigid_z
 
 
 def test_corner_order_and_heading():

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from hqov3d.geometry.boxes import transform_boxes
 from hqov3d.geometry.iou import bev_iou, bev_iou_paired, iou_2d, iou_3d, iou_3d_paired
-from tests.geometry.strategies import boxes, rigid_z
+from tests.support.strategies import boxes, rigid_z
 
 
 def test_iou_2d_known_values():

@@ -72,25 +72,33 @@ def boxes_that_may_be_in_view(draw) -> np.ndarray:
 
 
 @pytest.mark.slow
-@settings(max_examples=150, deadline=None)
-@given(boxes_that_may_be_in_view())
-def test_project_boxes_matches_dense_sampling(box):
-    got, visible = project_boxes(box[None], K, LIDAR2CAM, SIZE)
-    ref = _brute_force_box(box)
-    assume(ref is not None)  # nothing (or a sliver) in view: no reference to compare with
-    assert visible[0]
-    b = got[0]
-    # The exact extent contains every sampled projection and is close to the dense sample's extent.
-    assert b[0] <= ref[0] + 1e-6 and b[1] <= ref[1] + 1e-6 and b[2] >= ref[2] - 1e-6 and b[3] >= ref[3] - 1e-6
-    nearest = transform_points(box_corners(box[None])[0], LIDAR2CAM)[:, 2].min()
-    if nearest > 1.0:  # else the near-plane cut projects far out, where a finite grid misses the extremes
-        # Every point of the faces lies within one grid step of a sample, and a step moves a projection in view by at
-        # most about 1.4 f step / depth: the exact extent exceeds the sampled one by no more on any side.
-        slack = 2.0 * K[0, 0] * box[3:6].max() / (GRID - 1) / nearest
-        assert b[0] >= ref[0] - slack and b[1] >= ref[1] - slack and b[2] <= ref[2] + slack \
-            and b[3] <= ref[3] + slack, (b, ref, slack)
-        if min(ref[2] - ref[0], ref[3] - ref[1]) > 10 * slack:  # well resolved: the boxes agree closely
-            assert iou_2d_paired(b, ref) > 0.95
+def test_project_boxes_matches_dense_sampling():
+    ran = {"near": 0, "resolved": 0}  # examples that reached the conditional checks below
+
+    @settings(max_examples=150, deadline=None)
+    @given(boxes_that_may_be_in_view())
+    def check(box):
+        got, visible = project_boxes(box[None], K, LIDAR2CAM, SIZE)
+        ref = _brute_force_box(box)
+        assume(ref is not None)  # nothing (or a sliver) in view: no reference to compare with
+        assert visible[0]
+        b = got[0]
+        # The exact extent contains every sampled projection and is close to the dense sample's extent.
+        assert b[0] <= ref[0] + 1e-6 and b[1] <= ref[1] + 1e-6 and b[2] >= ref[2] - 1e-6 and b[3] >= ref[3] - 1e-6
+        nearest = transform_points(box_corners(box[None])[0], LIDAR2CAM)[:, 2].min()
+        if nearest > 1.0:  # else the near-plane cut projects far out, where a finite grid misses the extremes
+            # Every point of the faces lies within one grid step of a sample, and a step moves a projection in view by
+            # at most about 1.4 f step / depth: the exact extent exceeds the sampled one by no more on any side.
+            slack = 2.0 * K[0, 0] * box[3:6].max() / (GRID - 1) / nearest
+            assert b[0] >= ref[0] - slack and b[1] >= ref[1] - slack and b[2] <= ref[2] + slack \
+                and b[3] <= ref[3] + slack, (b, ref, slack)
+            ran["near"] += 1
+            if min(ref[2] - ref[0], ref[3] - ref[1]) > 10 * slack:  # well resolved: the boxes agree closely
+                assert iou_2d_paired(b, ref) > 0.95
+                ran["resolved"] += 1
+
+    check()
+    assert ran["near"] > 0 and ran["resolved"] > 0, ran
 
 
 @settings(max_examples=200, deadline=None)
@@ -135,12 +143,15 @@ def test_project_boxes_agrees_with_devkit_for_boxes_in_front():
                            rng.uniform(1, 5, 20), rng.uniform(1, 3, 20), rng.uniform(1, 3, 20),
                            rng.uniform(-np.pi, np.pi, 20)])
     got, visible = project_boxes(bxs, K, LIDAR2CAM, SIZE)
+    inside = 0
     for b, g, v in zip(bxs, got, visible):
         uv = view_points(transform_points(box_corners(b[None])[0], LIDAR2CAM).T, K, normalize=True)[:2]
         ref = np.array([uv[0].min(), uv[1].min(), uv[0].max(), uv[1].max()])
         if (ref[:2] >= 0).all() and ref[2] <= SIZE[0] and ref[3] <= SIZE[1]:
             assert v
             np.testing.assert_allclose(g, ref, atol=1e-6)
+            inside += 1
+    assert inside == len(bxs)  # 15-40 m ahead and at most 5 m aside: every box lies wholly in the image
 
 
 def test_project_boxes_empty_and_bad_shape():

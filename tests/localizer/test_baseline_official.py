@@ -22,7 +22,7 @@ from hqov3d.geometry.camera import Camera
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.pipeline.propose import ProposeConfig, propose_frame
 from hqov3d.seeker import Detection2D
-from tests.localizer.scenes import CAMERA, LIDAR2CAM, K, road_points, surface_points
+from tests.support.scenes import CAMERA, LIDAR2CAM, K, road_points, surface_points
 
 CFG = BaselineConfig()
 CAR = np.array([15.0, 3.0, -1.8 + 0.8, 4.6, 1.9, 1.6, 0.4])

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from hqov3d.geometry.boxes import box_corners, points_in_boxes
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.localizer import GroundModel, LocalizerConfig, fit_box, geometry_scores, localize
-from tests.localizer.scenes import CAMERA, road_points, surface_points
+from tests.support.scenes import CAMERA, road_points, surface_points
 
 
 def test_geometry_score_prefers_the_box_centre_and_near_points():

@@ -7,7 +7,7 @@ from hqov3d.baseline import BaselineConfig, ray_search
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.localizer import GroundModel, fit_box
 from hqov3d.selector import SelectorConfig, candidate_boxes, select
-from tests.localizer.scenes import CAMERA, road_points, surface_points
+from tests.support.scenes import CAMERA, road_points, surface_points
 
 CAR = np.array([15.0, 3.0, -1.8 + 0.8, 4.6, 1.9, 1.6, 0.4])
 PRIOR = np.array([4.63, 1.97, 1.74])

@@ -61,6 +61,7 @@ def test_info_exports_round_trip_on_the_real_frame(nuscenes_demo_info, demo_run,
         assert info["gt_boxes"].shape == (len(got.boxes), 9)
         assert info["is_pseudo"].sum() == len(pseudo_boxes) and list(info["gt_names"]) == list(got.names)
     if fmt == "mmdet3d":
+        assert len(original.cameras) == 6
         for name, cam in original.cameras.items():
             np.testing.assert_allclose(frame.cameras[name].lidar2cam, cam.lidar2cam)
 

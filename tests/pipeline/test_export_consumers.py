@@ -130,6 +130,7 @@ def test_openpcdet_sweeps_stack_the_loaders_points(exported):
     world, out, load = exported
     infos, summary = out["openpcdet"]
     rng = np.random.default_rng(0)
+    assert len(infos) == 2  # the world's two keyframes
     for info in infos:
         frame = load(info["token"])
         listed = frame.meta["lidar_sweeps"]
@@ -167,6 +168,7 @@ def test_openpcdet_pads_a_frame_without_sweeps_with_its_keyframe():
 def test_mmdet3d_sweeps_stack_the_loaders_points(exported):
     world, out, load = exported
     infos, _ = out["mmdet3d"]
+    assert len(infos["data_list"]) == 2  # the world's two keyframes
     for entry in infos["data_list"]:
         frame = load(entry["token"])
         listed = frame.meta["lidar_sweeps"]
@@ -185,6 +187,7 @@ def test_mmdet3d_sweeps_stack_the_loaders_points(exported):
         assert not np.allclose(lidar2ego, np.eye(4))  # the real calibration, not the LiDAR as ego frame
         for k in sorted({2, 3, len(sweeps) + 1, len(sweeps) + 3}):  # sweeps in all, keyframe included
             assert_same_points(mmdet3d_points(world, entry, k - 1), load(entry["token"], k))
+        assert set(entry["images"]) == set(frame.cameras) and len(frame.cameras) == 6
         for name, image in entry["images"].items():
             rec, cam = frame.meta["sensors"][name], frame.cameras[name]
             assert image["sample_data_token"] == rec.token and image["timestamp"] == rec.timestamp
@@ -221,7 +224,7 @@ def _lidar_box_corners(boxes: np.ndarray) -> np.ndarray:
 def test_mmdet3d_cam_instances_project_to_the_boxes_pixels(exported):
     _, out, load = exported
     infos, _ = out["mmdet3d"]
-    seen = {"pseudo": 0, "base": 0, "extent": 0}
+    seen = {"pseudo": 0, "base": 0, "extent": 0, "clipped": 0}
     for entry in infos["data_list"]:
         frame = load(entry["token"])
         boxes = np.array([i["bbox_3d"] for i in entry["instances"]]).reshape(-1, 7)
@@ -255,6 +258,7 @@ def test_mmdet3d_cam_instances_project_to_the_boxes_pixels(exported):
                     clipped = np.clip(extent[j], 0, np.tile(cam.image_size, 2))
                     bbox = np.array(item["bbox"])
                     assert (bbox[:2] >= clipped[:2] - 1e-6).all() and (bbox[2:] <= clipped[2:] + 1e-6).all()
+                    seen["clipped"] += 1
                 centre_uv = intr @ centres[j]
                 np.testing.assert_allclose(item["center_2d"], centre_uv[:2] / centre_uv[2], atol=1e-6)
                 assert item["depth"] == pytest.approx(centres[j, 2]) and 0 <= item["attr_label"] <= 8
@@ -271,7 +275,7 @@ def test_mmdet3d_cam_instances_project_to_the_boxes_pixels(exported):
             extent = np.concatenate([uv.min(axis=1), uv.max(axis=1)], axis=1)[inside]
             # a camera box has a yaw only: the cameras' 0.3 degree tilt moves a near box's corners by a few pixels
             assert (iou_2d_paired(extent, np.array([i["bbox"] for i in items])[ok][inside]) > 0.9).all()
-    assert seen["base"] > 0 and seen["pseudo"] > 0 and seen["extent"] > 0
+    assert seen["base"] > 0 and seen["pseudo"] > 0 and seen["extent"] > 0 and seen["clipped"] > 0, seen
 
 
 def test_cam_instances_match_mmdet3d_converter_on_the_real_frame(nuscenes_demo_info):
@@ -280,6 +284,7 @@ def test_cam_instances_match_mmdet3d_converter_on_the_real_frame(nuscenes_demo_i
     entry = load_pickle_safely(nuscenes_demo_info)["data_list"][0]
     frame = DatasetSpec(str(nuscenes_demo_info)).open().load_frame(entry["token"])
     ours = mmdet3d_cam_instances(entry["instances"], frame.cameras)
+    assert len(entry["cam_instances"]) == 6
     for name, theirs in entry["cam_instances"].items():
         assert len(ours[name]) == len(theirs) > 0, name
         centres = np.array([o["bbox_3d"][:3] for o in ours[name]])

@@ -33,7 +33,7 @@ def test_exported_sweeps_merge_the_source_points(exports, fmt, sweeps):
     source = DatasetSpec(str(world), sweeps=sweeps).open()
     again = DatasetSpec(str(tmp / f"{fmt}.pkl"), sweeps=sweeps, data_root=str(world)).open()
     assert again.layout == ("v2" if fmt == "mmdet3d" else "openpcdet")
-    assert again.frame_ids() == source.frame_ids()
+    assert again.frame_ids() == source.frame_ids() and len(source.frame_ids()) == 6
     for fid in again.frame_ids():
         got, want = again.load_frame(fid), source.load_frame(fid)
         assert got.point_channels == want.point_channels and got.point_channels[-1] == "time_lag"

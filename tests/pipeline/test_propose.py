@@ -111,6 +111,7 @@ def test_kitti_label_output(kitti_root, tmp_path):
     cfg = ProposeConfig(classes=("Car", "Pedestrian", "Cyclist", "Truck"))
     run_propose(spec, cfg, tmp_path, progress=False)
     ds = open_dataset(kitti_root.parent)
+    assert len(ds.frame_ids()) == 6
     for fid in ds.frame_ids():
         rec = json.loads((tmp_path / "frames" / f"{fid}.json").read_text())
         lab = parse_kitti_labels(tmp_path / "kitti" / f"{fid}.txt", fid)

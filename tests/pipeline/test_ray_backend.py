@@ -13,7 +13,7 @@ from hqov3d.data import DatasetSpec
 from hqov3d.denoiser.train import train_denoiser
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.refine import run_refine
-from tests.conftest import small_denoiser_config
+from tests.support.denoiser import small_denoiser_config
 
 pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'hqov3d[ray]'")
 
@@ -50,12 +50,15 @@ def test_ray_backend_matches_local_for_propose_and_refine(synth_world, tmp_path)
     # torch's CPU kernels sum in an order that depends on the thread count (Ray runs a task on 1 thread):
     # refined boxes agree to float precision, not bit for bit
     ray_boxes, local_boxes = _boxes(tmp_path / "ref-ray"), _boxes(tmp_path / "ref-local")
-    assert ray_boxes.keys() == local_boxes.keys()
+    assert ray_boxes.keys() == local_boxes.keys() and len(local_boxes) == 6
+    compared = 0
     for fid, (status, boxes) in local_boxes.items():
         assert ray_boxes[fid][0] == status and len(ray_boxes[fid][1]) == len(boxes)
         for (b1, n1, s1), (b2, n2, s2) in zip(ray_boxes[fid][1], boxes):
             assert n1 == n2 and s1 == pytest.approx(s2, abs=1e-4)
             np.testing.assert_allclose(b1, b2, atol=1e-4)
+            compared += 1
+    assert compared > 0
     again = run_propose(spec, cfg, ray_out, progress=False, backend="ray", workers=2)
     assert again["processed"] == 0  # resumption is the same as with the local backend
 

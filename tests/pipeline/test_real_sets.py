@@ -15,7 +15,8 @@ from hqov3d.cli import app
 from hqov3d.data import DatasetSpec, open_dataset
 from hqov3d.evaluation.quality import evaluate_output
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
-from tests.conftest import DATA, need, small_denoiser_config
+from tests.support.denoiser import small_denoiser_config
+from tests.support.shared import DATA, need
 
 runner = CliRunner()
 ARGO = DATA / "argoverse1" / "sample_log"

@@ -15,7 +15,8 @@ from hqov3d.errors import DataError
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.sequences import sequences
 from hqov3d.pipeline.track import TrackingConfig, run_track
-from tests.conftest import DATA, need, small_denoiser_config
+from tests.support.denoiser import small_denoiser_config
+from tests.support.shared import DATA, need
 
 runner = CliRunner()
 CLASSES = "car,pedestrian,barrier,truck,traffic_cone"
@@ -28,6 +29,24 @@ def proposals(synth_world, tmp_path_factory):
     return out
 
 
+def _one_size_per_track(tracked: list) -> tuple[int, int]:
+    """(boxes moved to their track's box, boxes kept as the frame's own) of the ``tracked`` proposals, checking one
+    size per track (a frame of >= keep_dense points keeps its own box)."""
+    by_track: dict[int, list] = {}
+    for p in tracked:
+        by_track.setdefault(p.provenance["track_id"], []).append(p)
+    counts = [0, 0]
+    for props in by_track.values():
+        moved = [p for p in props if not p.provenance["kept_frame_box"]]
+        assert all(np.allclose(p.box[3:6], moved[0].box[3:6]) for p in moved)
+        assert all(len(p.provenance["box_frame"]) == 7 for p in props)
+        kept = [p for p in props if p.provenance["kept_frame_box"]]
+        assert all(np.array_equal(p.box, np.round(p.provenance["box_frame"], 5)) for p in kept)
+        counts[0] += len(moved)
+        counts[1] += len(kept)
+    return counts[0], counts[1]
+
+
 def test_track_command_writes_tracked_records_and_resumes(synth_world, proposals, tmp_path):
     out = tmp_path / "tracked"
     res = runner.invoke(app, ["track", str(proposals), "--data", str(synth_world), "--out", str(out)])
@@ -37,15 +56,14 @@ def test_track_command_writes_tracked_records_and_resumes(synth_world, proposals
     assert set(got) == set(src)
     tracked = [p for r in got.values() for p in r.proposals if "track_id" in p.provenance]
     assert tracked, "two keyframes per scene: the objects seen in both are tracks"
-    by_track: dict[int, list] = {}
-    for p in tracked:
-        by_track.setdefault(p.provenance["track_id"], []).append(p)
-    for props in by_track.values():  # one size per track (a frame of >= keep_dense points keeps its own box)
-        moved = [p for p in props if not p.provenance["kept_frame_box"]]
-        assert all(np.allclose(p.box[3:6], moved[0].box[3:6]) for p in moved)
-        assert all(len(p.provenance["box_frame"]) == 7 for p in props)
-        kept = [p for p in props if p.provenance["kept_frame_box"]]
-        assert all(np.array_equal(p.box, np.round(p.provenance["box_frame"], 5)) for p in kept)
+    assert _one_size_per_track(tracked) == (len(tracked), 0)  # keep_dense 0 (the default): no frame keeps its box
+    dense = tmp_path / "dense"  # a frame whose box holds >= 50 points keeps it (about a quarter here)
+    res = runner.invoke(app, ["track", str(proposals), "--data", str(synth_world), "--out", str(dense),
+                              "--set", "track.keep_dense=50"])
+    assert res.exit_code == 0, res.output
+    moved, kept = _one_size_per_track([p for r in read_records(dense).values() for p in r.proposals
+                                       if "track_id" in p.provenance])
+    assert moved > 0 and kept > 0, (moved, kept)
     assert sum(len(r.proposals) for r in got.values()) == sum(len(r.proposals) for r in src.values())
     summary = json.loads((out / "summary.json").read_text())
     assert summary["method"] == "imcv+track" and (out / "results_nusc.json").is_file()
@@ -131,7 +149,7 @@ def test_worker_processes_write_what_one_process_writes(synth_world, proposals, 
             (tmp_path / "two" / "frames" / f"{f}.json").read_bytes()
     ids = {p.provenance["track_id"] for r in read_records(tmp_path / "two").values() for p in r.proposals
            if "track_id" in p.provenance}
-    assert all(":" in i for i in ids)  # <sequence>:<n>, unique over the run
+    assert ids and all(":" in i for i in ids)  # <sequence>:<n>, unique over the run
 
 
 def _copy_run(src, dst):

@@ -3,7 +3,6 @@ detections file end in a clear error naming the file (or a logged drop / skip), 
 nothing is decoded or allocated for a size that is absurd. No input file is ever written to."""
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import pickle
@@ -20,26 +19,8 @@ from hqov3d.data.kitti import KittiDataset
 from hqov3d.errors import DataError
 from hqov3d.seeker import detections_file
 from hqov3d.seeker.detections_file import FileSeeker, decode_rle, load_detections
-from tests.conftest import KITTI_ROOT, NUSCENES_DEMO_INFO, need
-
-FRAME = "000001"
-TOKEN = "ca9a282c9e77460f8360f564131a8af5"
-
-
-def digest(root: Path) -> dict[str, str]:
-    """sha256 of every file below ``root`` (or of ``root`` itself)."""
-    files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.is_file())
-    return {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
-
-
-def kitti_copy(tmp: Path) -> Path:
-    """A copy of the real KITTI frame 000001 (velodyne, image, calib, labels) to corrupt."""
-    src = need(KITTI_ROOT / "training")
-    root = tmp / "kitti" / "training"
-    for sub in ("velodyne", "image_2", "calib", "label_2"):
-        (root / sub).mkdir(parents=True)
-        shutil.copy(next((src / sub).glob(f"{FRAME}.*")), root / sub)
-    return root
+from tests.support.files import FRAME, LOG, TOKEN, digest, kitti_copy, log_copy
+from tests.support.shared import NUSCENES_DEMO_INFO, need
 
 
 def velo(root: Path) -> Path:
@@ -88,7 +69,6 @@ def test_only_far_points_name_the_range(tmp_path, caplog):
 def test_argoverse_points_beyond_range(tmp_path, caplog):
     from hqov3d.data.argoverse import ArgoverseDataset
     from hqov3d.data.ply import read_ply_vertices
-    from tests.data.test_argoverse import LOG, _log_copy
 
     need(LOG / "lidar")
     fid = ArgoverseDataset(LOG).frame_ids()[0]
@@ -96,7 +76,7 @@ def test_argoverse_points_beyond_range(tmp_path, caplog):
     raw = (LOG / name).read_bytes()
     data = read_ply_vertices(LOG / name).copy()
     data["z"][[5, 6]] = 3e4
-    root = _log_copy(tmp_path, replace={name: raw[:raw.index(b"end_header\n") + 11] + data.tobytes()})
+    root = log_copy(tmp_path, replace={name: raw[:raw.index(b"end_header\n") + 11] + data.tobytes()})
     with pytest.raises(DataError, match=r"2 of \d+ points have a coordinate beyond 1000 m") as err:
         ArgoverseDataset(root).load_frame(fid)
     assert f"PC_{fid}.ply" in str(err.value) and f"frame {fid}" in str(err.value)
@@ -152,7 +132,7 @@ def test_image_or_text_as_point_file_is_refused_before_reading(tmp_path, monkeyp
     if kind == "png":
         shutil.copy(root / "image_2" / f"{FRAME}.png", velo(root))
     elif kind == "jpg":
-        shutil.copy(next(NUSCENES_DEMO_INFO.parent.glob("samples/CAM_FRONT/*.jpg")), velo(root))
+        shutil.copy(next(need(NUSCENES_DEMO_INFO).parent.glob("samples/CAM_FRONT/*.jpg")), velo(root))
     else:
         velo(root).write_text("".join(f"{i}.0 {i}.5 -1.0 0.3\n" for i in range(40000)))
     before = digest(root)

@@ -30,7 +30,7 @@ from hqov3d.errors import DataError
 from hqov3d.evaluation.report import evaluate
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.seeker import SeekerConfig
-from tests.conftest import NUSCENES_DEMO_INFO
+from tests.support.shared import NUSCENES_DEMO_INFO, need
 
 GOOD = "ca9a282c9e77460f8360f564131a8af5"
 BAD = "bad0bad0bad0bad0bad0bad0bad0bad0"
@@ -58,9 +58,7 @@ class World:
 
 
 def _world(tmp: Path) -> World:
-    src = NUSCENES_DEMO_INFO
-    if not src.exists():
-        pytest.skip(f"real sample data not found at {src} (set HQOV3D_SHARED to the shared/ folder)")
+    src = need(NUSCENES_DEMO_INFO)
     info = load_pickle_safely(src)
     good = info["data_list"][0]
     for cam in good["images"]:  # images stay in the shared folder

@@ -19,7 +19,7 @@ from hqov3d.data import DatasetSpec
 from hqov3d.denoiser.train import train_denoiser
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.refine import run_refine
-from tests.conftest import small_denoiser_config, small_denoiser_toml
+from tests.support.denoiser import small_denoiser_config, small_denoiser_toml
 
 CLI = [sys.executable, "-m", "hqov3d.cli"]
 

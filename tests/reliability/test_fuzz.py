@@ -15,7 +15,7 @@ from hqov3d.geometry.boxes import points_in_boxes
 from hqov3d.geometry.iou import bev_iou, iou_2d, iou_3d
 from hqov3d.geometry.projection import project_boxes
 from hqov3d.seeker.detections_file import load_detections
-from tests.geometry.strategies import boxes as box_rows
+from tests.support.strategies import boxes as box_rows
 
 anything = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
                         lambda inner: st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=6), inner,

@@ -2,7 +2,6 @@
 names, the user's umask, workers that die with their parent. Every case checks that no input file changed."""
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -21,19 +20,10 @@ from typer.testing import CliRunner
 from hqov3d.cli import app
 from hqov3d.data.records import FrameRecord, Proposal, read_record
 from hqov3d.files import safe_name, write_atomic
-from tests.conftest import KITTI_ROOT, need
+from tests.support.files import checksums
+from tests.support.shared import KITTI_ROOT, need
 
 runner = CliRunner()
-
-
-def checksums(*roots: Path) -> dict[str, str]:
-    """SHA-256 of every file below ``roots`` (what "no input changed" compares)."""
-    out = {}
-    for root in roots:
-        files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.is_file())
-        for path in files:
-            out[str(path)] = hashlib.sha256(path.read_bytes()).hexdigest()
-    return out
 
 
 @pytest.fixture()

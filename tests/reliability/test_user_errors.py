@@ -14,8 +14,8 @@ from hqov3d.data import DatasetSpec
 from hqov3d.data.label_files import MAX_BOXES_PER_SAMPLE, nuscenes_result_boxes
 from hqov3d.data.records import FrameRecord, Proposal
 from hqov3d.errors import DataError
-from tests.conftest import DATA, KITTI_ROOT, need
-from tests.reliability.test_outputs import checksums
+from tests.support.files import checksums
+from tests.support.shared import DATA, KITTI_ROOT, need
 
 CLI = [sys.executable, "-m", "hqov3d.cli"]
 
@@ -69,6 +69,7 @@ def test_a_split_matching_nothing_on_info_files_and_the_synthetic_world(synth_wo
         _one_line_error(_run("info", str(data), "--split", "no_such_split"), "no_such_split")
 
 
+@pytest.mark.slow
 def test_a_run_where_every_frame_failed_exits_non_zero(tmp_path):
     lidar_only = need(DATA / "kitti_lidar_only")
     proc = _run("propose", str(lidar_only), "--classes", "Car", "--out", str(tmp_path / "p"))

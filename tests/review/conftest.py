@@ -2,13 +2,11 @@
 its review page, and Debian's Chromium driven by Playwright (skipped, saying why, where either is missing)."""
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import pytest
 
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+from tests.support.browser import CHROMIUM_ARGS, chromium_path
 
 
 @pytest.fixture(scope="session")
@@ -20,14 +18,6 @@ def review_run(synth_world, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("review_run") / "run"
     run_propose(DatasetSpec(str(synth_world)), ProposeConfig(classes=NUSCENES_CLASSES), out, progress=False)
     return out
-
-
-def chromium_path() -> str:
-    for name in ("/usr/bin/chromium", "chromium", "chromium-browser"):
-        found = shutil.which(name)
-        if found:
-            return found
-    pytest.skip("no Chromium browser installed (Debian: apt-get install chromium; .ci/run installs it as root)")
 
 
 @pytest.fixture(scope="module")

@@ -20,6 +20,8 @@ from hqov3d.data.io import load_pickle_safely
 from hqov3d.data.records import read_records
 from hqov3d.pipeline.export import run_export
 
+pytestmark = pytest.mark.slow  # Playwright starts its driver and Chromium as subprocesses
+
 READY = "window.__review && window.__review.ready && document.body.dataset.ready === '1'"
 
 
@@ -98,6 +100,7 @@ def test_review_in_a_real_browser_then_export(browser, synth_world, review_run, 
     before = {e["token"]: e for e in load_pickle_safely(tmp_path / "plain.pkl")["data_list"]}
     infos = load_pickle_safely(tmp_path / "rev.pkl")
     cats = {v: k for k, v in infos["metainfo"]["categories"].items()}
+    assert {e["token"] for e in infos["data_list"]} == set(before) and fid in before  # the reviewed frame is checked
     for entry in infos["data_list"]:
         old = [i for i in before[entry["token"]]["instances"] if i["is_pseudo"]]
         mine = [i for i in entry["instances"] if i["is_pseudo"]]

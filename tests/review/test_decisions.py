@@ -130,6 +130,7 @@ def test_evaluate_reports_before_and_after(synth_world, review_run, made, tmp_pa
     assert "## Before and after review" in (tmp_path / "e" / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_a_bad_decisions_file_is_one_line_exit_2(synth_world, review_run, tmp_path):
     import subprocess
     import sys

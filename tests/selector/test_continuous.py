@@ -9,7 +9,7 @@ from hqov3d.localizer import GroundModel, fit_box
 from hqov3d.selector import ContinuousFitConfig, SelectorConfig, select
 from hqov3d.selector.continuous import fit_continuous, subsample
 from hqov3d.selector.fit_terms import fit_terms, ray_lengths_inside
-from tests.localizer.scenes import CAMERA, road_points, surface_points
+from tests.support.scenes import CAMERA, road_points, surface_points
 
 # An axis-aligned 4 x 2 x 2 box 10 m ahead of the sensor: x in [8, 12], y in [-1, 1], z in [-2, 0].
 BOX = np.array([[10.0, 0.0, -1.0, 4.0, 2.0, 2.0, 0.0]])
@@ -120,12 +120,12 @@ def test_fitting_a_frames_objects_together_gives_each_the_box_it_gets_alone():
     ground = grounds[0]  # one frame, one ground model
     cfg = ContinuousFitConfig()
     together = fit_many(problems, ground, 0.5, 0.05, cfg)
-    for prob, res in zip(problems, together):
+    for prob, res in zip(problems, together, strict=True):
         alone = fit_continuous(prob.points, prob.starts, prob.views, prob.prior, ground, 0.5, 0.05, cfg)
         np.testing.assert_array_equal(res.box, alone.box)
         assert res.objective == alone.objective
     reordered = fit_many(problems[::-1], ground, 0.5, 0.05, cfg)
-    for a, b in zip(together, reordered[::-1]):
+    for a, b in zip(together, reordered[::-1], strict=True):
         np.testing.assert_array_equal(a.box, b.box)
 
 
@@ -154,7 +154,7 @@ def test_an_object_seen_by_two_cameras_gets_the_same_box_alone_and_in_a_batch():
         lattice = select(pts, fit_box(pts), views, prior, ground, SelectorConfig(), refine=False)
         problems.append(FitProblem(pts, lattice.starts, views, prior))
     together = fit_many(problems, ground, 0.5, 0.05, ContinuousFitConfig())
-    for prob, res in zip(problems, together):
+    for prob, res in zip(problems, together, strict=True):
         alone = fit_many([prob], ground, 0.5, 0.05, ContinuousFitConfig())[0]
         np.testing.assert_array_equal(res.box, alone.box)
         assert res.s_iou == alone.s_iou

@@ -26,6 +26,7 @@ def test_devkit_loads_tables_and_splits(synth_world):
                                            "CAM_BACK_LEFT", "CAM_BACK_RIGHT"}
     # Two non-key sweeps of the same sample precede every keyframe in the LiDAR chain, the previous sample's keyframe
     # (none for a scene's first sample) precedes them, and time runs forward along the chain.
+    firsts = 0
     for sample in nusc.sample:
         sd = nusc.get("sample_data", sample["data"]["LIDAR_TOP"])
         assert sd["is_key_frame"]
@@ -39,6 +40,8 @@ def test_devkit_loads_tables_and_splits(synth_world):
             assert before["is_key_frame"] and before["sample_token"] == sample["prev"]
         else:
             assert sd["prev"] == ""
+            firsts += 1
+    assert firsts == 3  # one first sample per scene; the other 3 samples took the branch above
     assert sum(not sd["is_key_frame"] for sd in nusc.sample_data if sd["channel"] == "LIDAR_TOP") == 12
     for sd in nusc.sample_data:
         assert (synth_world / sd["filename"]).is_file()

@@ -10,8 +10,7 @@ from hqov3d.geometry.boxes import transform_boxes
 from hqov3d.selector import SelectorConfig
 from hqov3d.tracker import Observation, TrackConfig, associate, track_sequence
 from hqov3d.tracker.consensus import axial_mean, half_turn, weighted_median
-
-from .scenes import sequence
+from tests.support.tracker_scenes import sequence
 
 PRIOR = {"car": np.array([4.63, 1.97, 1.74])}
 TIMES = np.arange(8) * 0.5
