@@ -38,8 +38,8 @@ from hqov3d.evaluation.report import evaluate
 from hqov3d.geometry.iou import iou_3d_paired
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.refine import RefineConfig, run_refine
-from hqov3d.pipeline.train import run_train_denoiser
 from hqov3d.pipeline.synth import SynthConfig, generate_world
+from hqov3d.pipeline.train import run_train_denoiser
 
 BASE = ("Car", "Pedestrian", "Cyclist", "VEHICLE", "PEDESTRIAN", "BICYCLIST")
 NOVEL = ("Van", "Truck", "Tram", "LARGE_VEHICLE", "ON_ROAD_OBSTACLE", "MOTORCYCLE")

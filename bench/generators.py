@@ -26,8 +26,8 @@ from hqov3d.data import DatasetSpec
 from hqov3d.evaluation.quality import evaluate_output
 from hqov3d.localizer import LocalizerConfig
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
-from hqov3d.selector import ContinuousFitConfig, SelectorConfig
 from hqov3d.pipeline.synth import SynthConfig, generate_world
+from hqov3d.selector import ContinuousFitConfig, SelectorConfig
 
 SYNTH_NOVEL = ("truck", "bus", "motorcycle", "traffic_cone")
 

@@ -10,9 +10,10 @@ Compared: every frame record, native label file (KITTI, Argoverse), ``results_nu
 command printed, after dropping what is meant to change between runs: timings, absolute paths (replaced by
 ``<OUT>`` / ``<SHARED>``), run summaries' and manifests' layout (``summary.json``, ``manifest.json``,
 ``checkpoint.json`` are not behaviour; a track run's record fingerprint digests its source records with their
-timings). JSON is compared as parsed values with sorted keys (key order is not behaviour), NaN equal to NaN;
-every other file byte for byte. Every run works in one fixed folder (fingerprints hold absolute paths) with one
-BLAS thread (so no summation order changes a last bit), and is moved to OUT when done.
+timings). JSON is compared as parsed values with sorted keys (key order is not behaviour), NaN equal to NaN, floats
+equal up to 1e-12 relative (:func:`_same` says why); every other file byte for byte. Every run works in one fixed
+folder (fingerprints hold absolute paths) with one BLAS thread (so no summation order changes a last bit), and is
+moved to OUT when done.
 
 To check a change: run the unchanged code into REFERENCE first (``git worktree add ../orig <base>``, then
 ``cd ../orig && /path/to/.venv/bin/python /path/to/bench/identical.py run REFERENCE``: ``-m hqov3d.cli`` imports the
@@ -22,8 +23,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import math
+import os
 import pickle
 import re
 import shutil
@@ -208,9 +209,22 @@ def compare(reference: Path, out: Path, shared: Path) -> list[str]:
         for side in (left, right):  # a track run's fingerprint digests its source records, timings included
             if isinstance(side, dict) and "+track" in str(side.get("method")) and "fingerprint" in side:
                 side["fingerprint"] = "<digest of the source records>"
-        if left != right:
+        if not _same(left, right):
             diffs.append(f"differs: {rel}" + _first_difference(left, right))
     return diffs
+
+
+def _same(a, b) -> bool:
+    """Equal, floats up to 1e-12 relative: a float written at full precision (Argoverse label files) carries numpy's
+    summation noise, whose last bit follows the arrays' memory alignment (two runs of one version that parse
+    records of different lengths can differ there); everything rounded (records, KITTI labels) compares exactly."""
+    if isinstance(a, float) and isinstance(b, float):
+        return math.isclose(a, b, rel_tol=1e-12, abs_tol=1e-12)
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return a == b
 
 
 def _first_difference(a, b, where: str = "") -> str:

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from hqov3d.data import open_dataset
-from hqov3d.synth.stats import SPARSITY_BINS, load_stats
 from hqov3d.pipeline.synth import SynthConfig, generate_world
+from hqov3d.synth.stats import SPARSITY_BINS, load_stats
 
 
 def sparsity(root: Path) -> dict[str, list]:

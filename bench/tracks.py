@@ -29,8 +29,8 @@ from hqov3d.data import DatasetSpec
 from hqov3d.errors import DataError
 from hqov3d.evaluation.quality import evaluate_output
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
-from hqov3d.pipeline.track import TrackingConfig, run_track
 from hqov3d.pipeline.synth import SynthConfig, generate_world
+from hqov3d.pipeline.track import TrackingConfig, run_track
 from hqov3d.tracker import TrackConfig
 
 ARGOVERSE = ("VEHICLE", "LARGE_VEHICLE", "PEDESTRIAN", "BICYCLIST", "MOTORCYCLE", "ON_ROAD_OBSTACLE")

@@ -71,7 +71,8 @@ def test_a_status_other_than_ok_or_failed_is_refused():
 def test_the_typed_parts_write_the_flat_provenance_of_every_earlier_version():
     flat = {"camera": "CAM_FRONT", "box2d": [1.0, 2.0, 3.0, 4.0], "score_2d": 1.0, "label": "truck", "s_geo": 0.5,
             "seed": 1, "s_pts": 0.9, "s_iou": 0.8, "s_total": 0.85, "views": 2, "points_in_box": 40,
-            "track_id": "scene:3", "track_frames": 5, "reselected": True, "box_frame": [0.0] * 7, "velocity": [1.0, 0.0],
+            "track_id": "scene:3", "track_frames": 5, "reselected": True, "box_frame": [0.0] * 7, "velocity": [1.0,
+                                                                                                               0.0],
             "iou_pred": 0.7, "refined": False, "review": {"action": "accept"}}
     prop = Proposal.from_json({"box": [0.0] * 7, "name": "truck", "score": 0.5, "provenance": flat})
     assert prop.view.camera == "CAM_FRONT" and prop.evidence.cluster.seed == 1 and prop.evidence.points_in_box == 40

@@ -157,7 +157,7 @@ def test_refine_bad_input(synth_world, trained, tmp_path):
     empty = run_refine(none, val, out, tmp_path / "r2", progress=False)
     assert empty.proposals == 0 and empty.failed == {}
     (tmp_path / "not_a_run").mkdir()
-    with pytest.raises(DataError, match="not a propose output folder"):
+    with pytest.raises(DataError, match="not a propose or track output folder"):
         run_refine(tmp_path / "not_a_run", val, out, tmp_path / "r3", progress=False)
     with pytest.raises(DataError, match="write over or inside its input PROPOSALS"):
         run_refine(props, val, out, props / "refined", progress=False)

@@ -36,7 +36,8 @@ def demo_run(nuscenes_demo_info, tmp_path_factory):
 def test_info_exports_round_trip_on_the_real_frame(nuscenes_demo_info, demo_run, tmp_path, fmt):
     spec = DatasetSpec(str(nuscenes_demo_info))
     out = tmp_path / f"{fmt}.pkl"
-    summary = run_export(demo_run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES, score_threshold=0.3), progress=False)
+    summary = run_export(demo_run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES, score_threshold=0.3),
+                         progress=False)
     source = spec.open()
     fid = source.frame_ids()[0]
     ann = source.annotations(fid)
@@ -68,7 +69,8 @@ def test_info_exports_round_trip_on_the_real_frame(nuscenes_demo_info, demo_run,
 
 def test_mmdet3d_export_matches_the_demo_structure(nuscenes_demo_info, demo_run, tmp_path):
     out = tmp_path / "infos.pkl"
-    run_export(demo_run, DatasetSpec(str(nuscenes_demo_info)), out, ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.3), progress=False)
+    cfg = ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.3)
+    run_export(demo_run, DatasetSpec(str(nuscenes_demo_info)), out, cfg, progress=False)
     demo, mine = load_pickle_safely(nuscenes_demo_info), load_pickle_safely(out)  # the restricted unpickler
     assert set(mine) == set(demo) and mine["metainfo"]["categories"] == demo["metainfo"]["categories"]
     d, m = demo["data_list"][0], mine["data_list"][0]
@@ -95,7 +97,8 @@ def test_synthetic_world_exports_new_entries_that_load(synth_world, tmp_path):
     victim = spec.open().frame_ids()[1]
     record_path(run, victim).unlink()  # a frame without a record is left out, not exported half labelled
     out = tmp_path / "infos.pkl"
-    summary = run_export(run, spec, out, ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.3), progress=False)
+    summary = run_export(run, spec, out, ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.3),
+                         progress=False)
     assert summary.frames_left_out == 1
     source, again = spec.open(), open_dataset(out, data_root=synth_world)
     assert victim not in again.frame_ids() and len(again.frame_ids()) == len(source.frame_ids()) - 1
@@ -124,7 +127,8 @@ def test_kitti_label_export_round_trips(kitti_root, tmp_path):
     run = tmp_path / "run"
     run_propose(spec, ProposeConfig(classes=("Cyclist", "Truck")), run, progress=False)
     out = tmp_path / "export"
-    summary = run_export(run, spec, out, ExportConfig(to="kitti", base_classes=("Car", "Pedestrian"), score_threshold=0.3), progress=False)
+    summary = run_export(run, spec, out, ExportConfig(to="kitti", base_classes=("Car", "Pedestrian"),
+                                                      score_threshold=0.3), progress=False)
     assert summary.labels["base"] == 7 and summary.labels["pseudo"] >= 1
     root = tmp_path / "kitti_again"
     root.mkdir()
@@ -148,12 +152,16 @@ def test_kitti_label_export_round_trips(kitti_root, tmp_path):
 
 def test_export_bad_input(nuscenes_demo_info, demo_run, kitti_root, tmp_path):
     with pytest.raises(DataError, match="does not fit"):
-        run_export(demo_run, DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x", ExportConfig(to="kitti", base_classes=BASE_CLASSES), progress=False)
+        run_export(demo_run, DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x",
+                   ExportConfig(to="kitti", base_classes=BASE_CLASSES), progress=False)
     with pytest.raises(DataError, match="does not fit"):
-        run_export(demo_run, DatasetSpec(str(kitti_root)), tmp_path / "x.pkl", ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES), progress=False)
+        run_export(demo_run, DatasetSpec(str(kitti_root)), tmp_path / "x.pkl",
+                   ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES), progress=False)
     (tmp_path / "not_a_run").mkdir()
     with pytest.raises(DataError, match="no summary.json"):
-        run_export(tmp_path / "not_a_run", DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x.pkl", ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES))
+        run_export(tmp_path / "not_a_run", DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x.pkl",
+                   ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES))
     assert not (tmp_path / "x").exists()  # nothing written before the inputs were checked
-    with pytest.raises(ValueError, match="format"):
-        run_export(demo_run, DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x.pkl", ExportConfig(to="coco", base_classes=BASE_CLASSES))
+    with pytest.raises(ValueError, match="to must be one of mmdet3d"):
+        run_export(demo_run, DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x.pkl", ExportConfig(to="coco",
+                                                                                                    base_classes=BASE_CLASSES))

@@ -41,7 +41,8 @@ def exported(tmp_path_factory):
     run_propose(DatasetSpec(str(world)), ProposeConfig(), tmp / "run", progress=False)
     out = {}
     for fmt in ("mmdet3d", "openpcdet"):
-        summary = run_export(tmp / "run", DatasetSpec(str(world)), tmp / f"{fmt}.pkl", ExportConfig(to=fmt, base_classes=BASE_CLASSES, score_threshold=0.3), progress=False)
+        cfg = ExportConfig(to=fmt, base_classes=BASE_CLASSES, score_threshold=0.3)
+        summary = run_export(tmp / "run", DatasetSpec(str(world)), tmp / f"{fmt}.pkl", cfg, progress=False)
         out[fmt] = (load_pickle_safely(tmp / f"{fmt}.pkl"), summary)
     loaders = {}
 

@@ -22,7 +22,8 @@ def exports(synth_world, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sweep_exports")
     run_propose(DatasetSpec(str(synth_world)), ProposeConfig(), tmp / "run", progress=False)
     for fmt in ("mmdet3d", "openpcdet"):
-        run_export(tmp / "run", DatasetSpec(str(synth_world)), tmp / f"{fmt}.pkl", ExportConfig(to=fmt, base_classes=BASE_CLASSES), progress=False)
+        run_export(tmp / "run", DatasetSpec(str(synth_world)), tmp / f"{fmt}.pkl",
+                   ExportConfig(to=fmt, base_classes=BASE_CLASSES), progress=False)
     return synth_world, tmp
 
 

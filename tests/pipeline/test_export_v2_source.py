@@ -90,14 +90,16 @@ def test_an_existing_file_is_replaced_only_when_it_is_an_earlier_export(source, 
     out.write_bytes(b"someone's own infos")
     for overwrite in (False, True):
         with pytest.raises(DataError, match="not an hqov3d export") as err:
-            run_export(run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES), progress=False, overwrite=overwrite)
+            run_export(run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES), progress=False,
+                       overwrite=overwrite)
         assert err.value.path == str(out) and out.read_bytes() == b"someone's own infos"
     out.unlink()
     run_export(run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES), progress=False)
     first = out.read_bytes()
     with pytest.raises(DataError, match="--overwrite"):
         run_export(run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES), progress=False)
-    run_export(run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES, score_threshold=0.5), progress=False, overwrite=True)
+    run_export(run, spec, out, ExportConfig(to=fmt, base_classes=BASE_CLASSES, score_threshold=0.5), progress=False,
+               overwrite=True)
     assert out.read_bytes() != first  # replaced: another threshold
     summary = out.with_name(out.name + ".summary.json")
     summary.unlink()  # an mmdet3d export still says it is ours in its metainfo; an OpenPCDet one cannot

@@ -13,6 +13,7 @@ from hqov3d.data.run_summary import read_run_summary
 from hqov3d.errors import DataError
 from hqov3d.evaluation import QualityAccumulator
 from hqov3d.pipeline.propose import ProposeConfig, propose_frame, run_propose
+from hqov3d.pipeline.runner import RunOptions
 from hqov3d.seeker import SeekerConfig, detections_for_frame, make_mask_source, make_seeker
 
 ALL = tuple(NUSCENES_CLASSES)
@@ -26,7 +27,7 @@ def _quality(path, classes, method, limit=None, masks="box"):
     for fid in ds.frame_ids()[:limit]:
         frame = ds.load_frame(fid)
         dets = detections_for_frame(seeker, mask_source, frame, {c: c for c in classes})
-        props = propose_frame(frame, dets, cfg)["proposals"]
+        props = propose_frame(frame, dets, cfg).proposals
         keep = np.isin(frame.gt_names, classes) & (frame.gt_num_points > 0)
         acc.add(np.array([p.box for p in props]), [p.name for p in props], frame.gt_boxes[keep],
                 list(np.array(frame.gt_names)[keep]))
@@ -86,21 +87,22 @@ def test_resume_workers_and_determinism(synth_world, tmp_path):
     spec = DatasetSpec(str(synth_world))
     cfg = ProposeConfig(classes=("car", "pedestrian", "truck"))
     one, two = tmp_path / "one", tmp_path / "two"
-    first = run_propose(spec, cfg, one, workers=1, progress=False)
+    first = run_propose(spec, cfg, one, progress=False, run=RunOptions(workers=1))
     assert first.processed == 6
-    run_propose(spec, cfg, two, workers=2, progress=False)
+    run_propose(spec, cfg, two, progress=False, run=RunOptions(workers=2))
     assert _records(one) == _records(two)
     assert (one / "results_nusc.json").read_bytes() == (two / "results_nusc.json").read_bytes()
-    again = run_propose(spec, cfg, one, workers=1, progress=False)
+    again = run_propose(spec, cfg, one, progress=False, run=RunOptions(workers=1))
     assert again.processed == 0
     victim = sorted((one / "frames").glob("*.json"))[3]
     victim.unlink()
-    resumed = run_propose(spec, cfg, one, workers=1, progress=False)
+    resumed = run_propose(spec, cfg, one, progress=False, run=RunOptions(workers=1))
     assert resumed.processed == 1 and _records(one) == _records(two)
     assert not list((one / "frames").glob(".hqov3d-*.tmp"))
     with pytest.raises(DataError, match="another configuration"):  # never mistaken for finished work, nor mixed
-        run_propose(spec, ProposeConfig(classes=("car",)), one, workers=1, progress=False)
-    other = run_propose(spec, ProposeConfig(classes=("car",)), one, workers=1, progress=False, overwrite=True)
+        run_propose(spec, ProposeConfig(classes=("car",)), one, RunOptions(workers=1), progress=False)
+    other = run_propose(spec, ProposeConfig(classes=("car",)), one, RunOptions(workers=1), progress=False,
+                        overwrite=True)
     assert other.processed == 6
 
 
@@ -174,7 +176,8 @@ def test_show_overlays_a_propose_output(synth_world, tmp_path):
     from hqov3d.viz import load_predictions
 
     out = tmp_path / "props"
-    run_propose(DatasetSpec(str(synth_world)), ProposeConfig(classes=("car",)), out, limit=1, progress=False)
+    run_propose(DatasetSpec(str(synth_world)), ProposeConfig(classes=("car",)), out, RunOptions(limit=1),
+                progress=False)
     frame_id = open_dataset(synth_world).frame_ids()[0]
     boxes, names = load_predictions(out, frame_id)
     assert len(boxes) > 0 and set(names) == {"car"}
@@ -201,22 +204,23 @@ def test_a_fit_that_fails_the_projected_iou_test_keeps_the_lattice_box(synth_wor
     that the lattice's box passes, the detection keeps the lattice's box (and says so) instead of being dropped."""
     import dataclasses
 
-    import hqov3d.pipeline.detections as detections
+    import hqov3d.pipeline.generators.imcv as imcv
 
     ds = open_dataset(synth_world)
     frame = ds.load_frame(ds.frame_ids()[0])
     cfg = ProposeConfig(classes=("car",))
     dets = detections_for_frame(make_seeker(cfg.seeker), make_mask_source(cfg.seeker, ds.root), frame, {"car": "car"})
     lattice = propose_frame(frame, dets, dataclasses.replace(
-        cfg, selector=dataclasses.replace(cfg.selector, refine=False)))["proposals"]
-    real = detections.refine_selections
+        cfg, selector=dataclasses.replace(cfg.selector, refine=False))).proposals
+    real = imcv.refine_selections
 
     def worse(problems, selections, ground, selector_cfg):
         return [dataclasses.replace(s, s_iou=0.0) for s in real(problems, selections, ground, selector_cfg)]
 
-    monkeypatch.setattr(detections, "refine_selections", worse)
-    kept = propose_frame(frame, dets, cfg)["proposals"]
+    monkeypatch.setattr(imcv, "refine_selections", worse)
+    kept = propose_frame(frame, dets, cfg).proposals
     assert len(kept) == len(lattice) > 0
-    assert all(p.provenance.get("fit_rejected") for p in kept if p.provenance["views"] == 1)
-    np.testing.assert_allclose(sorted(p.box[0] for p in kept if p.provenance["views"] == 1),
-                               sorted(p.box[0] for p in lattice if p.provenance["views"] == 1))
+    single = [p for p in kept if p.evidence.views == 1]
+    assert single and all(p.evidence.fit_rejected for p in single)
+    np.testing.assert_allclose(sorted(p.box[0] for p in single),
+                               sorted(p.box[0] for p in lattice if p.evidence.views == 1))

@@ -14,6 +14,7 @@ from hqov3d.data.run_summary import read_run_summary
 from hqov3d.denoiser.train import train_denoiser
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.refine import run_refine
+from hqov3d.pipeline.runner import RunOptions
 from tests.support.denoiser import small_denoiser_config
 
 pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'hqov3d[ray]'")
@@ -46,7 +47,8 @@ def test_ray_backend_matches_local_for_propose_and_refine(synth_world, tmp_path)
     train_denoiser(DatasetSpec(str(synth_world), split="synth_train"), small_denoiser_config(epochs=1), ckpt,
                    progress=False)
     run_refine(local, spec, ckpt, tmp_path / "ref-local", progress=False)
-    summary = run_refine(local, spec, ckpt, tmp_path / "ref-ray", progress=False, backend="ray", workers=2)
+    summary = run_refine(local, spec, ckpt, tmp_path / "ref-ray", run=RunOptions(workers=2, backend="ray"),
+                         progress=False)
     assert summary.processed == 6 and not summary.failed
     # torch's CPU kernels sum in an order that depends on the thread count (Ray runs a task on 1 thread):
     # refined boxes agree to float precision, not bit for bit
@@ -60,21 +62,32 @@ def test_ray_backend_matches_local_for_propose_and_refine(synth_world, tmp_path)
             np.testing.assert_allclose(b1, b2, atol=1e-4)
             compared += 1
     assert compared > 0
-    again = run_propose(spec, cfg, ray_out, progress=False, backend="ray", workers=2)
+    again = run_propose(spec, cfg, ray_out, run=RunOptions(workers=2, backend="ray"), progress=False)
     assert again.processed == 0  # resumption is the same as with the local backend
 
 
 def test_unknown_backend():
-    with pytest.raises(ValueError, match="backend"):
-        run_propose(DatasetSpec("nowhere"), ProposeConfig(), "out", backend="spark")
+    with pytest.raises(ValueError, match="backend must be one of local, ray"):
+        RunOptions(backend="spark")
+
+
+def test_a_missing_ray_is_a_one_line_error(monkeypatch):
+    import sys
+
+    from hqov3d.errors import ConfigError
+    from hqov3d.pipeline.ray_backend import map_items
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray fails as where it is not installed
+    with pytest.raises(ConfigError, match="needs Ray: pip install"):
+        list(map_items(lambda item: [], [1], ()))
 
 
 @pytest.mark.slow
 def test_a_task_whose_worker_dies_is_a_failed_frame_not_a_lost_run():
     import os
 
-    from hqov3d.pipeline.ray_backend import map_frames
+    from hqov3d.pipeline.ray_backend import map_items
 
     die = lambda code: os._exit(code)  # noqa: E731  (a lambda travels by value to the worker)
-    results = dict(map_frames(die, [3], (), num_cpus=1, max_retries=0))  # the worker process exits
-    assert results[3]["status"] == "failed" and "ray task failed" in results[3]["error"]
+    results = dict(map_items(die, [3], (), num_cpus=1, max_retries=0))  # the worker process exits
+    assert isinstance(results[3], str) and "ray task failed" in results[3]

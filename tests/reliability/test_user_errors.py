@@ -85,11 +85,12 @@ def test_a_run_where_every_frame_failed_exits_non_zero(tmp_path):
 
 def test_evaluate_says_which_frames_failed_and_scores_a_partial_run(tmp_path):
     from hqov3d.pipeline.propose import ProposeConfig, run_propose
+    from hqov3d.pipeline.runner import RunOptions
 
     kitti = need(KITTI_ROOT)
     spec = DatasetSpec(str(kitti))
     run = tmp_path / "p"
-    run_propose(spec, ProposeConfig(classes=("Car",)), run, limit=3, progress=False)
+    run_propose(spec, ProposeConfig(classes=("Car",)), run, RunOptions(limit=3), progress=False)
     rec = FrameRecord.from_json(json.loads((run / "frames" / "000001.json").read_text()))
     rec.fail("broken on purpose")
     rec.write(run)
@@ -142,8 +143,10 @@ def test_an_internal_error_in_a_frame_is_recorded_readably(tmp_path, monkeypatch
         raise ZeroDivisionError("division by zero")
 
     monkeypatch.setattr(propose, "propose_frame", broken)
+    from hqov3d.pipeline.runner import RunOptions
+
     summary = propose.run_propose(DatasetSpec(str(kitti)), propose.ProposeConfig(classes=("Car",)), tmp_path / "p",
-                                  limit=1, progress=False)
+                                  RunOptions(limit=1), progress=False)
     error = summary.failed["000000"]
     assert error.startswith("internal error of hqov3d on this frame (ZeroDivisionError: division by zero)")
     rec = json.loads((tmp_path / "p" / "frames" / "000000.json").read_text())

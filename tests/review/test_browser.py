@@ -93,8 +93,11 @@ def test_review_in_a_real_browser_then_export(browser, synth_world, review_run, 
     page.close()
 
     spec = DatasetSpec(str(synth_world))
-    plain = run_export(review_run, spec, tmp_path / "plain.pkl", ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.0), progress=False)
-    summary = run_export(review_run, spec, tmp_path / "rev.pkl", ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.0, decisions=tmp_path / "decisions.json"), progress=False)
+    plain = run_export(review_run, spec, tmp_path / "plain.pkl", ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES,
+                                                                              score_threshold=0.0), progress=False)
+    cfg = ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.0,
+                       decisions=str(tmp_path / "decisions.json"))
+    summary = run_export(review_run, spec, tmp_path / "rev.pkl", cfg, progress=False)
     assert summary.labels["pseudo"] == plain.labels["pseudo"] - 1
     before = {e["token"]: e for e in load_pickle_safely(tmp_path / "plain.pkl")["data_list"]}
     infos = load_pickle_safely(tmp_path / "rev.pkl")

@@ -78,8 +78,10 @@ def test_export_honours_the_decisions(synth_world, review_run, made, tmp_path):
     dfile = tmp_path / "decisions.json"
     dfile.write_text(json.dumps(made["data"]))
     spec = DatasetSpec(str(synth_world))
-    plain = run_export(review_run, spec, tmp_path / "plain.pkl", ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.0), progress=False)
-    summary = run_export(review_run, spec, tmp_path / "rev.pkl", ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.0, decisions=dfile), progress=False)
+    plain = run_export(review_run, spec, tmp_path / "plain.pkl", ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES,
+                                                                              score_threshold=0.0), progress=False)
+    cfg = ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=0.0, decisions=dfile)
+    summary = run_export(review_run, spec, tmp_path / "rev.pkl", cfg, progress=False)
     assert summary.labels["pseudo"] == plain.labels["pseudo"] - 1 and summary.labels["reviewed"] == 3
     assert summary.review["rejected"] == 1
     infos = load_pickle_safely(tmp_path / "rev.pkl")
@@ -102,7 +104,8 @@ def test_export_honours_the_decisions(synth_world, review_run, made, tmp_path):
     assert all("is_reviewed" not in i for e in plain_infos["data_list"] for i in e["instances"])
     items = [c for cams in entry["cam_instances"].values() for c in cams]
     assert items and all("is_reviewed" in c for c in items) and any(c["is_reviewed"] for c in items)
-    run_export(review_run, spec, tmp_path / "pcdet.pkl", ExportConfig(to="openpcdet", base_classes=BASE_CLASSES, score_threshold=0.0, decisions=dfile), progress=False)
+    cfg = ExportConfig(to="openpcdet", base_classes=BASE_CLASSES, score_threshold=0.0, decisions=dfile)
+    run_export(review_run, spec, tmp_path / "pcdet.pkl", cfg, progress=False)
     info = next(i for i in load_pickle_safely(tmp_path / "pcdet.pkl") if i["token"] == made["fid"])
     assert info["is_reviewed"].dtype == bool and info["is_reviewed"].sum() == 3
     assert not (info["is_reviewed"] & ~info["is_pseudo"]).any()
@@ -152,7 +155,8 @@ def test_an_accepted_box_is_exported_whatever_its_score(synth_world, review_run,
 
     def exported(decisions):
         out = tmp_path / f"{'rev' if decisions else 'plain'}-hi.pkl"
-        run_export(review_run, spec, out, ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=above, decisions=decisions), progress=False)
+        run_export(review_run, spec, out, ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES, score_threshold=above,
+                                                       decisions=decisions), progress=False)
         entry = next(e for e in load_pickle_safely(out)["data_list"] if e["token"] == made["fid"])
         return any(np.allclose(i["bbox_3d"], box, atol=1e-4) for i in entry["instances"] if i["is_pseudo"])
 

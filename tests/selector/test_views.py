@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from hqov3d.classes import size_prior
+from hqov3d.data.evidence import Evidence, View
 from hqov3d.data.records import Proposal
 from hqov3d.localizer import size_limit
 from hqov3d.selector import view_groups
@@ -22,7 +23,7 @@ def test_two_cameras_seeing_parts_of_one_truck_give_one_box():
     def found(idx, camera, yaw, rank):
         pts = points[idx]
         box = np.r_[pts[:, :3].mean(0), 3.4, 2.2, 2.5, yaw]
-        return ViewProposal(Proposal(box, "truck", 1.0, {"camera": camera}), rank, idx, [])
+        return ViewProposal(Proposal(box, "truck", 1.0, View(camera=camera), Evidence()), rank, idx, [])
 
     a = found(np.arange(300), "CAM_FRONT_LEFT", 0.6, 0.9)
     b = found(np.arange(300, 600), "CAM_BACK_LEFT", -0.6, 0.8)
@@ -44,7 +45,7 @@ def test_a_barrier_seen_by_two_cameras_is_grouped_by_its_returns():
 
     def found(idx, camera, rank):
         box = np.r_[points[idx].mean(0), 0.4, 1.15, 0.8, 0.0]
-        return ViewProposal(Proposal(box, "barrier", 1.0, {"camera": camera}), rank, idx, [])
+        return ViewProposal(Proposal(box, "barrier", 1.0, View(camera=camera), Evidence()), rank, idx, [])
 
     views = [found(np.arange(200), "CAM_FRONT", 0.9), found(np.arange(200, 400), "CAM_FRONT_RIGHT", 0.8)]
     assert view_groups(views, points, 0.1, 1.0, {"barrier": size_limit(size_prior("barrier"), 1.2)}) == [[0, 1]]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hqov3d.data.evidence import Evidence, View
 from hqov3d.data.records import Proposal
 from hqov3d.geometry.boxes import box_corners, points_in_boxes, transform_boxes
 from hqov3d.geometry.camera import Camera
@@ -74,6 +75,6 @@ def sequence(global_box, velocity, times, rng, ego_speed=4.0, points=40, flip_ev
         corners = box_corners(box_l[None])[0]
         assert corners[:, 0].min() > 0.5, "the test object must be in front of the camera"
         n_in = int(points_in_boxes(nonground, box_l[None]).sum())
-        props.append([Proposal(noisy, "car", 0.8, {"camera": CAMERA, "box2d": uv[0].tolist(),
-                                                    "points_in_box": n_in})])
+        props.append([Proposal(noisy, "car", 0.8, View(camera=CAMERA, box2d=uv[0].tolist()),
+                               Evidence(points_in_box=n_in))])
     return frames, props, np.array(truth)

@@ -35,12 +35,12 @@ def test_one_size_and_the_true_heading(velocity):
     assert next_id == 1
     boxes = np.concatenate(_global(frames, out))
     assert len(boxes) == len(TIMES)
-    assert {p.provenance["track_id"] for ps in out for p in ps} == {0}
+    assert {p.track.track_id for ps in out for p in ps} == {0}
     assert np.allclose(boxes[:, 3:6], boxes[0, 3:6]), "one size for the track"
     moving = np.hypot(*velocity) > 0
-    assert {p.provenance["track_moving"] for ps in out for p in ps} == {moving}
+    assert {p.track.track_moving for ps in out for p in ps} == {moving}
     for ps in out:  # the track's velocity, for the results file's velocity and attribute
-        assert np.allclose(ps[0].provenance["velocity"], velocity, atol=0.5)
+        assert np.allclose(ps[0].track.velocity, velocity, atol=0.5)
     for box, gt in zip(boxes, truth):
         if moving:  # the motion settles the half-turn the noisy proposals flip
             assert _angle(box[6], gt[6]) < np.radians(5)
@@ -60,16 +60,16 @@ def test_an_object_that_leaves_the_view_and_comes_back_keeps_its_track():
     seen = {0, 1, 2, 5, 6, 7}  # two frames unseen: within max_misses = 2
     frames, props, _ = sequence(true, (3.0, 0.0), TIMES, rng, seen=seen, flip_every=0)
     out, _ = track_sequence(frames, props, PRIOR, SelectorConfig(), TrackConfig())
-    ids = {p.provenance["track_id"] for ps in out for p in ps}
+    ids = {p.track.track_id for ps in out for p in ps}
     assert len(ids) == 1 and sum(len(ps) for ps in out) == len(seen)
     # away for longer than max_misses: a new track
     out, _ = track_sequence(frames, props, PRIOR, SelectorConfig(), TrackConfig(max_misses=1))
-    assert len({p.provenance["track_id"] for ps in out for p in ps}) == 2
+    assert len({p.track.track_id for ps in out for p in ps}) == 2
     # gap filling: the two unseen frames get the track's box, scored lower, marked
     out, _ = track_sequence(frames, props, PRIOR, SelectorConfig(), TrackConfig(fill_gaps=True))
-    filled = [(k, p) for k, ps in enumerate(out) for p in ps if p.provenance.get("gap_filled")]
+    filled = [(k, p) for k, ps in enumerate(out) for p in ps if p.track.gap_filled]
     assert [k for k, _ in filled] == [3, 4]
-    tracked = [p for ps in out for p in ps if not p.provenance.get("gap_filled")]
+    tracked = [p for ps in out for p in ps if not p.track.gap_filled]
     assert all(p.score < min(q.score for q in tracked) for _, p in filled)
     assert all(np.allclose(p.box[3:6], tracked[0].box[3:6]) for _, p in filled)
 
@@ -81,7 +81,7 @@ def test_a_single_detection_is_not_a_track_and_keeps_its_box():
     out, _ = track_sequence(frames, props, PRIOR, SelectorConfig(), TrackConfig())
     (prop,) = out[1]
     assert np.array_equal(prop.box, props[1][0].box)
-    assert prop.provenance["track_frames"] == 1 and "track_id" not in prop.provenance
+    assert prop.track.track_frames == 1 and prop.track.track_id is None
     assert prop.score < props[1][0].score  # no track's evidence behind it
 
 
@@ -127,7 +127,7 @@ def test_each_frame_moves_the_track_box_to_its_own_returns_and_2d_box_keeping_si
     exact = np.array([transform_boxes(t[None], np.linalg.inv(f.lidar2global))[0] for f, t in zip(frames, truth)])
     off = exact.copy()
     off[:, :2] += [0.35, -0.25]  # a track box placed a little wrong in every frame
-    placed = place_in_frames(off, trk, frames, [p[0].provenance for p in props], SelectorConfig(), 0.5)
+    placed = place_in_frames(off, trk, frames, [p[0].view for p in props], SelectorConfig(), 0.5)
     np.testing.assert_array_equal(placed[:, 3:], off[:, 3:])  # size and heading are the track's
     before = np.hypot(*(off[:, :2] - exact[:, :2]).T)
     after = np.hypot(*(placed[:, :2] - exact[:, :2]).T)
