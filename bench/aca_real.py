@@ -34,8 +34,9 @@ from hqov3d.data.records import read_record
 from hqov3d.denoiser.config import DenoiserConfig
 from hqov3d.denoiser.train import train_denoiser
 from hqov3d.evaluation.groundtruth import frame_ground_truth
-from hqov3d.evaluation.report import evaluate
+from hqov3d.evaluation.tables import fmt
 from hqov3d.geometry.iou import iou_3d_paired
+from hqov3d.pipeline.evaluate import EvaluateConfig, run_evaluate
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.refine import RefineConfig, run_refine
 from hqov3d.pipeline.synth import SynthConfig, generate_world
@@ -77,9 +78,9 @@ def predicted_iou_rho(ds, folder: Path, classes) -> float | None:
         rec = read_record(folder, fid)
         for p in rec.proposals if rec is not None else []:
             g = gt[names == p.name]
-            if "iou_pred" not in p.provenance:
+            if p.refinement is None:
                 continue
-            pred.append(p.provenance["iou_pred"])
+            pred.append(p.refinement.iou_pred)
             true.append(float(iou_3d_paired(np.repeat([p.box], len(g), 0), g).max()) if len(g) else 0.0)
     return float(spearmanr(pred, true).correlation) if len(pred) > 3 and np.ptp(pred) > 0 else None
 
@@ -103,7 +104,8 @@ def ground_truth_kept(ds, checkpoint: Path, classes, novel) -> float | None:
 
 
 def scores(ds, folder: Path, classes, novel, work: Path) -> dict:
-    rep = evaluate(ds, folder, list(classes), work / f"eval-{folder.name}", novel=list(novel), pictures=False)
+    rep = run_evaluate(ds, folder, work / f"eval-{folder.name}", EvaluateConfig(classes=tuple(classes),
+                                                                                novel=tuple(novel), pictures=False))
     q = rep["quality"]
     out = {"novel": {k: q["subsets"]["novel"].get(k) for k in KEYS},
            "per_class": {c: {k: q["classes"].get(c, {}).get(k) for k in KEYS} for c in novel},
@@ -166,7 +168,7 @@ def main() -> None:
                         summary = run_train_denoiser([DatasetSpec(str(data / f)) for f in train_on], cfg, folder,
                                                      progress=False)
                         res.setdefault("training", {})[f"{variant} on {', '.join(train_on)}"] = {
-                            "seconds": time.perf_counter() - t, "frames": summary["frames"],
+                            "seconds": time.perf_counter() - t, "frames": summary.frames,
                             "boxes": sum(json.loads((folder / "checkpoint.json").read_text())["trained_on"]
                                          ["box_counts"].values())}
                         ckpts[key] = folder
@@ -184,10 +186,6 @@ def main() -> None:
     args.out.write_text(json.dumps(res, indent=1))
 
 
-def _f(v) -> str:
-    return "-" if v is None else (str(v) if isinstance(v, int) else f"{v:.3f}")
-
-
 def render(res: dict) -> list[str]:
     lines = ["## ACA on real data, held out by log / sequence", "",
              f"`python bench/aca_real.py --epochs {res['epochs']} --variants {','.join(res['variants'])}`"
@@ -199,8 +197,8 @@ def render(res: dict) -> list[str]:
                   "| IoU-pred rho | mAP | base GT kept |", "| --- " * 12 + "|"]
         for row, s in p["rows"].items():
             n = s["novel"]
-            lines.append(f"| {row} | {n['gt']} | " + " | ".join(_f(n[k]) for k in KEYS[1:]) +
-                         f" | {_f(s['iou_rho'])} | {_f(s['mAP_novel'])} | {_f(s.get('gt_kept'))} |")
+            lines.append(f"| {row} | {n['gt']} | " + " | ".join(fmt(n[k]) for k in KEYS[1:]) +
+                         f" | {fmt(s['iou_rho'])} | {fmt(s['mAP_novel'])} | {fmt(s.get('gt_kept'))} |")
         lines.append("")
     if res.get("training"):
         lines += ["Training time (2 CPU cores, the epochs above):", "", "| run | frames | base boxes | seconds | "

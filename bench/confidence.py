@@ -23,6 +23,7 @@ from hqov3d.classes import resolve_classes
 from hqov3d.data import DatasetSpec
 from hqov3d.data.records import read_record
 from hqov3d.evaluation.groundtruth import frame_ground_truth
+from hqov3d.evaluation.tables import fmt
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.selector.confidence import ConfidenceConfig, box_evidence_probability
 
@@ -43,11 +44,11 @@ def proposal_rows(shared: Path, work: Path) -> list[dict]:
                 rec = read_record(folder, fid)
                 for p in rec.proposals if rec is not None else []:
                     g = gt[names == p.name]
-                    prov = p.provenance
+                    ev = p.evidence
                     rows.append({"set": name, "method": method, "cls": p.name, "novel": p.name in novel,
                                  "iou": float(bev_iou(p.box[None], g).max()) if len(g) else 0.0,
-                                 "s_iou": prov.get("s_iou", 0.0), "s_pts": prov.get("s_pts", 0.0),
-                                 "points_in_box": prov.get("points_in_box", 0), "score": p.score})
+                                 "s_iou": ev.s_iou, "s_pts": ev.s_pts or 0.0,
+                                 "points_in_box": ev.points_in_box, "score": p.score})
     return rows
 
 
@@ -101,27 +102,23 @@ def analyse(rows: list[dict]) -> dict:
     return out
 
 
-def _f(v) -> str:
-    return "-" if v is None else f"{v:.2f}"
-
-
 def render_confidence(res: dict) -> list[str]:
     lines = ["## Proposal confidence on real data (GT2D)", "",
              "Spearman's rho between each proposal's confidence (`hqov3d.selector.confidence`: the 2D score, 1 with "
              "GT2D, times a logistic P(BEV IoU >= 0.5) from S_IoU, S_pts and the LiDAR points in the box) and its true "
-             "BEV IoU. Weights fitted on base-class proposals only (`python bench/confidence.py`). With the 2D score "
-             "alone every GT2D proposal ties (rho undefined) and AP depended on file order.", ""]
+             "BEV IoU. Weights fitted on base-class proposals only (`python bench/confidence.py`).", ""]
     for method in METHODS:
         r = res[method]
         lines += [f"**{method}**: shipped weights (w_iou, w_pts, w_n, b) = {res['shipped'][method]}, refitted now "
-                  f"{r['fitted']}; {r['proposals']} proposals, rho on all novel-class proposals {_f(r['novel_rho'])}.",
+                  f"{r['fitted']}; {r['proposals']} proposals, rho on all novel-class proposals "
+                  f"{fmt(r['novel_rho'], 2)}.",
                   "", "| class | novel | proposals | rho (confidence) | rho (S_IoU alone) |",
                   "| --- | --- | --- | --- | --- |"]
         for cls, c in r["per_class"].items():
             novel = "yes" if c["novel"] else ""
-            lines.append(f"| {cls} | {novel} | {c['n']} | {_f(c['rho'])} | {_f(c['rho_s_iou'])} |")
+            lines.append(f"| {cls} | {novel} | {c['n']} | {fmt(c['rho'], 2)} | {fmt(c['rho_s_iou'], 2)} |")
         lines += ["", "Each set held out (weights fitted on the other sets' base classes): " + "; ".join(
-            f"{s} {_f(v['rho'])} ({v['n']})" for s, v in r["held_out_set"].items()), ""]
+            f"{s} {fmt(v['rho'], 2)} ({v['n']})" for s, v in r["held_out_set"].items()), ""]
     return lines
 
 

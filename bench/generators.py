@@ -24,6 +24,7 @@ from pathlib import Path
 from hqov3d.classes import NOVEL_CLASSES, NUSCENES_CLASSES
 from hqov3d.data import DatasetSpec
 from hqov3d.evaluation.quality import evaluate_output
+from hqov3d.evaluation.tables import fmt
 from hqov3d.localizer import LocalizerConfig
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.synth import SynthConfig, generate_world
@@ -86,13 +87,9 @@ def run_generators(shared: Path, work: Path, generators: dict = GENERATORS) -> d
                 "all": {k: q["all"][k] for k, _ in METRICS} | {"gt": q["all"]["gt"], "pred": q["all"]["pred"]},
                 "classes": {c: q["classes"][c]["mean_gt_bev_iou"] for c in q["classes"] if q["classes"][c]["gt"]},
                 "by_points": q["breakdown"]["by_points"],
-                "ms": {s: summary["mean_ms_per_frame"].get(s, 0.0) for s in STAGES}}
+                "ms": {s: summary.mean_ms_per_frame.get(s, 0.0) for s in STAGES}}
         print(f"done {name}", flush=True)
     return out
-
-
-def _f(v, d=3) -> str:
-    return "-" if v is None else f"{v:.{d}f}"
 
 
 def render_generators(res: dict) -> list[str]:
@@ -102,7 +99,8 @@ def render_generators(res: dict) -> list[str]:
              "with >= 1 LiDAR point of its matched BEV IoU, misses as 0; `3D IoU`: mean over matched pairs; yaw "
              "error in radians modulo pi; stage timings in ms per frame, this run, one process. \"first fitting "
              "seed\" is the earlier IMCV (the merge restarted from the next cluster only while the box projected "
-             "below IoU 0.3); every other IMCV row compares the first three seeds' boxes and keeps the best.", ""]
+             "below IoU 0.3); every other IMCV row compares the boxes of its first `localizer.seed_attempts` seeds "
+             "and keeps the best.", ""]
     for name, r in res.items():
         labels = list(r["rows"])
         classes = sorted({c for row in r["rows"].values() for c in row["classes"]})
@@ -117,9 +115,9 @@ def render_generators(res: dict) -> list[str]:
             cells = []
             for k, _ in METRICS:
                 v = row["all"][k]
-                cells.append(f"**{_f(v)}**" if k in best and v is not None and v >= best[k] - 1e-9 else _f(v))
-            cells += [_f(row["classes"].get(c)) for c in classes]
-            cells += [_f(row["ms"][s], 1) for s in ("localizer", "selector", "baseline", "total")]
+                cells.append(f"**{fmt(v)}**" if k in best and v is not None and v >= best[k] - 1e-9 else fmt(v))
+            cells += [fmt(row["classes"].get(c)) for c in classes]
+            cells += [fmt(row["ms"][s], 1) for s in ("localizer", "selector", "baseline", "total")]
             lines.append(f"| {g} | " + " | ".join(cells) + " |")
         lines.append("")
     return lines

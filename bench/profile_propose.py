@@ -44,8 +44,8 @@ WATCH = (("localizer/localizer.py", "localize"), ("localizer/localizer.py", "clu
          ("localizer/ground.py", "fit"), ("selector/selector.py", "select"),
          ("selector/selector.py", "candidate_boxes"), ("selector/continuous.py", "fit_many"),
          ("selector/fit_terms.py", "fit_terms"), ("geometry/projection.py", "project_boxes"),
-         ("selector/views.py", "fuse_views"), ("pipeline/detections.py", "imcv_detection"),
-         ("pipeline/detections.py", "finish_imcv"))
+         ("selector/views.py", "fuse_views"), ("generators/imcv.py", "_localize"),
+         ("generators/imcv.py", "_finish"))
 
 
 def cases(data: Path) -> dict[str, tuple[str, tuple[str, ...] | None]]:
@@ -68,14 +68,16 @@ def _config(classes):
 def _run(path: str, classes, limit: int | None = None) -> tuple[dict, list[dict], float]:
     """One propose run into a fresh folder: (summary, per-frame timings, wall ms)."""
     from hqov3d.data import DatasetSpec
+    from hqov3d.data.records import read_records
     from hqov3d.pipeline.propose import run_propose
+    from hqov3d.pipeline.runner import RunOptions
 
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        summary = run_propose(DatasetSpec(path), _config(classes), Path(tmp) / "out", limit=limit, progress=False)
+        summary = run_propose(DatasetSpec(path), _config(classes), Path(tmp) / "out", RunOptions(limit=limit),
+                              progress=False)
         wall = (time.perf_counter() - start) * 1e3
-        records = sorted((Path(tmp) / "out" / "frames").rglob("*.json"))
-        frames = [json.loads(p.read_text())["timings_ms"] for p in records]
+        frames = [rec.timings_ms for rec in read_records(Path(tmp) / "out").values()]
     return summary, frames, wall
 
 
@@ -93,7 +95,7 @@ def _short(func: tuple[str, int, str]) -> str:
 def profile_case(path: str, classes, repeat: int, top: int) -> dict:
     _run(path, classes)  # imports and first calls
     runs = [_run(path, classes) for _ in range(repeat)]
-    frames = runs[0][0]["frames"]
+    frames = runs[0][0].frames
     per_run = [{s: statistics.fmean(f.get(s, 0.0) for f in fr) for s in STAGES} for _, fr, _ in runs]
     stages = {s: statistics.median(r[s] for r in per_run) for s in STAGES}
     prof = cProfile.Profile()
@@ -111,7 +113,7 @@ def profile_case(path: str, classes, repeat: int, top: int) -> dict:
                 prev = watch.get(key, (0.0, 0))
                 watch[key] = (prev[0] + ct, prev[1] + calls)
     summary = runs[0][0]
-    return {"frames": frames, "detections": summary["detections"], "proposals": summary["proposals"],
+    return {"frames": frames, "detections": summary.detections, "proposals": summary.proposals,
             "ms_per_frame": stages, "ms_per_frame_runs": per_run,
             "profile_top_own": [{"function": _short(f), "own_ms_per_frame": tt * 1e3 / frames,
                                  "cum_ms_per_frame": ct * 1e3 / frames, "calls": calls} for f, tt, ct, calls in own],

@@ -35,8 +35,8 @@ def run_case(name: str, spec: DatasetSpec, classes: tuple[str, ...], work: Path)
         folder = work / f"{name}-{method}"
         summary = run_propose(spec, ProposeConfig(classes=classes, method=method), folder, progress=False)
         quality = evaluate_output(dataset, folder, classes)["all"]
-        out[method] = {"quality": quality, "ms_per_frame": summary["mean_ms_per_frame"],
-                       "frames": summary["frames"], "failed": len(summary["failed"])}
+        out[method] = {"quality": quality, "ms_per_frame": summary.mean_ms_per_frame,
+                       "frames": summary.frames, "failed": len(summary.failed)}
     return out
 
 

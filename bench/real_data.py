@@ -19,6 +19,7 @@ from pathlib import Path
 from hqov3d.classes import NOVEL_CLASSES, NUSCENES_CLASSES
 from hqov3d.data import DatasetSpec
 from hqov3d.evaluation.quality import evaluate_output
+from hqov3d.evaluation.tables import fmt
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 
 #: name, path below shared/data, classes, novel classes (the rest are base)
@@ -51,8 +52,8 @@ def run_real(shared: Path, work: Path) -> dict:
             summary = run_propose(spec, ProposeConfig(classes=classes, method=method), folder, progress=False)
             q = {"all": evaluate_output(dataset, folder, classes, subsets={"novel": novel, "base": base})}
             q.update(q["all"].pop("subsets"))  # one pass over the frames for all three
-            out[name][method] = {"quality": q, "ms_per_frame": summary["mean_ms_per_frame"],
-                                 "failed": len(summary["failed"])}
+            out[name][method] = {"quality": q, "ms_per_frame": summary.mean_ms_per_frame,
+                                 "failed": len(summary.failed)}
         print(f"done {name}", flush=True)
     return out
 
@@ -60,10 +61,6 @@ def run_real(shared: Path, work: Path) -> dict:
 COLS = (("gt", "GT"), ("mean_gt_bev_iou", "BEV IoU/GT"), ("mean_bev_iou", "matched BEV"),
         ("mean_3d_iou", "matched 3D"), ("recall_bev@0.5", "R BEV@0.5"), ("recall_3d@0.5", "R 3D@0.5"),
         ("orientation_error_rad", "yaw err"))
-
-
-def _f(v, d=3) -> str:
-    return "-" if v is None else (str(v) if isinstance(v, int) else f"{v:.{d}f}")
 
 
 def render_real(real: dict) -> list[str]:
@@ -82,7 +79,7 @@ def render_real(real: dict) -> list[str]:
                 m = pick(r[method]["quality"]) if label != "**all**" else r[method]["quality"]["all"]["all"]
                 if not m or not m.get("gt"):
                     continue
-                lines.append(f"| {label} | {method} | " + " | ".join(_f(m.get(k)) for k, _ in COLS) + " |")
+                lines.append(f"| {label} | {method} | " + " | ".join(fmt(m.get(k)) for k, _ in COLS) + " |")
         lines += ["", "By LiDAR points per box (all classes): GT / recall BEV@0.5 / mean matched BEV IoU", "",
                   "| points | " + " | ".join(METHODS) + " |", "| --- " * (len(METHODS) + 1) + "|"]
         bins = [b["bin"] for b in r["imcv"]["quality"]["all"]["breakdown"]["by_points"]]
@@ -90,7 +87,7 @@ def render_real(real: dict) -> list[str]:
             cells = []
             for method in METHODS:
                 x = r[method]["quality"]["all"]["breakdown"]["by_points"][i]
-                cells.append(f"{x['gt']} / {_f(x['recall_bev@0.5'])} / {_f(x['mean_matched_bev_iou'])}")
+                cells.append(f"{x['gt']} / {fmt(x['recall_bev@0.5'])} / {fmt(x['mean_matched_bev_iou'])}")
             if r["imcv"]["quality"]["all"]["breakdown"]["by_points"][i]["gt"]:
                 lines.append(f"| {b} | " + " | ".join(cells) + " |")
         t = {m: r[m]["ms_per_frame"].get("total", 0.0) for m in METHODS}

@@ -27,11 +27,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from hqov3d.review.build import build_review
-
 from hqov3d.classes import NUSCENES_CLASSES
 from hqov3d.data import DatasetSpec
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
+from hqov3d.pipeline.review import build_review
 from hqov3d.synth.world import SynthConfig, generate_world
 
 READY = "window.__review && window.__review.ready && document.body.dataset.ready === '1'"

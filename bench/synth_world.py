@@ -54,9 +54,9 @@ def main() -> None:
             cfg = SynthConfig(scenes=args.scenes, samples_per_scene=args.samples, workers=workers)
             start = time.perf_counter()
             summary = generate_world(Path(tmp) / f"w{workers}", cfg, progress=False)
-            runs[workers] = {"frames": summary["frames"], "seconds": time.perf_counter() - start,
-                             "frames_per_second": summary["frames_per_second"],
-                             "points_per_frame": summary["points_per_frame"]}
+            runs[workers] = {"frames": summary.frames, "seconds": time.perf_counter() - start,
+                             "frames_per_second": summary.frames_per_second,
+                             "points_per_frame": summary.points_per_frame}
         sparse = sparsity(Path(tmp) / "w1")
     real = load_stats()["classes"]
     print(f"{'workers':>8} {'frames':>7} {'seconds':>8} {'frames/s':>9} {'points/frame':>13}")

@@ -1,4 +1,4 @@
-"""Per-frame IMCV vs track-level pseudo-labels (issue 14), on the same GT2D boxes.
+"""Per-frame IMCV vs track-level pseudo-labels, on the same GT2D boxes.
 
     .venv/bin/python bench/tracks.py [--shared ../shared] [--json bench/results/tracks.json]
                                      [--markdown bench/results/tracks.md]
@@ -28,6 +28,7 @@ from hqov3d.classes import NOVEL_CLASSES, NUSCENES_CLASSES
 from hqov3d.data import DatasetSpec
 from hqov3d.errors import DataError
 from hqov3d.evaluation.quality import evaluate_output
+from hqov3d.evaluation.tables import fmt
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.synth import SynthConfig, generate_world
 from hqov3d.pipeline.track import TrackingConfig, run_track
@@ -68,8 +69,8 @@ def run_set(name: str, path: str, classes, work: Path, subsets=None, sweeps: int
         except DataError as exc:
             out["rows"][row] = {"error": str(exc)}
             continue
-        out["rows"][row] = {"quality": _quality(ds, folder, classes, subsets), "tracks": summary["tracks"],
-                            "ms_per_frame": summary["tracking_ms_per_frame"], "boxes": summary["proposals"]}
+        out["rows"][row] = {"quality": _quality(ds, folder, classes, subsets), "tracks": summary.tracks,
+                            "ms_per_frame": summary.mean_ms_per_frame, "boxes": summary.proposals}
     return out
 
 
@@ -94,10 +95,6 @@ def run_tracks(shared: Path, work: Path) -> dict:
     return res
 
 
-def _f(v, d=3) -> str:
-    return "-" if v is None else f"{v:.{d}f}"
-
-
 def sparse(q: dict) -> tuple[int, float | None, float | None]:
     """(GT, BEV IoU/GT, recall BEV@0.5) over the ground truth with fewer than 20 points (the 1-5 and 5-20 bins)."""
     rows = [q["bins"][b] for b in ("1-5", "5-20") if b in q["bins"] and q["bins"][b]["gt"]]
@@ -112,7 +109,7 @@ def _change(new: float | None, old: float | None) -> str:
 
 
 def render_tracks(res: dict) -> list[str]:
-    L = ["## Track-level pseudo-labels (issue 14)", "",
+    L = ["## Track-level pseudo-labels", "",
          "`python bench/tracks.py`: per-frame IMCV against `hqov3d track` on the same proposals (GT2D boxes). Per "
          "ground truth with >= 1 LiDAR point: BEV IoU/GT (matched BEV IoU, misses 0) and recall at BEV IoU 0.5, "
          "overall, by the box's LiDAR points, and over the boxes with fewer than 20 points (change against the "
@@ -128,17 +125,17 @@ def render_tracks(res: dict) -> list[str]:
                 L.append(f"| {set_name} | | {row} | not run: {r['error']} |")
                 continue
             for subset, q in r["quality"].items():
-                bins = " | ".join(f"{_f(q['bins'].get(b, {}).get('mean_gt_bev_iou'))} / "
-                                  f"{_f(q['bins'].get(b, {}).get('recall_bev@0.5'))}" for b in BINS)
+                bins = " | ".join(f"{fmt(q['bins'].get(b, {}).get('mean_gt_bev_iou'))} / "
+                                  f"{fmt(q['bins'].get(b, {}).get('recall_bev@0.5'))}" for b in BINS)
                 n, iou, rec = sparse(q)
                 _, iou0, rec0 = sparse(base[subset]) if subset in base else (0, None, None)
                 if row == "per-frame IMCV":
                     iou0 = rec0 = None
-                low = f"{n}, {_f(iou)}{_change(iou, iou0)}, {_f(rec)}{_change(rec, rec0)}"
+                low = f"{n}, {fmt(iou)}{_change(iou, iou0)}, {fmt(rec)}{_change(rec, rec0)}"
                 ms = r.get("ms_per_frame", {}).get("tracking")
-                L.append(f"| {set_name} | {subset} | {row} | {q['gt']} | {_f(q['mean_gt_bev_iou'])} | "
-                         f"{_f(q['mean_3d_iou'])} | {_f(q['recall_bev@0.5'])} | {_f(q['yaw_error'])} | {low} | "
-                         f"{bins} | {r.get('tracks', '-')} | {_f(ms, 1)} |")
+                L.append(f"| {set_name} | {subset} | {row} | {q['gt']} | {fmt(q['mean_gt_bev_iou'])} | "
+                         f"{fmt(q['mean_3d_iou'])} | {fmt(q['recall_bev@0.5'])} | {fmt(q['yaw_error'])} | {low} | "
+                         f"{bins} | {r.get('tracks', '-')} | {fmt(ms, 1)} |")
     L.append("")
     return L
 

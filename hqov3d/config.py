@@ -20,13 +20,12 @@ import dataclasses
 import hashlib
 import json
 import math
+import tomllib
 import types
 import typing
 from dataclasses import MISSING
 from pathlib import Path, PurePath
 from typing import Any, TypeVar
-
-import tomllib
 
 from hqov3d.errors import ConfigError
 

@@ -56,3 +56,47 @@ def test_set_reaches_the_data_and_run_tables_of_a_real_run(tmp_path, kitti_root)
     assert res.exit_code == 0, res.output
     metrics = json.loads((tmp_path / "e" / "metrics.json").read_text())
     assert metrics["config"]["evaluate"]["min_points"] == 5 and not (tmp_path / "e" / "pr_curves.png").exists()
+
+
+@pytest.mark.parametrize("setting, message", [
+    ("nms_iou=nan", "nms_iou must be a number, got NaN"),
+    ("selector.num_yaws=-1", "selector.num_yaws must be >= 0, got -1"),
+    ('method="magic"', "method must be one of imcv, baseline, baseline-ray, got 'magic'"),
+    ("seeker.score_threshold=2.0", "seeker.score_threshold must be <= 1, got 2.0"),
+    ('selector.size_scales=["a"]', "selector.size_scales[0] must be a number, got 'a'"),
+    ("localizer.seed_attempts=1.5", "localizer.seed_attempts must be an integer, got 1.5"),
+    ("selector.fit.elite=99", "selector.fit.elite must be in [1, population = 16], got 99"),
+    ("priors.car=[1.0, 2.0]", "priors.car must hold 3 values"),
+    ("confidence.imcv=[1.0, inf, 0.0, 0.0]", "confidence.imcv must be 4 finite numbers"),
+])
+def test_every_setting_is_checked_where_it_is_declared_and_named_by_its_key(setting, message):
+    import re
+
+    from hqov3d.config import build, parse_overrides
+    from hqov3d.pipeline.propose import ProposeConfig
+
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        build(ProposeConfig, parse_overrides([setting]))
+
+
+def test_every_config_class_is_validated_in_the_one_place():
+    import dataclasses
+    import importlib
+    from pathlib import Path
+
+    import hqov3d
+    from hqov3d.config import Settings
+
+    root = Path(hqov3d.__file__).parent
+    configs = set()
+    for path in sorted(root.rglob("*.py")):
+        if path.name == "__main__.py":
+            continue
+        parts = ("hqov3d",) + path.relative_to(root).with_suffix("").parts
+        module = importlib.import_module(".".join(parts[:-1] if parts[-1] == "__init__" else parts))
+        for name, obj in vars(module).items():
+            if isinstance(obj, type) and dataclasses.is_dataclass(obj) and obj.__module__ == module.__name__ \
+                    and (name.endswith("Config") or name in ("RunOptions", "DatasetSpec", "LidarSpec")):
+                configs.add(obj)
+    assert len(configs) == 24  # every command's settings and their parts
+    assert not [c.__name__ for c in configs if not issubclass(c, Settings)]

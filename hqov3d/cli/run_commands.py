@@ -117,9 +117,8 @@ def train_denoiser_cmd(
                             train={"epochs": epochs, "batch_frames": batch, "lr": lr, "device": device, "seed": seed})
     cfg = part(DenoiserConfig, values)
     summary = run_train_denoiser([dataset_spec(d, values) for d in data], cfg, out, restart=restart)
-    last = summary["history"][-1] if summary["history"] else {}  # checkpoint.json's training summary
-    typer.echo(f"trained {summary['epochs']} epochs on {summary['frames']} frames -> {out} "
-               f"(last loss {last.get('loss') or float('nan'):.4f}, {last.get('steps_per_second') or 0:.1f} steps/s)")
+    typer.echo(f"trained {summary.epochs} epochs on {summary.frames} frames -> {out} "
+               f"(last loss {summary.last_loss or float('nan'):.4f}, {summary.steps_per_second or 0:.1f} steps/s)")
 
 
 @app.command()

@@ -15,6 +15,7 @@ import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from hqov3d.data.records import FrameRecord
 from hqov3d.data.run_summary import RunSummary
 from hqov3d.errors import DataError
 from hqov3d.files import remove_temporaries, write_atomic
@@ -83,7 +84,7 @@ def _legacy(out: Path) -> Manifest | None:
     frames = []
     for path in (out / "frames").glob("*.json"):
         try:
-            frames.append(str(json.loads(path.read_text())["frame_id"]))
+            frames.append(FrameRecord.from_json(json.loads(path.read_text())).frame_id)
         except (OSError, ValueError, KeyError, TypeError, RecursionError):
             frames.append(path.stem)
     return Manifest("?", summary.fingerprint, frames=sorted(frames))

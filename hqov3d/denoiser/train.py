@@ -23,6 +23,7 @@ import dataclasses
 import logging
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +48,27 @@ from hqov3d.errors import DataError
 log = logging.getLogger(__name__)
 
 
+@dataclass
+class TrainingSummary:
+    """What ``train-denoiser`` did: the checkpoint folder, its epochs, the epoch log (``checkpoint.json``'s
+    ``history``: per epoch its loss, steps and steps per second), the frames trained on and the processes."""
+
+    out: str
+    epochs: int
+    history: list[dict]
+    frames: int
+    world_size: int = 1
+
+    @property
+    def last_loss(self) -> float | None:
+        return self.history[-1].get("loss") if self.history else None
+
+    @property
+    def steps_per_second(self) -> float | None:
+        """Of the last epoch."""
+        return self.history[-1].get("steps_per_second") if self.history else None
+
+
 def distributed(device: str) -> tuple[int, int, int]:
     """(rank, world size, local rank) of this process, joining the process group under torchrun."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -62,7 +84,7 @@ def distributed(device: str) -> tuple[int, int, int]:
 
 
 def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, out: str | Path, progress: bool = True,
-                   restart: bool = False, proposals: list[dict] | None = None) -> dict:
+                   restart: bool = False, proposals: list[dict] | None = None) -> TrainingSummary:
     """Train (or resume) on one dataset or several mixed (:class:`~hqov3d.denoiser.frames.FrameSet`) and return the
     training summary (also in ``out/checkpoint.json``). ``proposals``: per dataset, frame id -> ((P, 7) boxes, P
     names) of base-class proposals, the pairs ``train.proposal_pairs`` trains on (see
@@ -173,7 +195,7 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
         import torch.distributed as dist
 
         dist.barrier()
-    return {"out": str(out), "epochs": tc.epochs, "history": history, "frames": len(frames), "world_size": world}
+    return TrainingSummary(str(out), tc.epochs, history, len(frames), world)
 
 
 def resume_key(cfg: DenoiserConfig) -> str:

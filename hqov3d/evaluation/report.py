@@ -18,6 +18,7 @@ from hqov3d.data.io import read_json
 from hqov3d.errors import DataError, UnknownClassError
 from hqov3d.evaluation.quality import QualityAccumulator
 from hqov3d.evaluation.review import review_markdown, review_table
+from hqov3d.evaluation.tables import fmt
 from hqov3d.files import safe_name
 
 log = logging.getLogger(__name__)
@@ -27,10 +28,6 @@ def worst_frames(frames: list[dict], n: int = 3) -> list[dict]:
     """The ``n`` frames with the most missed ground truth (then the lowest mean BEV IoU)."""
     ranked = sorted((f for f in frames if f["gt"]), key=lambda f: (-f["missed"], f["mean_bev_iou"]))
     return ranked[:n]
-
-
-def _fmt(v, digits: int = 3) -> str:
-    return "-" if v is None else (f"{v:.{digits}f}" if isinstance(v, float) else str(v))
 
 
 def markdown(report: dict) -> str:
@@ -43,23 +40,23 @@ def markdown(report: dict) -> str:
                 if failed else ""), "", "## nuScenes detection metrics", "",
              "| class | AP | ATE | ASE | AOE |", "| --- | --- | --- | --- | --- |"]
     for cls, m in det["classes"].items():
-        lines.append(f"| {cls} | {_fmt(m['ap'])} | {_fmt(m['trans_err'])} | {_fmt(m['scale_err'])} | "
-                     f"{_fmt(m['orient_err'])} |")
+        lines.append(f"| {cls} | {fmt(m['ap'])} | {fmt(m['trans_err'])} | {fmt(m['scale_err'])} | "
+                     f"{fmt(m['orient_err'])} |")
     lines += ["", "| subset | classes | mAP | NDS |", "| --- | --- | --- | --- |"]
     for name, s in det["subsets"].items():
-        lines.append(f"| {name} | {', '.join(s['classes'])} | {_fmt(s['mAP'])} | {_fmt(s['NDS'])} |")
+        lines.append(f"| {name} | {', '.join(s['classes'])} | {fmt(s['mAP'])} | {fmt(s['NDS'])} |")
     cols = ["gt", "pred", "mean_bev_iou", "mean_3d_iou", "recall_bev@0.25", "recall_bev@0.5", "recall_3d@0.5",
             "precision_bev@0.5", "centre_error_m", "size_error", "orientation_error_rad"]
     lines += ["", "## Pseudo-label quality", "", "| class | " + " | ".join(cols) + " |",
               "| --- " * (len(cols) + 1) + "|"]
     for cls, m in list(q["classes"].items()) + [(f"**{k}**", v) for k, v in q["subsets"].items()]:
-        lines.append(f"| {cls} | " + " | ".join(_fmt(m[c]) for c in cols) + " |")
+        lines.append(f"| {cls} | " + " | ".join(fmt(m[c]) for c in cols) + " |")
     for key, title in (("by_range_m", "range (m)"), ("by_points", "LiDAR points")):
         lines += ["", f"Recall at BEV IoU 0.5 and mean matched BEV IoU by {title} (all classes)", "",
                   f"| {title} | GT | recall BEV@0.5 | mean matched BEV IoU |", "| --- | --- | --- | --- |"]
         for b in q["breakdown"][key]:
-            lines.append(f"| {b['bin']} | {b['gt']} | {_fmt(b['recall_bev@0.5'])} | "
-                         f"{_fmt(b['mean_matched_bev_iou'])} |")
+            lines.append(f"| {b['bin']} | {b['gt']} | {fmt(b['recall_bev@0.5'])} | "
+                         f"{fmt(b['mean_matched_bev_iou'])} |")
     lines += ["", "Worst frames (most missed boxes): " + ", ".join(
         f"`{f['frame_id']}` ({f['missed']} of {f['gt']} missed)" for f in report["worst_frames"]), ""]
     if report.get("review"):
@@ -116,9 +113,9 @@ def comparison_table(runs: list[tuple[str, dict]], subset: str = "novel") -> str
     for name, rep in runs:
         det = rep["detection"]
         s, q = det["subsets"][subset], rep["quality"]["subsets"][subset]
-        aps = " | ".join(_fmt(det["classes"].get(c, {}).get("ap")) for c in classes)
-        lines.append(f"| {name} | {aps} | {_fmt(s['mAP'])} | {_fmt(s['NDS'])} | {_fmt(q['mean_bev_iou'])} | "
-                     f"{_fmt(q['recall_bev@0.5'])} | {_fmt(q['recall_3d@0.5'])} |")
+        aps = " | ".join(fmt(det["classes"].get(c, {}).get("ap")) for c in classes)
+        lines.append(f"| {name} | {aps} | {fmt(s['mAP'])} | {fmt(s['NDS'])} | {fmt(q['mean_bev_iou'])} | "
+                     f"{fmt(q['recall_bev@0.5'])} | {fmt(q['recall_3d@0.5'])} |")
     return "\n".join(lines)
 
 

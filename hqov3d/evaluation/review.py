@@ -11,6 +11,7 @@ from __future__ import annotations
 from hqov3d.data.records import FrameRecord
 from hqov3d.evaluation.nuscenes_metrics import detection_metrics, summarise
 from hqov3d.evaluation.quality import accumulate
+from hqov3d.evaluation.tables import fmt
 from hqov3d.review.decisions import Decisions, apply_decisions
 
 COLUMNS = (("mAP", "mAP"), ("NDS", "NDS"), ("mean_bev_iou", "mean BEV IoU"), ("recall_bev@0.5", "R BEV@0.5"),
@@ -42,17 +43,13 @@ def review_comparison(dataset, records: dict[str, FrameRecord], decisions: Decis
             "before": before_side["subsets"], "after": after_side["subsets"]}
 
 
-def _fmt(v) -> str:
-    return "-" if v is None else (f"{v:.3f}" if isinstance(v, float) else str(v))
-
-
 def review_table(review: dict) -> list[str]:
     """Markdown lines: one row per subset and side."""
     lines = ["| subset | " + " | ".join(title for _, title in COLUMNS) + " |", "| --- " * (len(COLUMNS) + 1) + "|"]
     for name in review["before"]:
         for side in ("before", "after"):
             m = review[side][name]
-            lines.append(f"| {name} ({side} review) | " + " | ".join(_fmt(m.get(k)) for k, _ in COLUMNS) + " |")
+            lines.append(f"| {name} ({side} review) | " + " | ".join(fmt(m.get(k)) for k, _ in COLUMNS) + " |")
     return lines
 
 

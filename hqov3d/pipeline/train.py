@@ -18,7 +18,7 @@ from hqov3d.data import DatasetSpec
 from hqov3d.data.records import read_records
 from hqov3d.denoiser.config import DenoiserConfig
 from hqov3d.denoiser.frames import dataset_splits
-from hqov3d.denoiser.train import distributed, train_denoiser
+from hqov3d.denoiser.train import TrainingSummary, distributed, train_denoiser
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 
 log = logging.getLogger(__name__)
@@ -46,7 +46,7 @@ def read_proposals(out: Path) -> dict[str, tuple[np.ndarray, list[str]]]:
 
 
 def run_train_denoiser(specs: list[DatasetSpec], cfg: DenoiserConfig, out: str | Path, progress: bool = True,
-                       restart: bool = False) -> dict:
+                       restart: bool = False) -> TrainingSummary:
     """Train the denoiser on ``specs`` (:func:`hqov3d.denoiser.train.train_denoiser`), with base-class proposal
     pairs where ``train.proposal_pairs`` asks for them."""
     out = Path(out)

@@ -94,7 +94,7 @@ def test_train_denoiser_makes_base_proposals_and_trains_on_them(synth_world, tmp
     spec = DatasetSpec(str(synth_world), split="synth_train")
     out = tmp_path / "ck"
     summary = run_train_denoiser([spec], pairs_cfg(), out, progress=False)
-    assert summary["history"] and np.isfinite(summary["history"][-1]["loss"])
+    assert summary.history and np.isfinite(summary.history[-1]["loss"])
     base = set(DenoiserConfig().base_classes)
     names = set()
     for path in (out / "proposals" / "0" / "frames").glob("*.json"):

@@ -52,7 +52,7 @@ def test_checkpoint_files_and_trained_classes(synth_world, trained):
     assert {p.name for p in out.iterdir()} == {"model.safetensors", "optimizer.safetensors", "checkpoint.json"}
     meta = json.loads((out / "checkpoint.json").read_text())
     assert meta["epoch"] == 2 and [h["epoch"] for h in meta["history"]] == [1, 2]
-    assert meta["history"] == summary["history"]
+    assert meta["history"] == summary.history
     # 4 training frames, 2 per step: 2 steps an epoch, each with a finite loss
     assert all(h["steps"] == 2 and np.isfinite(h["loss"]) for h in meta["history"]), meta["history"]
     # the boxes trained on, per class: exactly the base-class targets of the training split, every frame once
@@ -77,8 +77,8 @@ def test_resume_continues_the_loss_curve_and_is_deterministic(synth_world, train
         train_denoiser(spec, small_denoiser_config(epochs=2, lr=5e-4), copy, progress=False)  # another lr
     longer = train_denoiser(spec, small_denoiser_config(epochs=2), copy, progress=False)  # 1 more epoch
     straight = train_denoiser(spec, small_denoiser_config(epochs=2), tmp_path / "straight", progress=False)
-    assert [h["loss"] for h in straight["history"]] == pytest.approx([h["loss"] for h in first["history"]], rel=1e-6)
-    assert [h["loss"] for h in longer["history"]] == pytest.approx([h["loss"] for h in first["history"]], rel=1e-6)
+    assert [h["loss"] for h in straight.history] == pytest.approx([h["loss"] for h in first.history], rel=1e-6)
+    assert [h["loss"] for h in longer.history] == pytest.approx([h["loss"] for h in first.history], rel=1e-6)
     w1 = load_file(str(out / "model.safetensors"))
     w2 = load_file(str(tmp_path / "straight" / "model.safetensors"))
     assert all(torch.equal(w1[k], w2[k]) for k in w1), "same seed, same weights"
@@ -86,7 +86,7 @@ def test_resume_continues_the_loss_curve_and_is_deterministic(synth_world, train
     assert all(torch.equal(w1[k], w3[k]) for k in w1), "resumed for one more epoch = trained straight"
     cfg3 = small_denoiser_config(epochs=3)
     restarted = train_denoiser(spec, cfg3, copy, progress=False, restart=True)
-    assert len(restarted["history"]) == 3
+    assert len(restarted.history) == 3
 
 
 def test_wrong_architecture_and_corrupt_weights(trained, tmp_path):

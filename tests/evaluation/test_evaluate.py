@@ -195,3 +195,16 @@ def test_metrics_do_not_depend_on_file_order(synth_world, tmp_path, mode):
     scores = [p["score"] for f in (tmp_path / "run" / "frames").glob("*.json")
               for p in json.loads(f.read_text())["proposals"]]
     assert (len(set(scores)) == 1) == (mode == "2d")  # GT2D: without calibration every score ties
+
+
+def test_compare_refuses_what_it_cannot_compare_in_one_line(tmp_path):
+    from hqov3d.errors import ConfigError
+
+    res = CliRunner().invoke(app, ["compare", f"a={tmp_path}"])
+    assert isinstance(res.exception, DataError) and "not an evaluation folder (no metrics.json" in str(res.exception)
+    res = CliRunner().invoke(app, ["compare", "--subset", "bogus", f"a={tmp_path}"])
+    assert isinstance(res.exception, ConfigError) and "subset must be one of all, base, novel" in str(res.exception)
+    (tmp_path / "metrics.json").write_text(json.dumps({"pred": "run", "detection": {"subsets": {"all": {}}},
+                                                       "quality": {"subsets": {"all": {}}}}))
+    res = CliRunner().invoke(app, ["compare", f"a={tmp_path}"])  # novel, the default, is not among its subsets
+    assert isinstance(res.exception, DataError) and "run 'a' has no 'novel' subset" in str(res.exception)

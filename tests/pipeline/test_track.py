@@ -147,10 +147,12 @@ def test_worker_processes_write_what_one_process_writes(synth_world, proposals, 
     one = run_track(proposals, DatasetSpec(str(synth_world)), tmp_path / "one", progress=False)
     two = run_track(proposals, DatasetSpec(str(synth_world)), tmp_path / "two", run=RunOptions(workers=2),
                     progress=False)
-    assert one.tracks == two.tracks > 0 and two["workers"] == 2
-    for f in read_records(tmp_path / "one"):
-        assert (tmp_path / "one" / "frames" / f"{f}.json").read_bytes() == \
-            (tmp_path / "two" / "frames" / f"{f}.json").read_bytes()
+    assert one.tracks == two.tracks > 0 and two.workers == 2
+    compared = 0
+    for path in sorted((tmp_path / "one" / "frames").glob("*.json")):
+        assert _untimed(path) == _untimed(tmp_path / "two" / "frames" / path.name)
+        compared += 1
+    assert compared == len(read_records(tmp_path / "one")) > 0
     ids = {p.track.track_id for r in read_records(tmp_path / "two").values() for p in r.proposals
            if p.track is not None and p.track.track_id is not None}
     assert ids and all(":" in i for i in ids)  # <sequence>:<n>, unique over the run

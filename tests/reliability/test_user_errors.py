@@ -52,7 +52,7 @@ def test_bad_option_values_and_files_stop_before_any_work(tmp_path):
         (base + ["--backend", "slurm"], "run.backend must be one of"),
         (base + ["--format", "las"], "data.format must be one of"),
         (base + ["--nonfinite", "ignore"], "data.nonfinite must be one of"),
-        (base + ["--set", "nms_iou=high"], "nms_iou must be float"),
+        (base + ["--set", "nms_iou=high"], "nms_iou must be a number"),
         (base + ["--set", "nope=1"], "unknown config keys ['nope']"),
         (base + ["--config", str(tmp_path / "missing.toml")], "missing.toml"),
         (base + ["--seeker", "file", "--detections", str(tmp_path / "dets.json")], "dets.json"),

@@ -171,7 +171,7 @@ def test_deterministic_and_resumable(tmp_path):
     assert again.generated_frames == 0 and _digest(a) == _digest(b)
     (a / ".synth_parts" / "scene_0001.json").unlink()  # as if killed before scene 1 finished
     resumed = generate_world(a, cfg, progress=False)
-    assert resumed["generated_frames"] == 1 and _digest(a) == _digest(b)
+    assert resumed.generated_frames == 1 and _digest(a) == _digest(b)
 
 
 def test_generation_speed_reported(tmp_path):
