@@ -1,9 +1,12 @@
 """Regenerate BENCHMARKS.md and bench/results/benchmarks.json in one run: paper-shaped quality tables, ablations,
 the confidence-weight sweep, IMCV with all ten classes novel, speed, and the tables of bench/real_data.py,
-bench/generators.py, bench/tracks.py and bench/confidence.py (rendered by bench/benchmarks_render.py).
+bench/generators.py, bench/tracks.py, bench/confidence.py, bench/sizes.py and bench/real_detector.py (rendered by
+bench/benchmarks_render.py). The paper-shaped tables (novel classes, all ten novel) follow the paper's protocol, the
+Appendix's size priors as given (``sizes.mode = fixed``), with one row of the default (sizes from the data) beside;
+every other table runs the defaults.
 
     .venv/bin/python bench/benchmarks.py [--shared ../shared] [--scenes 48] [--epochs 80]
-                                         [--only real|generators|tracks]
+                                         [--only real|generators|tracks|sizes|real_detector]
 
 ``--only`` reruns those tables alone (a few minutes), prints them and writes ``bench/results/<table>.json``;
 BENCHMARKS.md comes from a full run only, so its one stamp holds for every table in it.
@@ -30,6 +33,8 @@ from benchmarks_render import render  # bench/ is on the path as a script's fold
 from confidence import analyse, proposal_rows, render_confidence
 from generators import render_generators, run_generators
 from real_data import render_real, run_real
+from real_detector import render_real_detector, run_real_detector
+from sizes import render_sizes, run_size_tables
 from tracks import render_tracks, run_tracks
 
 from hqov3d.classes import NOVEL_CLASSES, NUSCENES_CLASSES
@@ -44,7 +49,9 @@ from hqov3d.pipeline.runner import RunOptions
 from hqov3d.pipeline.synth import SynthConfig, generate_world
 
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist", "Truck")
-RUN_KEYS = ("real", "generators", "tracks")
+RUN_KEYS = ("real", "generators", "tracks", "sizes", "real_detector")
+#: The paper's protocol in its tables: the Appendix's size priors as given (``sizes.mode = fixed``).
+PAPER = ["sizes.mode=fixed"]
 DENOISERS = {"HQ-OV3D": [], "no-super": ["model.super_category=false"], "direct": ['model.mode="direct"']}
 
 
@@ -93,6 +100,12 @@ def _rerun_only(args: argparse.Namespace, started: float) -> None:
         elif args.only == "tracks":
             tables = {"tracks": run_tracks(args.shared, Path(tmp))}
             shown = render_tracks(tables["tracks"])
+        elif args.only == "sizes":
+            tables = {"sizes": run_size_tables(args.shared, Path(tmp))}
+            shown = render_sizes(tables["sizes"])
+        elif args.only == "real_detector":
+            tables = {"real_detector": run_real_detector(args.shared, Path(tmp))}
+            shown = render_real_detector(tables["real_detector"])
         else:
             tables = {"generators": run_generators(args.shared, Path(tmp))}
             shown = render_generators(tables["generators"])
@@ -151,10 +164,11 @@ def main() -> None:
         for di, (dname, (spec, classes, split)) in enumerate(datasets.items()):
             ds = spec.open()
             rows = {}
-            runs = {"Find n' (baseline)": ("baseline", []), "HQ-OV3D* (IMCV)": ("imcv", []),
-                    "IMCV, Algorithm 1 merge without the gap test": ("imcv", ["localizer.merge_gap=inf"]),
-                    "IMCV without cluster merging": ("imcv", ["localizer.merge=false"]),
-                    "IMCV without selector": ("imcv", ["selector.enabled=false"])}
+            runs = {"Find n' (baseline)": ("baseline", PAPER), "HQ-OV3D* (IMCV)": ("imcv", PAPER),
+                    "IMCV, Algorithm 1 merge without the gap test": ("imcv", PAPER + ["localizer.merge_gap=inf"]),
+                    "IMCV without cluster merging": ("imcv", PAPER + ["localizer.merge=false"]),
+                    "IMCV without selector": ("imcv", PAPER + ["selector.enabled=false"]),
+                    "IMCV, sizes from the data (the default)": ("imcv", [])}
             folders = {}
             for row, (method, overrides) in runs.items():
                 cfg = build(ProposeConfig, {"classes": list(classes), "method": method,
@@ -163,8 +177,10 @@ def main() -> None:
                 summary = run_propose(spec, cfg, folder, progress=False)
                 folders[row] = folder
                 rows[row] = scores(ds, folder, classes, beside(folder), split)
-                if not overrides:
+                if overrides == PAPER:
                     speed.setdefault(dname, {})[method] = summary.mean_ms_per_frame
+                elif not overrides:
+                    speed[dname]["imcv, sizes from the data"] = summary.mean_ms_per_frame
             for name, label in (("HQ-OV3D", "HQ-OV3D (IMCV + ACA)"), ("no-super", "ACA without super category"),
                                 ("direct", "direct-regression refiner")):
                 out = work / f"d{di}-ref-{name}"
@@ -215,7 +231,8 @@ def main() -> None:
             table2[dname] = {}
             for method, label in (("baseline", "Find n'"), ("imcv", "HQ-OV3D (IMCV)")):
                 out = work / f"t2-{di}-{method}"
-                run_propose(spec, ProposeConfig(classes=NUSCENES_CLASSES, method=method), out, progress=False)
+                run_propose(spec, build(ProposeConfig, {"classes": list(NUSCENES_CLASSES), "method": method,
+                                                        **parse_overrides(PAPER)}), out, progress=False)
                 table2[dname][label] = scores(ds, out, NUSCENES_CLASSES, beside(out), split)
         res["tables"]["all_ten_novel"] = table2
 
@@ -243,6 +260,8 @@ def main() -> None:
         res["tables"]["generators"] = run_generators(args.shared, work / "generators")
         res["tables"]["tracks"] = run_tracks(args.shared, work / "tracks")
         res["tables"]["confidence"] = analyse(proposal_rows(args.shared, work / "real"))
+        res["tables"]["sizes"] = run_size_tables(args.shared, work / "sizes")
+        res["tables"]["real_detector"] = run_real_detector(args.shared, work / "real_detector")
     res["total_minutes"] = (time.time() - started) / 60
     res["git"] = git_head()
     args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -6,6 +6,8 @@ from __future__ import annotations
 from confidence import render_confidence
 from generators import render_generators  # bench/ is on the path as a script's folder
 from real_data import render_real
+from real_detector import render_real_detector
+from sizes import render_sizes
 from tracks import render_tracks
 
 from hqov3d.evaluation.tables import fmt
@@ -32,7 +34,9 @@ def render(res: dict) -> str:
         first = next(iter(rows.values()))
         classes = list(first["ap"])
         L += [f"## Novel classes: {dname}", "",
-              f"AP per class, mAP and NDS ({first['evaluator']}); {first['gt']} novel GT boxes.", "",
+              f"AP per class, mAP and NDS ({first['evaluator']}); {first['gt']} novel GT boxes. The paper's "
+              "protocol: every row takes the Appendix's size priors as given (`sizes.mode = fixed`), except the last, "
+              "which measures sizes from the data (the default).", "",
               "| method | " + " | ".join(classes)
               + " | mAP | NDS | mean BEV IoU | mean 3D IoU | R BEV@0.5 | R 3D@0.5 |",
               "| --- " * (len(classes) + 7) + "|"]
@@ -58,18 +62,22 @@ def render(res: dict) -> str:
                  f"{fmt(s['recall_3d@0.5'])} |")
     for dname, rows in res["tables"]["all_ten_novel"].items():
         classes = list(next(iter(rows.values()))["ap"])
-        L += ["", f"## All ten classes novel (paper Table 2): {dname}", "",
+        L += ["", f"## All ten classes novel (paper Table 2, fixed size priors): {dname}", "",
               "| method | " + " | ".join(c[:5] for c in classes) + " | mAP | NDS | R BEV@0.5 |",
               "| --- " * (len(classes) + 4) + "|"]
         for row, s in rows.items():
             L.append(f"| {row} | " + " | ".join(fmt(s["ap"][c], 2) for c in classes) + f" | {fmt(s['mAP'])} | "
                      f"{fmt(s['NDS'])} | {fmt(s['recall_bev@0.5'])} |")
     sp = res["speed"]
-    L += ["", "## Speed (2D detector excluded: GT2D)", "", "ms per frame by stage, novel classes:", "",
+    L += ["", "## Speed (2D detector excluded: GT2D)", "", "ms per frame by stage, novel classes (`baseline`, `imcv`: "
+          "fixed size priors; `imcv, sizes from the data`: the default, per frame; its measurement pass, once per "
+          "run, is in the run-length table of the class-sizes section):", "",
           "| data | method | load | ground | localizer | selector | baseline | fusion/NMS | total |",
           "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for dname in res["tables"]["novel"]:
-        for method in ("baseline", "imcv"):
+        for method in ("baseline", "imcv", "imcv, sizes from the data"):
+            if method not in sp[dname]:
+                continue  # an earlier run's JSON
             t = sp[dname][method]
             L.append(f"| {dname} | {method} | " + " | ".join(fmt(t.get(k, 0.0), 1) for k in
                      ("load", "ground", "localizer", "selector", "baseline", "nms", "total")) + " |")
@@ -102,7 +110,8 @@ def render(res: dict) -> str:
           ""]
     L += [f"Peak memory of the whole benchmark process: {sp['peak_memory_mb']:.0f} MB.", ""]
     for table, draw in (("real", render_real), ("generators", render_generators), ("tracks", render_tracks),
-                        ("confidence", render_confidence)):
+                        ("confidence", render_confidence), ("sizes", render_sizes),
+                        ("real_detector", render_real_detector)):
         if table in res["tables"]:
             L += draw(res["tables"][table])
     return "\n".join(L)

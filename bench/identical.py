@@ -4,6 +4,8 @@ version of the code, compared file by file with the same run by another.
     .venv/bin/python bench/identical.py run OUT [--shared ../shared]     # this checkout's outputs into OUT (new)
     .venv/bin/python bench/identical.py compare REFERENCE OUT            # exit 1 on any difference
     .venv/bin/python bench/identical.py check REFERENCE [--shared ...]  # run into a temporary folder, then compare
+    ... [--propose-set sizes.mode=fixed]                               # an override on every propose command
+    ... [--ignore-key fingerprint]                                     # a JSON key not compared
 
 Compared: every frame record, native label file (KITTI, Argoverse), ``results_nusc.json``, ``metrics.json``,
 ``report.md``, exported info file (unpickled), KITTI export, review page frame data, denoiser weights and what each
@@ -129,7 +131,7 @@ WORK = Path(tempfile.gettempdir()) / "hqov3d-identical-work"
 TIMING = re.compile(r"[0-9.]+ (ms/frame|boxes/s|steps/s|frames/s)")
 
 
-def run_all(dest: Path, shared: Path) -> int:
+def run_all(dest: Path, shared: Path, propose_set: list[str] | None = None) -> int:
     """Run every command in :data:`WORK`, then move the results to ``dest``; each command's stdout and exit status
     go to ``stdout/<name>.txt``. One BLAS / OpenMP thread: summation order then never changes a last bit."""
     if dest.exists():
@@ -143,6 +145,8 @@ def run_all(dest: Path, shared: Path) -> int:
            "MKL_NUM_THREADS": "1"}
     failed = 0
     for name, argv in commands(out, shared):
+        if argv[0] == "propose":  # e.g. sizes.mode=fixed: a switch meant to keep an earlier version's behaviour
+            argv = argv + [a for kv in propose_set or () for a in ("--set", kv)]
         proc = subprocess.run(HQOV3D + argv, cwd=Path.cwd(), env=env, capture_output=True, text=True)
         text = TIMING.sub(r"<T> \1", proc.stdout.replace(str(out), "<OUT>").replace(str(shared), "<SHARED>"))
         (out / "stdout" / f"{name}.txt").write_text(f"exit {proc.returncode}\n{text}")
@@ -153,22 +157,20 @@ def run_all(dest: Path, shared: Path) -> int:
     return failed
 
 
-def _plain(value, roots: dict[str, str]):
-    """A JSON / unpickled value with volatile keys dropped, arrays as lists and root paths replaced."""
+def _plain(value, roots: dict[str, str], drop: frozenset[str] = frozenset()):
+    """A JSON / unpickled value with volatile keys (and ``drop``) dropped, arrays as lists and root paths replaced."""
     import numpy as np
 
     if isinstance(value, dict):
-        return {str(k): _plain(v, roots) for k, v in value.items() if k not in VOLATILE}
+        return {str(k): _plain(v, roots, drop) for k, v in value.items() if k not in VOLATILE and k not in drop}
     if isinstance(value, (list, tuple)):
-        return [_plain(v, roots) for v in value]
+        return [_plain(v, roots, drop) for v in value]
     if isinstance(value, np.ndarray):
-        return _plain(value.tolist(), roots)
+        return _plain(value.tolist(), roots, drop)
     if isinstance(value, np.generic):
         value = value.item()
     if isinstance(value, float) and math.isnan(value):
         return "NaN"  # equal to itself
-    if isinstance(value, float) and math.isnan(value):
-        return "NaN"
     if isinstance(value, str):
         for root, name in roots.items():
             value = value.replace(root, name)
@@ -176,15 +178,15 @@ def _plain(value, roots: dict[str, str]):
     return value
 
 
-def _load(path: Path, roots: dict[str, str]):
+def _load(path: Path, roots: dict[str, str], drop: frozenset[str] = frozenset()):
     if path.suffix in (".json", ".jsonl"):
-        return _plain(json.loads(path.read_text()), roots)
+        return _plain(json.loads(path.read_text()), roots, drop)
     if path.suffix == ".pkl":
         with open(path, "rb") as f:
-            return _plain(pickle.load(f), roots)  # our own export, not an untrusted file
+            return _plain(pickle.load(f), roots, drop)  # our own export, not an untrusted file
     if path.suffix == ".js" and path.read_text().startswith("HQOV3D_REVIEW.frame("):  # a review page's frame data
         text = path.read_text().strip()
-        return _plain(json.loads(text[len("HQOV3D_REVIEW.frame("):-2]), roots)
+        return _plain(json.loads(text[len("HQOV3D_REVIEW.frame("):-2]), roots, drop)
     if path.suffix in (".txt", ".md", ".js", ".toml"):
         text = path.read_text()
         for root, name in roots.items():
@@ -193,8 +195,9 @@ def _load(path: Path, roots: dict[str, str]):
     return path.read_bytes()
 
 
-def compare(reference: Path, out: Path, shared: Path) -> list[str]:
-    """Every difference between two run folders (empty: the same behaviour)."""
+def compare(reference: Path, out: Path, shared: Path, ignore: frozenset[str] = frozenset()) -> list[str]:
+    """Every difference between two run folders (empty: the same behaviour); ``ignore``: JSON keys left out too
+    (``fingerprint`` where the configuration gained settings: it digests them all)."""
     diffs = []
 
     def files(root: Path) -> set[str]:
@@ -205,7 +208,7 @@ def compare(reference: Path, out: Path, shared: Path) -> list[str]:
     diffs += [f"only in {reference}: {f}" for f in sorted(a - b)] + [f"only in {out}: {f}" for f in sorted(b - a)]
     roots = {str(WORK): "<OUT>", str(shared.resolve()): "<SHARED>"}
     for rel in sorted(a & b):
-        left, right = _load(reference / rel, roots), _load(out / rel, roots)
+        left, right = _load(reference / rel, roots, ignore), _load(out / rel, roots, ignore)
         for side in (left, right):  # a track run's fingerprint digests its source records, timings included
             if isinstance(side, dict) and "+track" in str(side.get("method")) and "fingerprint" in side:
                 side["fingerprint"] = "<digest of the source records>"
@@ -252,17 +255,21 @@ def main() -> int:
     parser.add_argument("action", choices=("run", "compare", "check"))
     parser.add_argument("folders", nargs="+", type=Path)
     parser.add_argument("--shared", type=Path, default=Path(os.environ.get("HQOV3D_SHARED", ROOT.parent / "shared")))
+    parser.add_argument("--ignore-key", action="append", default=[], metavar="KEY",
+                        help="a JSON key not compared (repeatable), e.g. fingerprint")
+    parser.add_argument("--propose-set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a config override added to every propose command (repeatable)")
     args = parser.parse_args()
     shared = args.shared.resolve()
     if args.action == "run":
-        return 1 if run_all(args.folders[0].resolve(), shared) else 0
+        return 1 if run_all(args.folders[0].resolve(), shared, args.propose_set) else 0
     if args.action == "compare":
         reference, out = (f.resolve() for f in args.folders[:2])
     else:
         reference = args.folders[0].resolve()
         out = Path(tempfile.mkdtemp(prefix="hqov3d-identical-")) / "run"
-        run_all(out, shared)
-    diffs = compare(reference, out, shared)
+        run_all(out, shared, args.propose_set)
+    diffs = compare(reference, out, shared, frozenset(args.ignore_key))
     print("\n".join(diffs) if diffs else f"identical: every compared file of {reference} and {out}")
     return 1 if diffs else 0
 

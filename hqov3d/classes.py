@@ -160,7 +160,7 @@ class ClassMap:
 
 
 def resolve_classes(requested, vocabulary, dataset: str = "this dataset",
-                    native_elsewhere: frozenset[str] = frozenset()) -> ClassMap:
+                    native_elsewhere: frozenset[str] = frozenset(), open_vocabulary: bool = False) -> ClassMap:
     """Resolve user-typed class names against a dataset's native names.
 
     A requested name matches, in this order: a native name exactly; a native name case- and separator-insensitively
@@ -169,6 +169,8 @@ def resolve_classes(requested, vocabulary, dataset: str = "this dataset",
     (``traffic_cone`` -> Argoverse ``ON_ROAD_OBSTACLE``). A native class is never pulled in any other way: on KITTI
     ``Car`` does not bring ``Van``. ``native_elsewhere``: more names to treat as other datasets' own (several
     datasets train one model: KITTI's ``Car`` must not bring Argoverse's EMERGENCY_VEHICLE through ``car``).
+    ``open_vocabulary``: a name that matches nothing is a class of its own that no annotation covers (free text for a
+    2D detector or a detections file: ``trash can``), instead of an error.
 
     Raises:
         ValueError: an empty list, an unknown name (the one-line message lists the dataset's names) or two requested
@@ -193,9 +195,13 @@ def resolve_classes(requested, vocabulary, dataset: str = "this dataset",
         else:
             nus = to_nuscenes_name(cls)
             found = [n for n in vocab if nus is not None and to_nuscenes_name(n) == nus]
+        if not found and open_vocabulary:
+            members[cls] = ()
+            continue
         if not found:
             raise UnknownClassError(f"unknown class {cls!r} for {dataset}: its classes are {', '.join(vocab)} "
-                             f"(or a nuScenes name that maps onto one of them)")
+                                    f"(or a nuScenes name that maps onto one of them); a class no annotation has "
+                                    f"needs a 2D detector or a detections file (--seeker file, grounding-dino, owlv2)")
         for name in found:
             if name in owner:
                 raise UnknownClassError(f"classes {owner[name]!r} and {cls!r} both cover {dataset}'s {name!r}: "
@@ -225,6 +231,19 @@ def checked_priors(priors: dict) -> dict[str, tuple[float, float, float]]:
     return out
 
 
+def find_prior(cls: str, overrides: dict | None = None, members: tuple[str, ...] = ()
+               ) -> tuple[np.ndarray | None, str | None]:
+    """(3,) size prior (l, w, h) of a user class and where it came from (``user``: an override, ``table``: built
+    in), or (None, None) where there is none (:func:`size_prior` has the lookup order)."""
+    overrides = overrides or {}
+    for table, keys, source in ((overrides, (cls, *members), "user"),
+                                (PRIORS, (*members, cls, to_nuscenes_name(cls)), "table")):
+        for key in keys:
+            if key is not None and key in table:
+                return np.asarray(table[key], dtype=np.float64), source
+    return None, None
+
+
 def size_prior(cls: str, overrides: dict | None = None, members: tuple[str, ...] = ()) -> np.ndarray:
     """(3,) size prior (l, w, h) of a user class.
 
@@ -234,13 +253,11 @@ def size_prior(cls: str, overrides: dict | None = None, members: tuple[str, ...]
     Raises:
         UnknownClassError: no prior anywhere; the message says how to add one.
     """
-    overrides = overrides or {}
-    for table, keys in ((overrides, (cls, *members)), (PRIORS, (*members, cls, to_nuscenes_name(cls)))):
-        for key in keys:
-            if key is not None and key in table:
-                return np.asarray(table[key], dtype=np.float64)
-    raise UnknownClassError(f"no size prior for class {cls!r}: add one with --set 'priors.{cls}=[l, w, h]' "
-                            f"(built in: {', '.join(sorted(PRIORS))})")
+    prior, _ = find_prior(cls, overrides, members)
+    if prior is not None:
+        return prior
+    raise UnknownClassError(f"no size prior for class {cls!r}: add one with --set 'priors.{cls}=[l, w, h]', or let "
+                            f"the run measure it (sizes.mode = data) (built in: {', '.join(sorted(PRIORS))})")
 
 
 def resolve_present(requested, vocabulary, dataset: str = "this dataset",

@@ -60,3 +60,33 @@ def test_another_datasets_own_class_does_not_map_through_nuscenes():
     with pytest.raises(UnknownClassError, match="unknown class 'Van'"):
         resolve_classes(["Van"], ARGOVERSE_CLASSES)
     assert resolve_classes(["Truck"], ARGOVERSE_CLASSES).members == {"Truck": ("LARGE_VEHICLE",)}  # a truck
+
+
+def test_free_text_is_a_class_of_its_own_only_with_an_open_vocabulary():
+    cmap = resolve_classes(["trash can", "car"], KITTI_CLASSES, open_vocabulary=True)
+    assert cmap.classes == ("trash can", "car") and cmap.members == {"trash can": (), "car": ("Car",)}
+    assert cmap.class_of("Car") == "car"  # no annotation is the trash can's
+    with pytest.raises(UnknownClassError, match="needs a 2D detector or a detections file"):
+        resolve_classes(["trash can"], KITTI_CLASSES)
+
+
+def test_a_native_name_wins_over_a_nuscenes_mapping():
+    """A converted KITTI-format set with a ``bicycle`` class: ``bicycle`` is that class, not KITTI's Cyclist."""
+    from hqov3d.data.kitti import label_vocabulary
+
+    vocab = label_vocabulary(["Car", "Cyclist", "bicycle", "rider", "DontCare", "moped_scooter"])
+    assert vocab == ("Car", "Cyclist", "bicycle", "moped_scooter", "rider")  # KITTI's order, then the set's own
+    assert resolve_classes(["bicycle"], vocab).members == {"bicycle": ("bicycle",)}
+    assert resolve_classes(["cyclist"], vocab).members == {"cyclist": ("Cyclist",)}
+    assert label_vocabulary([]) == KITTI_CLASSES and label_vocabulary(["DontCare"]) == KITTI_CLASSES
+
+
+def test_a_class_without_any_prior_says_how_to_get_a_size():
+    from hqov3d.classes import find_prior, size_prior
+
+    assert find_prior("trash can") == (None, None)
+    prior, source = find_prior("Car", {}, ("Car",))
+    assert source == "table" and prior.shape == (3,)
+    assert find_prior("trash can", {"trash can": (0.6, 0.6, 1.0)})[1] == "user"
+    with pytest.raises(UnknownClassError, match="sizes.mode = data"):
+        size_prior("trash can")

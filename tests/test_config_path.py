@@ -98,5 +98,5 @@ def test_every_config_class_is_validated_in_the_one_place():
             if isinstance(obj, type) and dataclasses.is_dataclass(obj) and obj.__module__ == module.__name__ \
                     and (name.endswith("Config") or name in ("RunOptions", "DatasetSpec", "LidarSpec")):
                 configs.add(obj)
-    assert len(configs) == 24  # every command's settings and their parts
+    assert len(configs) == 25  # every command's settings and their parts
     assert not [c.__name__ for c in configs if not issubclass(c, Settings)]

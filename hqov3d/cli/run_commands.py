@@ -54,7 +54,9 @@ def propose(
                       ] = None,
     seeker: Annotated[Optional[str], typer.Option(help="gt2d, file, grounding-dino or owlv2.")] = None,
     masks: Annotated[Optional[str], typer.Option(help="box, sam or oracle (synthetic instance masks).")] = None,
-    detections: Annotated[Optional[Path], typer.Option(help="Detections file for --seeker file.")] = None,
+    detections: Annotated[Optional[Path], typer.Option(help="Detections for --seeker file: a JSON (Lines) file, or "
+                                                            "a folder of KITTI-format <frame>.txt files with a score "
+                                                            "column.")] = None,
     model_dir: Annotated[Optional[Path], typer.Option(help="Local weights of the 2D detector.")] = None,
     sam_dir: Annotated[Optional[Path], typer.Option(help="Local SAM weights.")] = None,
     device: Annotated[Optional[str], typer.Option(help="Torch device for 2D models (cpu, cuda).")] = None,

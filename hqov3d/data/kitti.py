@@ -167,11 +167,20 @@ def kitti_boxes(lab: dict, calib: KittiCalib, path: Path, frame: str) -> np.ndar
         raise DataError(str(exc), path, frame) from exc
 
 
+def label_vocabulary(types) -> tuple[str, ...]:
+    """The class names a KITTI-format dataset's labels use (KITTI's eight, in KITTI's order, then any others in
+    sorted order: a converted dataset carries its own); KITTI's eight where there are no labels."""
+    found = set(types) - {"DontCare"}
+    if not found:
+        return KITTI_CLASSES
+    return tuple(c for c in KITTI_CLASSES if c in found) + tuple(sorted(found - set(KITTI_CLASSES)))
+
+
 class KittiDataset(Dataset):
-    """Frames of a KITTI object split (``training`` by default)."""
+    """Frames of a KITTI object split (``training`` by default). Its vocabulary is the type names its label files
+    hold (:func:`label_vocabulary`)."""
 
     kind = "kitti"
-    vocabulary = KITTI_CLASSES
 
     def __init__(
         self,
@@ -204,6 +213,21 @@ class KittiDataset(Dataset):
 
     def frame_ids(self) -> list[str]:
         return list(self._ids)
+
+    @property
+    def vocabulary(self) -> tuple[str, ...]:
+        """The type names of the split's label files (read once: the first word of every line)."""
+        if getattr(self, "_vocabulary", None) is None:
+            types = set()
+            for fid in self._ids:
+                path = self._label_path(fid)
+                if path.is_file():
+                    try:
+                        types.update(line.split(None, 1)[0] for line in path.read_text().splitlines() if line.strip())
+                    except (OSError, UnicodeDecodeError):
+                        continue  # the frame's own load says what is wrong with its file
+            self._vocabulary = label_vocabulary(types)
+        return self._vocabulary
 
     def camera_names(self) -> list[str]:
         return [self.camera] if self.has_images else []

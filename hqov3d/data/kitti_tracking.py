@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 
-from hqov3d.classes import KITTI_CLASSES
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
 from hqov3d.data.frame import Frame
 from hqov3d.data.io import image_size_of, read_point_file
@@ -25,6 +24,7 @@ from hqov3d.data.kitti import (
     crop_to_view,
     kitti_boxes,
     label_columns,
+    label_vocabulary,
     parse_label_fields,
 )
 from hqov3d.errors import DataError
@@ -105,7 +105,6 @@ class KittiTrackingDataset(Dataset):
     """Frames of KITTI tracking sequences (all of a split folder's, or those ``split`` names)."""
 
     kind = "kitti-tracking"
-    vocabulary = KITTI_CLASSES
 
     def __init__(self, root: str | Path, split: str | None = None, fov_only: bool = True,
                  nonfinite: str = "error"):
@@ -178,6 +177,12 @@ class KittiTrackingDataset(Dataset):
         if key not in self._calibs:  # one file per sequence: parse it once per camera
             self._calibs[key] = KittiCalib(self.root / "calib" / f"{seq}.txt", frame, camera)
         return self._calibs[key]
+
+    @property
+    def vocabulary(self) -> tuple[str, ...]:
+        """The type names of the sequences' labels (:func:`hqov3d.data.kitti.label_vocabulary`)."""
+        return label_vocabulary({n for seq in self.sequences for lab in self.sequence_labels(seq).frames.values()
+                                 for n in lab["names"]})
 
     def sequence_labels(self, seq: str) -> SequenceLabels:
         """The parsed ``label_02/<seq>.txt`` (empty where there is none, e.g. the testing split); cached."""

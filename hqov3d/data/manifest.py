@@ -24,7 +24,7 @@ log = logging.getLogger(__name__)
 MANIFEST = "manifest.json"
 #: What a frame run writes in its folder (the only files ``overwrite`` deletes there).
 RUN_FILES = ("frames/*.json", "kitti/*.txt", "argoverse/*/per_sweep_annotations_amodal/tracked_object_labels_*.json",
-             "results_nusc.json", "summary.json", MANIFEST)
+             "results_nusc.json", "summary.json", "sizes.json", MANIFEST)
 
 
 @dataclass

@@ -37,6 +37,12 @@ class RunSummary:
             workers, backend, frames_per_second: this invocation's.
         missing_frames: frames the dataset lists without data (propose).
         boxes_per_second: refine; sequences, tracks, tracked_now (frames): track.
+        class_sizes: class -> the size the run used and where it came from (``size``, ``source``: table, user,
+            data, 2D boxes; ``instances``: the well-observed instances behind a measured one; ``start``: its
+            prior); sizing_seconds: the measurement pass's time (:mod:`hqov3d.pipeline.sizes`).
+        results_left_out: classes without a nuScenes detection name, whose boxes ``results_nusc.json`` cannot hold
+            (they are in the records and the dataset's own label files); label_names: class -> the one-word type
+            the KITTI label files give it (``trash can`` -> ``trash_can``).
     """
 
     command: str
@@ -65,6 +71,10 @@ class RunSummary:
     sequences: int | None = None
     tracks: int | None = None
     tracked_now: int | None = None
+    class_sizes: dict[str, dict] = field(default_factory=dict)
+    sizing_seconds: float = 0.0
+    results_left_out: list[str] = field(default_factory=list)
+    label_names: dict[str, str] = field(default_factory=dict)
 
     @property
     def ok_frames(self) -> int:

@@ -102,8 +102,11 @@ def mmdet3d_entry(sample_idx: int, token: str, timestamp: float, ego2global: np.
     return entry
 
 
-def write_mmdet3d_infos(path: str | Path, entries: list[dict], categories: dict[str, int], metainfo: dict) -> None:
-    payload = {"metainfo": {"categories": dict(categories), "dataset": "nuscenes", "info_version": "1.1",
+def write_mmdet3d_infos(path: str | Path, entries: list[dict], categories: dict[str, int], metainfo: dict,
+                        dataset: str = "nuscenes") -> None:
+    """The v2 info file: ``metainfo`` (``categories``, ``dataset``: ``nuscenes`` or ``kitti``, ``info_version``, and
+    the given keys) and ``data_list``."""
+    payload = {"metainfo": {"categories": dict(categories), "dataset": dataset, "info_version": "1.1",
                             **metainfo}, "data_list": entries}
     write_atomic(path, pickle.dumps(payload, protocol=4))
 

@@ -157,8 +157,9 @@ class DenoiserConfig(Settings):
         """(3,) size prior: an override in ``priors``, else the built-in one (:func:`hqov3d.classes.size_prior`)."""
         return size_prior(cls, self.priors)
 
-    def super_category(self, cls: str) -> int:
-        """The class's super category; an unlisted class takes that of the class with the nearest size prior."""
+    def super_category(self, cls: str, size=None) -> int:
+        """The class's super category; an unlisted class takes that of the class whose size prior is nearest to its
+        own (``size``: the (3,) size a run gave it; default its prior)."""
         import numpy as np
 
         from hqov3d.classes import to_nuscenes_name
@@ -166,6 +167,6 @@ class DenoiserConfig(Settings):
         for key in (cls, to_nuscenes_name(cls)):
             if key in self.super_categories:
                 return self.super_categories[key]
-        mine = np.log(self.prior(cls))
+        mine = np.log(self.prior(cls) if size is None else np.asarray(size, dtype=np.float64))
         known = [(np.abs(np.log(self.prior(k)) - mine).sum(), v) for k, v in self.super_categories.items()]
         return min(known)[1]

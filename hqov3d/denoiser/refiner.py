@@ -47,9 +47,10 @@ class Refiner:
         self.fuse_with = fuse_with
 
     @torch.no_grad()
-    def refine(self, frame, boxes: np.ndarray, names: list[str], scores_2d: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Refine one frame's (K, 7) boxes of classes ``names`` with 2D scores (K,).
+    def refine(self, frame, boxes: np.ndarray, names: list[str], scores_2d: np.ndarray,
+               priors: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Refine one frame's (K, 7) boxes of classes ``names`` with 2D scores (K,). ``priors``: class -> (3,) size
+        the run used for it (a measured size, a class the checkpoint's config does not know); else the config's.
 
         Returns:
             boxes (K, 7), predicted IoU (K,), fused confidence (K,) and (K,) which boxes are refined ones (all but
@@ -61,8 +62,10 @@ class Refiner:
         bev = torch.from_numpy(frame_bev(frame, self.cfg.bev))[None].to(dev)
         feats = self.model.features(bev)
         x = torch.as_tensor(np.asarray(boxes), dtype=torch.float32, device=dev)
-        priors = torch.as_tensor(np.array([self.cfg.prior(n) for n in names]), dtype=torch.float32, device=dev)
-        supers = torch.as_tensor([self.cfg.super_category(n) for n in names], dtype=torch.long, device=dev)
+        sizes = [np.asarray(priors[n]) if priors and n in priors else self.cfg.prior(n) for n in names]
+        supers = torch.as_tensor([self.cfg.super_category(n, s) for n, s in zip(names, sizes)], dtype=torch.long,
+                                 device=dev)
+        priors = torch.as_tensor(np.array(sizes), dtype=torch.float32, device=dev)
         frame_idx = torch.zeros(len(x), dtype=torch.long, device=dev)
         m = self.cfg.model
         frame_points = [FramePoints(frame.xyz)] if m.box_points > 0 else None

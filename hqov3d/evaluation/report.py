@@ -57,6 +57,12 @@ def markdown(report: dict) -> str:
         for b in q["breakdown"][key]:
             lines.append(f"| {b['bin']} | {b['gt']} | {fmt(b['recall_bev@0.5'])} | "
                          f"{fmt(b['mean_matched_bev_iou'])} |")
+    if report.get("class_sizes"):
+        lines += ["", "## Class sizes the run used", "", "| class | l, w, h (m) | from | instances |",
+                  "| --- | --- | --- | --- |"]
+        for cls, size in report["class_sizes"].items():
+            lines.append(f"| {cls} | {', '.join(f'{v:.2f}' for v in size['size'])} | {size['source']} | "
+                         f"{size.get('instances', 0)} |")
     lines += ["", "Worst frames (most missed boxes): " + ", ".join(
         f"`{f['frame_id']}` ({f['missed']} of {f['gt']} missed)" for f in report["worst_frames"]), ""]
     if report.get("review"):

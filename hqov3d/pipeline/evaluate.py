@@ -85,6 +85,17 @@ def run_classes(pred: Path) -> list[str]:
     return list(classes)
 
 
+def _run_sizes(pred: Path) -> dict[str, dict]:
+    """Each class's size the run used and where it came from (its summary's ``class_sizes``; {} for a results JSON
+    or a run made before sizes were recorded)."""
+    if not pred.is_dir():
+        return {}
+    try:
+        return dict(read_run_summary(pred).class_sizes or {})
+    except DataError:
+        return {}
+
+
 def run_evaluate(dataset: Dataset, pred: str | Path, out: str | Path, cfg: EvaluateConfig | None = None,
                  split: str | None = None, config: dict | None = None, overwrite: bool = False) -> dict:
     """Evaluate a run (see the module docstring); returns what ``metrics.json`` holds.
@@ -121,7 +132,15 @@ def run_evaluate(dataset: Dataset, pred: str | Path, out: str | Path, cfg: Evalu
     if partial:
         log.warning("the run covers %d of the %d frames of %s: scoring those (with the loader's ground truth)",
                     len(records), len(known), dataset.root)
-    cmap = resolve_classes(classes, dataset.vocabulary, f"{dataset.kind} data at {dataset.root}")
+    where = f"{dataset.kind} data at {dataset.root}"
+    cmap = resolve_classes(classes, dataset.vocabulary, where, open_vocabulary=True)
+    unlabelled = [c for c in cmap.classes if not cmap.members[c]]
+    if unlabelled:  # classes nobody annotated (free text): nothing to score them against
+        if len(unlabelled) == len(cmap.classes):
+            raise DataError(f"none of the classes {', '.join(unlabelled)} has annotations in {dataset.root} (its "
+                            f"classes: {', '.join(dataset.vocabulary)}): nothing to score", pred)
+        log.warning("classes %s have no annotations in %s: not scored", ", ".join(unlabelled), dataset.root)
+        cmap = resolve_classes([c for c in cmap.classes if cmap.members[c]], dataset.vocabulary, where)
     classes = list(cmap.classes)
     if not pred.is_dir():  # a results JSON names nuScenes classes: back to the requested ones
         by_nus = {}
@@ -144,6 +163,9 @@ def run_evaluate(dataset: Dataset, pred: str | Path, out: str | Path, cfg: Evalu
     report = {"pred": str(pred), "dataset": str(dataset.root), "config": config or {}, "frames": len(records),
               "failed_frames": failed, "frames_of_dataset": len(known), "classes": list(classes),
               "subsets": subsets, "detection": det, "quality": quality, "worst_frames": worst_frames(acc.frames)}
+    sizes = _run_sizes(pred)
+    if sizes:
+        report["class_sizes"] = sizes
     if review is not None:
         report["review"] = review_comparison(dataset, records, review, cmap, subsets, truth, split, cfg.min_points)
     folder.claim(fingerprint([str(pred.resolve()), classes, base, novel, split, cfg.min_points, camera_view]

@@ -11,8 +11,11 @@ file its entries are kept and only ``instances`` / ``cam_instances`` change: bas
 velocity and the file's per-camera items, pseudo-labels get velocity 0 and per-camera items of their own; otherwise
 sensor paths are written as mmdetection3d's converter writes them, file names that its nuScenes configs'
 ``data_prefix`` completes),
-``openpcdet`` (nuScenes info ``.pkl``) for nuScenes-like data, and ``kitti`` (:mod:`hqov3d.pipeline.export_kitti`;
-``ImageSets/train.txt`` lists the exported frames) for KITTI object and tracking and Argoverse data. Entries built from
+``openpcdet`` (nuScenes info ``.pkl``) for nuScenes-like data, ``kitti`` (:mod:`hqov3d.pipeline.export_kitti`;
+``ImageSets/train.txt`` lists the exported frames) for KITTI object and tracking and Argoverse data, and ``mmdet3d``
+for KITTI object and tracking data too (mmdetection3d's KITTI v2 infos, camera-frame boxes:
+:func:`hqov3d.pipeline.export_infos.kitti_mmdet3d_entry`; a run's class outside KITTI's eight joins the label map
+under its own name, spaces and all). Entries built from
 frames (:mod:`hqov3d.pipeline.export_infos`) carry the real sensor records, previous LiDAR sweeps and per-camera
 instances where the loader has them (:mod:`hqov3d.data.training_sensors`). Each frame's entry is built as soon as it
 is loaded, so only the entries, not the frames, are held until the file is written. An info export refuses to replace
@@ -47,7 +50,9 @@ from hqov3d.errors import DataError
 from hqov3d.files import write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
 from hqov3d.pipeline.export_infos import (
+    MMDET3D_KITTI_CLASSES,
     gt_attributes,
+    kitti_mmdet3d_entry,
     mmdet3d_frame_entry,
     openpcdet_frame_info,
     padded_openpcdet_frames,
@@ -157,7 +162,8 @@ def _categories(given: dict[str, int] | None) -> dict[str, int]:
 
 
 def _labelled(labels: FrameLabels, cats: dict[str, int]) -> FrameLabels:
-    """Names as the label map knows them (``Car`` -> ``car``); names it lacks get label -1 (ignored)."""
+    """Names as the label map knows them (``Car`` -> ``car``); names it lacks get label -1 (ignored; the run's own
+    classes are added to the map before, so only other names are)."""
     names = tuple(n if n in cats else (to_nuscenes_name(n) or n) for n in labels.names)
     return dataclasses.replace(labels, names=names)
 
@@ -179,9 +185,12 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, cfg:
     run = read_run_summary(predictions)
     review = load_run_decisions(decisions, predictions)
     dataset = dataclasses.replace(spec, sweeps=1).open()  # counts and paths refer to the keyframe sweep
-    if (fmt == "kitti") != (dataset.kind in KITTI_SOURCES):
-        raise DataError(f"--format {fmt} does not fit {dataset.kind} data: KITTI (object, tracking) and Argoverse "
-                        "data export as 'kitti', nuScenes-like data as 'mmdet3d' or 'openpcdet'", spec.path)
+    kitti_source = dataset.kind in KITTI_SOURCES
+    if (fmt == "kitti" and not kitti_source) or (fmt == "openpcdet" and kitti_source) or (
+            fmt == "mmdet3d" and dataset.kind == "argoverse"):
+        raise DataError(f"--format {fmt} does not fit {dataset.kind} data: KITTI (object, tracking) data exports as "
+                        "'kitti' or 'mmdet3d' (mmdetection3d's KITTI infos), Argoverse data as 'kitti', nuScenes-like "
+                        "data as 'mmdet3d' or 'openpcdet'", spec.path)
     base = BaseClasses(base_classes, dataset, run.classes)
     if fmt == "kitti":  # only once the inputs are known to be good
         folder.claim(fingerprint([fmt, list(base_classes), score_threshold, run.fingerprint]
@@ -190,7 +199,17 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, cfg:
         check_info_target(out, overwrite)
     v2_source = isinstance(dataset, Mmdet3dInfoDataset) and dataset.layout == "v2"
     roots = dataset.roots if isinstance(dataset, Mmdet3dInfoDataset) else [dataset.root]
-    cats = _categories({v: k for k, v in dataset.categories.items()} if v2_source else None)
+    if kitti_source:  # mmdetection3d's KITTI label order; the dataset's own base names join it
+        cats = {n: i for i, n in enumerate(MMDET3D_KITTI_CLASSES)}
+        extra = sorted(base.native)
+    else:
+        cats = _categories({v: k for k, v in dataset.categories.items()} if v2_source else None)
+        extra = []
+    for name in extra + list(run.classes):  # a class the label map lacks joins it (a class nobody annotated)
+        known = name if name in cats or kitti_source else (to_nuscenes_name(name) or name)
+        if known not in cats:
+            cats[known] = max(cats.values(), default=-1) + 1
+            log.info("class %r joins the label map as %d", known, cats[known])
     data_list, infos, missing, counts = [], [], [], {"base": 0, "pseudo": 0, **({"reviewed": 0} if review else {})}
     unknown: set[str] = set()
     dropped_total: dict[str, int] = {}
@@ -208,7 +227,7 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, cfg:
             continue
         record, seen = apply_decisions(record, review) if review else (record, None)
         labels, dropped, reviewed = frame_labels(frame, record, base, score_threshold, seen)
-        if fmt == "kitti" and not frame.cameras:
+        if kitti_source and not frame.cameras:
             log.warning("leaving frame %s out of the export: it has no camera for KITTI's image frame", fid)
             missing.append(fid)
             continue
@@ -224,6 +243,8 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, cfg:
             infos.append(openpcdet_frame_info(dataset.point_file(fid), roots, frame, labels))
             if review:
                 infos[-1]["is_reviewed"] = reviewed.copy()
+        elif kitti_source:  # mmdetection3d's KITTI infos
+            data_list.append(kitti_mmdet3d_entry(dataset.point_file(fid), dataset.root, index, frame, labels, cats))
         else:  # built now: the frame (points, images) is not kept
             labels = _labelled(labels, cats)
             unknown.update(set(labels.names) - set(cats))
@@ -238,7 +259,8 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, cfg:
         write_mmdet3d_infos(out, data_list, cats, {"version": EXPORT_VERSION, "pseudo_labels": {
             "method": run.method, "score_threshold": score_threshold, "base_classes": base.names,
             "source": str(predictions.resolve()),
-            **({"decisions": str(Path(decisions).resolve()), "review": review.counts()} if review else {})}})
+            **({"decisions": str(Path(decisions).resolve()), "review": review.counts()} if review else {})}},
+            "kitti" if kitti_source else "nuscenes")
     elif fmt == "openpcdet":
         write_openpcdet_infos(out, infos)
     else:  # the frame list KITTI tools train on (OpenPCDet reads ImageSets/train.txt)

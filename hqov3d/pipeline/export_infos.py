@@ -1,5 +1,6 @@
 """``hqov3d export --to mmdet3d / openpcdet`` for frames that have no info entry of their own (a nuScenes dataroot,
-``hqov3d synth`` output, legacy / OpenPCDet info files): one entry per frame from its sensor records.
+``hqov3d synth`` output, legacy / OpenPCDet info files, KITTI object and tracking data): one entry per frame from
+its sensor records.
 
 The LiDAR calibration, ego poses, camera records and previous sweeps come from ``Frame.meta`` where the loader
 gives them (:mod:`hqov3d.data.nuscenes`: ``sensors``, ``lidar_sweeps``, ``ann_attributes``). Without them the LiDAR
@@ -24,6 +25,7 @@ from hqov3d.data.training_sensors import (
     mmdet3d_lidar_sweeps,
     openpcdet_sweeps,
 )
+from hqov3d.geometry.box_conversions import boxes_to_kitti
 
 
 def relative_path(path: Path, roots: list[Path]) -> str:
@@ -124,3 +126,56 @@ def v2_source_entry(dataset, frame, labels: FrameLabels, cats: dict[str, int], b
         dataset.categories.get(int(c.get("bbox_label_3d", -1)), "other"))] + pseudo.get(cam, [])
         for cam in list(given) + [c for c in frame.cameras if c not in given]}
     return entry
+
+
+#: mmdetection3d's ``KittiDataset`` label order (``update_infos_to_v2``'s KITTI classes); other names join after.
+MMDET3D_KITTI_CLASSES = ("Pedestrian", "Cyclist", "Car", "Van", "Truck", "Person_sitting", "Tram", "Misc")
+
+
+def kitti_mmdet3d_entry(point_file: Path, root: Path, index: int, frame: Frame, labels: FrameLabels,
+                        cats: dict[str, int]) -> dict:
+    """The v2 ``data_list`` entry of a KITTI (object or tracking) frame as mmdetection3d's KITTI converter writes it.
+
+    ``instances[i]['bbox_3d']`` is ``[x, y, z, l, h, w, rotation_y]`` with the bottom centre in the rectified camera-0
+    frame (``CameraInstance3DBoxes``; ``KittiDataset`` turns it to LiDAR with ``images.CAM2.lidar2cam``);
+    ``images.CAM2``: ``cam2img`` = P2 (4, 4), ``lidar2cam`` = ``R0_rect @ Tr_velo_to_cam``, ``lidar2img``. The
+    calibration is stored composed: ``images.R0_rect`` is the identity and ``lidar_points.Tr_velo_to_cam`` the
+    product, which gives every transform mmdetection3d derives. Paths: bare file names for KITTI object data (the
+    converter's; its configs' ``data_prefix`` completes them), else relative to ``root``. ``sample_idx``: the frame
+    id as a number where it is one (KITTI object), else ``index``. ``is_pseudo`` and ``score`` as in
+    :func:`hqov3d.data.training_infos.mmdet3d_instances`; ``cam_instances['CAM2']`` repeats the instances (the
+    mono-3D pipelines read it)."""
+    cam = next(iter(frame.cameras.values()))
+    rect = np.asarray(frame.meta.get("rect_from_lidar", cam.lidar2cam), dtype=np.float64)
+    p2 = np.eye(4)
+    p2[:3] = cam.intrinsics @ (cam.lidar2cam @ np.linalg.inv(rect))[:3]
+    kitti = boxes_to_kitti(labels.boxes, rect) if len(labels.boxes) else np.zeros((0, 8))
+    box2d = cam.project_boxes(labels.boxes)[0] if len(labels.boxes) else np.zeros((0, 4))
+    bottom = kitti[:, 3:6] - np.c_[np.zeros(len(kitti)), kitti[:, 0] / 2, np.zeros(len(kitti))]  # the box centre
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uvw = np.c_[bottom, np.ones(len(bottom))] @ p2[:3].T
+        uv = uvw[:, :2] / uvw[:, 2:3]
+    instances = []
+    for i, name in enumerate(labels.names):
+        h, w, length, x, y, z, ry, alpha = (float(v) for v in kitti[i])
+        label = int(cats.get(name, -1))
+        instances.append({"bbox": [float(v) for v in box2d[i]], "bbox_label": label,
+                          "bbox_3d": [x, y, z, length, h, w, ry], "bbox_label_3d": label,
+                          "depth": float(uvw[i, 2]), "center_2d": [float(uv[i, 0]), float(uv[i, 1])],
+                          "num_lidar_pts": int(labels.num_points[i]), "truncated": 0.0, "occluded": 0,
+                          "alpha": alpha, "difficulty": 0, "is_pseudo": bool(labels.pseudo[i]),
+                          "score": float(labels.scores[i]), "index": i, "group_id": i})
+    native = frame.dataset == "kitti"
+
+    def path(p: Path | None) -> str:
+        return "" if p is None else Path(p).name if native else relative_path(Path(p), [root])
+
+    width, height = cam.image_size
+    image = {"img_path": path(cam.image_path), "height": int(height), "width": int(width),
+             "cam2img": matrix_list(p2), "lidar2cam": matrix_list(rect), "lidar2img": matrix_list(p2 @ rect)}
+    fid = frame.frame_id
+    return {"sample_idx": int(fid) if fid.isdigit() else int(index), "token": fid,
+            "images": {"CAM2": image, "R0_rect": matrix_list(np.eye(4))},
+            "lidar_points": {"num_pts_feats": int(frame.points.shape[1]), "lidar_path": path(point_file),
+                             "Tr_velo_to_cam": matrix_list(rect), "Tr_imu_to_velo": matrix_list(np.eye(4))},
+            "instances": instances, "cam_instances": {"CAM2": [dict(i) for i in instances]}}

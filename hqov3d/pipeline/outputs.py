@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hqov3d.classes import to_nuscenes_name
 from hqov3d.data.frame import Frame
 from hqov3d.data.label_files import (
     argoverse_label_records,
@@ -80,6 +81,18 @@ def write_outputs(out: Path, frame_ids: list[str], records: dict[str, FrameRecor
             results[f] = (nuscenes_result_boxes(f, r.boxes, list(r.names), r.scores, r.lidar2global,
                                                 _velocities(r)) if r.proposals else [])
         write_nuscenes_results(Path(out) / "results_nusc.json", results, {"hqov3d_method": summary.method})
+        left_out = sorted({n for r in ok for n in r.names if to_nuscenes_name(n) is None})
+        if left_out:  # the devkit's format names its ten classes only
+            labelled = any(r.dataset in ("kitti", "kitti-tracking", "argoverse") for r in ok)
+            own = " and its label files" if labelled else ""
+            log.warning("results_nusc.json holds nuScenes' ten classes only: the boxes of %s are in the run's records "
+                        "(%s)%s", ", ".join(left_out), Path(out) / "frames", own)
+        summary.results_left_out = left_out
+    kitti = [r for r in ok if r.dataset in ("kitti", "kitti-tracking")]
+    summary.label_names = {n: "_".join(n.split()) for r in kitti for n in r.names if "_".join(n.split()) != n}
+    if summary.label_names:
+        log.info("KITTI label files name a type with one word: %s", ", ".join(
+            f"{k!r} as {v!r}" for k, v in sorted(summary.label_names.items())))
     skipped: dict[str, int] = {}
     for r in ok:
         for s in r.skipped:

@@ -27,6 +27,7 @@ from hqov3d.pipeline.generators import METHODS, BoxGenerator, FrameInput, make_g
 from hqov3d.pipeline.outputs import write_outputs
 from hqov3d.pipeline.ray_backend import resolved
 from hqov3d.pipeline.runner import Job, RunOptions, WorkItem, frame_items, run_items
+from hqov3d.pipeline.sizes import class_starts, run_sizes
 from hqov3d.seeker import (
     Detection2D,
     SeekerConfig,
@@ -37,6 +38,7 @@ from hqov3d.seeker import (
 )
 from hqov3d.selector import SelectorConfig
 from hqov3d.selector.confidence import ConfidenceConfig, proposal_confidence
+from hqov3d.selector.sizes import SizeConfig
 
 log = logging.getLogger(__name__)
 
@@ -46,16 +48,19 @@ class ProposeConfig(Settings):
     """Everything ``hqov3d propose`` does (defaults: the paper's novel classes, GT2D boxes, box masks).
 
     Attributes:
-        classes: classes to propose boxes for; each needs a size prior.
+        classes: classes to propose boxes for: dataset classes, or any name for a 2D detector or detections file.
         method: ``imcv`` (HQ-OV3D's generator), ``baseline`` (the official Find n' Propagate box seeker) or
             ``baseline-ray`` (this project's earlier variant of it); see :mod:`hqov3d.pipeline.generators`.
         baseline: both baselines' settings (:class:`~hqov3d.baseline.BaselineConfig`).
         priors: class -> (l, w, h) in metres, overriding the built-in priors (the paper's Appendix table and the
-            native classes' in :data:`hqov3d.classes.PRIORS`); a run fills in every class's effective prior.
+            native classes' in :data:`hqov3d.classes.PRIORS`); a start for the size measurement, or the size as it
+            is with ``sizes.mode = "fixed"``. A run's recorded config carries every class's size as used.
         nms_iou: proposals of one class overlapping more than this in BEV are one object (seen by two cameras);
             ``imcv`` and ``baseline-ray`` only (the official Find n' merges nothing across cameras).
-        confidence: how each proposal's score is made (:mod:`hqov3d.selector.confidence`): by default the 2D score
-            times a calibrated probability that the box is right, from the generator's own evidence.
+        confidence: how each proposal's score is made (:mod:`hqov3d.selector.confidence`): by default a calibrated
+            probability that the box is right, from the generator's own evidence and the 2D score.
+        sizes: how each class's size is found (:mod:`hqov3d.selector.sizes`): measured from the run's
+            well-observed instances (``data``, the default), or the prior as given (``fixed``, the paper's protocol).
     """
 
     classes: tuple[str, ...] = NOVEL_CLASSES
@@ -68,6 +73,7 @@ class ProposeConfig(Settings):
     priors: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     nms_iou: float = setting(0.1, ge=0.0, le=1.0)
     confidence: ConfidenceConfig = field(default_factory=ConfidenceConfig)
+    sizes: SizeConfig = field(default_factory=SizeConfig)
 
     def check(self) -> None:
         self.priors = checked_priors(self.priors)
@@ -82,7 +88,7 @@ class ProposeConfig(Settings):
 
     def generator(self) -> BoxGenerator:
         """The box generator of :attr:`method` with its settings."""
-        return make_generator(self.method, self.localizer, self.selector, self.baseline, self.nms_iou)
+        return make_generator(self.method, self.localizer, self.selector, self.baseline, self.nms_iou, self.sizes)
 
 
 @dataclass
@@ -147,12 +153,18 @@ class ProposeJob(Job):
         return ProposeWorker(self.spec, self.cfg)
 
 
+def run_classes(cfg: ProposeConfig, dataset, where: str = "this dataset"):
+    """The run's classes resolved on the dataset's names: with a 2D detector or a detections file any name is a
+    class (free text: its prompt and the label it matches), with GT2D only those the annotations have."""
+    return resolve_classes(cfg.classes, dataset.vocabulary, where, open_vocabulary=cfg.seeker.seeker != "gt2d")
+
+
 class ProposeWorker:
     """One process's dataset, seeker, mask source and box generator (models load once per process)."""
 
     def __init__(self, spec: DatasetSpec, cfg: ProposeConfig) -> None:
         self.dataset, self.cfg, self.generator = spec.open(), cfg, cfg.generator()
-        cmap = resolve_classes(cfg.classes, self.dataset.vocabulary, f"{self.dataset.kind} data")
+        cmap = run_classes(cfg, self.dataset, f"{self.dataset.kind} data")
         # GT2D matches annotations by their native names; detectors and detection files by the classes' own names
         self.classes = cmap.label_to_class() if cfg.seeker.seeker == "gt2d" else {c: c for c in cmap.classes}
         self.seeker = make_seeker(cfg.seeker)
@@ -202,24 +214,40 @@ def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, run: Run
     folder = RunFolder(out, "propose", inputs)
     check_seeker_files(cfg.seeker)
     dataset = spec.open()
-    cmap = resolve_classes(cfg.classes, dataset.vocabulary, f"{dataset.kind} data at {spec.path}")
-    # the run's config carries every class's effective prior (the dataset's own where it has one)
-    cfg = dataclasses.replace(cfg, priors={**cfg.priors, **{c: tuple(float(v) for v in cfg.prior(c, cmap.members[c]))
-                                                             for c in cmap.classes}})
+    cmap = run_classes(cfg, dataset, f"{dataset.kind} data at {spec.path}")
+    # the fingerprint covers every class's prior as a start (the dataset's own where it has one)
+    starts, sources = class_starts(cfg, cmap)
+    cfg = dataclasses.replace(cfg, priors={**cfg.priors, **{c: s for c, s in starts.items() if s is not None}})
     frame_ids = dataset.frame_ids()[:run.limit] if run.limit else dataset.frame_ids()
     fp = fingerprint({"spec": resolved(spec), "cfg": _resolved_seeker(cfg)})  # ./data and /abs/data are one run
     _warn_foreign_detections(cfg, dataset, spec.path)
     folder.claim(fp, frame_ids, overwrite)
+    started = time.perf_counter()
+    built: list[ProposeWorker] = []  # this process's worker, made only where the measurement needs one
+
+    def worker() -> ProposeWorker:
+        if not built:
+            built.append(ProposeWorker(spec, cfg))
+        return built[0]
+
+    sizes = run_sizes(cfg, cmap, starts, sources, worker, frame_ids, out, fp, progress)
+    measured = time.perf_counter() - started
+    # the run's config carries every class's size as used: what track and refine take on
+    cfg = dataclasses.replace(cfg, priors={**cfg.priors, **{c: s.size for c, s in sizes.items()}})
     remote = run.backend == "ray"
     job = ProposeJob(resolved(spec) if remote else spec, cfg, fp, str(out.resolve() if remote else out))
-    result = run_items(job, frame_items(frame_ids), run, progress, desc=f"propose ({cfg.method})")
+    local = built[0] if built and run.workers <= 1 and not remote else None
+    if local is not None:
+        local.cfg = cfg
+    result = run_items(job, frame_items(frame_ids), run, progress, desc=f"propose ({cfg.method})", local_worker=local)
     config = dataclasses.asdict(cfg)
+    wall = result.wall_seconds + measured
     summary = RunSummary("propose", cfg.method, fp, list(cmap.classes),
                          {c: list(cmap.members[c]) for c in cmap.classes}, dataclasses.asdict(spec), config, config,
-                         wall_seconds=result.wall_seconds, processed=len(result.processed), workers=run.workers,
+                         wall_seconds=wall, processed=len(result.processed), workers=run.workers,
                          backend=run.backend, missing_frames=dataset.missing_frames(),
-                         frames_per_second=len(result.processed) / result.wall_seconds
-                         if result.processed and result.wall_seconds > 0 else None)
+                         frames_per_second=len(result.processed) / wall if result.processed and wall > 0 else None,
+                         class_sizes={c: s.to_json() for c, s in sizes.items()}, sizing_seconds=measured)
     write_outputs(out, frame_ids, result.records, summary)
     folder.write_summary(summary)
     return summary

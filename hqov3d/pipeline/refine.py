@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hqov3d.config import Settings, fingerprint, setting
+from hqov3d.config import Settings, build, fingerprint, setting
 from hqov3d.data import DatasetSpec
 from hqov3d.data.evidence import Refinement
 from hqov3d.data.frame import Frame
@@ -25,6 +25,7 @@ from hqov3d.data.records import FrameRecord, Proposal, read_record, read_records
 from hqov3d.data.run_summary import RunSummary, read_run_summary
 from hqov3d.errors import ConfigError, DataError
 from hqov3d.pipeline.outputs import write_outputs
+from hqov3d.pipeline.propose import ProposeConfig
 from hqov3d.pipeline.ray_backend import resolved
 from hqov3d.pipeline.runner import Job, RunOptions, WorkItem, frame_items, run_items
 
@@ -66,22 +67,24 @@ class RefineJob(Job):
     fingerprint: str
     method: str
     out: str
+    priors: dict | None = None
 
     @property
     def num_gpus(self) -> float:
         return 1.0 if self.cfg.device.startswith("cuda") else 0.0
 
     def build(self) -> RefineWorker:
-        return RefineWorker(self.spec, self.checkpoint, self.cfg, self.proposals)
+        return RefineWorker(self.spec, self.checkpoint, self.cfg, self.proposals, self.priors)
 
 
 class RefineWorker:
     """One process's dataset and refiner (the network loads once per process)."""
 
-    def __init__(self, spec: DatasetSpec, checkpoint: str | Path, cfg: RefineConfig, proposals: str | Path) -> None:
+    def __init__(self, spec: DatasetSpec, checkpoint: str | Path, cfg: RefineConfig, proposals: str | Path,
+                 priors: dict | None = None) -> None:
         from hqov3d.denoiser.refiner import Refiner
 
-        self.spec, self.proposals, self.dataset = spec, Path(proposals), spec.open()
+        self.spec, self.proposals, self.dataset, self.priors = spec, Path(proposals), spec.open(), priors
         self.refiner = Refiner(checkpoint, cfg.device, cfg.t_start, cfg.steps, cfg.iou_weight, cfg.gate, cfg.fuse_with)
         self.known = set(self.dataset.frame_ids())
 
@@ -98,7 +101,7 @@ class RefineWorker:
         t0 = time.perf_counter()
         frame = self.dataset.load_frame(fid)
         t1 = time.perf_counter()
-        rec.proposals = refined_proposals(self.refiner, frame, source.proposals)
+        rec.proposals = refined_proposals(self.refiner, frame, source.proposals, self.priors)
         t2 = time.perf_counter()
         rec.dataset, rec.detections, rec.lidar2global = frame.dataset, source.detections, frame.lidar2global
         rec.skipped = source.skipped
@@ -106,13 +109,14 @@ class RefineWorker:
         return [(rec, frame)]
 
 
-def refined_proposals(refiner, frame: Frame, props: list[Proposal]) -> list[Proposal]:
+def refined_proposals(refiner, frame: Frame, props: list[Proposal], priors: dict | None = None) -> list[Proposal]:
     """A frame's proposals refined by a :class:`~hqov3d.denoiser.refiner.Refiner`, each with its
-    :class:`~hqov3d.data.evidence.Refinement` (box and score before, predicted IoU, whether it changed)."""
+    :class:`~hqov3d.data.evidence.Refinement` (box and score before, predicted IoU, whether it changed);
+    ``priors``: class -> the size the proposals' run used."""
     boxes = np.array([p.box for p in props], dtype=np.float64).reshape(-1, 7)
     scores = np.array([p.score if refiner.fuse_with == "proposal" or p.view is None or p.view.score_2d is None
                        else p.view.score_2d for p in props])
-    refined, iou, fused, changed = refiner.refine(frame, boxes, [p.name for p in props], scores)
+    refined, iou, fused, changed = refiner.refine(frame, boxes, [p.name for p in props], scores, priors)
     return [p.evolve(box=b, score=float(s), refinement=Refinement(p.box.tolist(), p.score, float(q), bool(c)))
             for p, b, q, s, c in zip(props, refined, iou, fused, changed)]
 
@@ -128,7 +132,9 @@ def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path,
     folder = RunFolder(out, "refine", inputs)
     source_summary = read_run_summary(proposals, "a propose or track output folder")
     source = read_records(proposals)
-    worker = RefineWorker(spec, checkpoint, cfg, proposals)  # the local run's, and the settings it resolves
+    sizes = {c: np.asarray(v, dtype=np.float64) for c, v in build(ProposeConfig, source_summary.propose_config,
+                                                                   strict=False).priors.items()}
+    worker = RefineWorker(spec, checkpoint, cfg, proposals, sizes)  # the local run's, and the settings it resolves
     refiner = worker.refiner
     settings = {"checkpoint": refiner.meta["fingerprint"], "t_start": refiner.t_start, "steps": refiner.steps,
                 "iou_weight": refiner.iou_weight, "gate": refiner.gate, "fuse_with": refiner.fuse_with,
@@ -141,7 +147,7 @@ def run_refine(proposals: str | Path, spec: DatasetSpec, checkpoint: str | Path,
     remote = run.backend == "ray"
     job = RefineJob(resolved(spec) if remote else spec, str(Path(checkpoint).resolve() if remote else checkpoint),
                     cfg, str(proposals.resolve() if remote else proposals), fp, method,
-                    str(out.resolve() if remote else out))
+                    str(out.resolve() if remote else out), sizes)
     result = run_items(job, frame_items(frame_ids), run, progress, desc="refine", local_worker=worker)
     boxes_done = sum(len(result.records[f].proposals) for f in result.processed if result.records[f].ok)
     summary = RunSummary("refine", method, fp, source_summary.classes, source_summary.class_members,

@@ -110,7 +110,7 @@ class TrackWorker:
             refine_ms = 0.0
             if self.refiner is not None and boxes:
                 t = time.perf_counter()
-                rec.proposals = refined_proposals(self.refiner, frame, boxes)
+                rec.proposals = refined_proposals(self.refiner, frame, boxes, job.made.priors)
                 refine_ms = (time.perf_counter() - t) * 1e3
             rec.timings_ms = {"load": load_ms / len(seq), "tracking": track_ms, "refine": refine_ms,
                               "total": load_ms / len(seq) + track_ms + refine_ms}

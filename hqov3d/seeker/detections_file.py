@@ -10,6 +10,11 @@ A detections file is JSON Lines (one record per line) or a JSON list of records 
 [0, 1]; labels are free text matched to the requested classes (``traffic cone`` -> ``traffic_cone``). Every record
 is validated when the file is read: a bad record is an error naming the file, the line and the problem.
 Boxes reaching outside the image are clipped to it; boxes wholly outside are dropped with a logged count.
+
+A folder is what a 2D detector run on KITTI writes: ``<frame>.txt`` per frame in the KITTI label format with a score
+column (``type truncated occluded alpha x1 y1 x2 y2 h w l x y z rotation_y score``; only the type, the 2D box and the
+score are read, a missing score is 1, ``DontCare`` lines are skipped), for the frame's camera (its only one, on KITTI:
+``image_2``, or the right camera of a KITTI tracking frame that has only that).
 """
 from __future__ import annotations
 
@@ -33,7 +38,37 @@ log = logging.getLogger(__name__)
 MAX_DETECTIONS_PER_CAMERA = 10000
 
 
+def _kitti_folder_records(folder: Path) -> list[tuple[int, object]]:
+    """The records of a folder of KITTI-format detection files (see the module docstring); one line = one record,
+    numbered over the folder's files in name order."""
+    out, n = [], 0
+    for path in sorted(folder.glob("*.txt")):
+        try:
+            text = path.read_bytes().decode("utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise DataError(f"cannot read the detections file ({exc})", path) from None
+        for line_no, line in enumerate(text.splitlines(), 1):
+            fields = line.split()
+            if not fields or fields[0] == "DontCare":
+                continue
+            n += 1
+            if len(fields) not in (15, 16):
+                raise DataError(f"line {line_no}: {len(fields)} fields, expected 15 or 16 (KITTI label format with "
+                                "a score)", path)
+            try:
+                box, score = [float(v) for v in fields[4:8]], float(fields[15]) if len(fields) == 16 else 1.0
+            except ValueError as exc:
+                raise DataError(f"line {line_no}: {exc}", path) from None
+            out.append((n, {"frame": path.stem, "camera": None, "box": box, "score": score, "label": fields[0]}))
+    if not out and not any(folder.glob("*.txt")):
+        raise DataError("a detections folder holds <frame>.txt files (KITTI label format with a score); this has "
+                        "none", folder)
+    return out
+
+
 def _records(path: Path) -> list[tuple[int, object]]:
+    if path.is_dir():
+        return _kitti_folder_records(path)
     if not path.is_file():
         raise DataError("detections file does not exist", path)
     text = path.read_text()
@@ -70,11 +105,14 @@ def validate_record(rec: object) -> tuple[dict | None, str | None]:
         return None, "record is not an object"
     frame = rec.get("frame", rec.get("sample_token"))
     box = rec.get("box", rec.get("bbox"))
-    missing = [k for k, v in (("frame", frame), ("camera", rec.get("camera")), ("box", box),
-                              ("score", rec.get("score")), ("label", rec.get("label"))) if v is None]
+    missing = [k for k, v in (("frame", frame), ("box", box), ("score", rec.get("score")),
+                              ("label", rec.get("label"))) if v is None]
+    if "camera" not in rec:
+        missing.insert(1, "camera")
     if missing:
         return None, f"missing {', '.join(missing)}"
-    if not isinstance(rec["camera"], str) or not isinstance(rec["label"], str) or not str(frame):
+    camera_ok = rec["camera"] is None or isinstance(rec["camera"], str)  # None: the frame's one camera (a folder)
+    if not camera_ok or not isinstance(rec["label"], str) or not str(frame):
         return None, "camera and label must be strings"
     try:
         box = np.asarray(box, dtype=np.float64)
@@ -249,7 +287,14 @@ class FileSeeker:
     def detect(self, frame: Frame, classes: dict[str, str]) -> list[Detection2D]:
         out = []
         dropped = 0
-        for rec in self.by_frame.get(frame.frame_id, []):
+        records = self.by_frame.get(frame.frame_id, [])
+        low = sum(rec["score"] < self.score_threshold for rec in records)
+        if low and "score" not in self._warned:  # said once: a threshold is a choice, not a silent cut
+            log.info("%s: detections scoring below seeker.score_threshold = %.2f are left out (%d in frame %s); "
+                     "--set seeker.score_threshold=0 keeps them all (the confidence ranks them for AP)", self.path,
+                     self.score_threshold, low, frame.frame_id)
+            self._warned.add("score")
+        for rec in records:
             if rec["score"] < self.score_threshold:
                 continue
             class_name = resolve_label(rec["label"], classes)
@@ -259,7 +304,17 @@ class FileSeeker:
                                 "ignored", self.path, rec["label"], sorted(classes))
                     self._warned.add(("label", rec["label"]))
                 continue
-            cam = frame.cameras.get(rec["camera"])
+            camera = rec["camera"]
+            if camera is None:  # a KITTI-format folder: the frame's one camera
+                if len(frame.cameras) != 1:
+                    if "no camera" not in self._warned:
+                        log.warning("%s: records without a camera need frames with one camera; frame %s has %s: "
+                                    "their detections are skipped", self.path, frame.frame_id,
+                                    sorted(frame.cameras) or "none")
+                        self._warned.add("no camera")
+                    continue
+                camera = next(iter(frame.cameras))
+            cam = frame.cameras.get(camera)
             if cam is None:
                 if rec["camera"] not in self._warned:
                     log.warning("%s: frame %s has no camera %r (it has %s); its detections are skipped",
@@ -276,8 +331,8 @@ class FileSeeker:
                 try:
                     mask = decode_rle(rec["mask"], box, cam.image_size)
                 except (ValueError, TypeError, KeyError) as exc:
-                    raise DataError(f"bad mask for camera {rec['camera']}: {exc}", self.path, frame.frame_id) from exc
-            out.append(Detection2D(rec["camera"], box, rec["score"], rec["label"], class_name, mask))
+                    raise DataError(f"bad mask for camera {camera}: {exc}", self.path, frame.frame_id) from exc
+            out.append(Detection2D(camera, box, rec["score"], rec["label"], class_name, mask))
         if dropped:
             log.warning("%s: frame %s: dropped %d detections outside the image or smaller than %.0f px",
                      self.path, frame.frame_id, dropped, self.min_box_pixels)

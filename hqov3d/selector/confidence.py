@@ -1,10 +1,14 @@
 """Proposal confidence: how likely a proposal's box sits on its object, from the generator's own evidence.
 
 With GT2D boxes every 2D score is 1, so a confidence made of the 2D score alone ties every box, and nuScenes AP
-then depends on the order of the boxes in the file. ``calibrated`` (default) multiplies the 2D score by a logistic
-estimate of P(BEV IoU >= 0.5) from the selected box's evidence::
+then depends on the order of the boxes in the file. ``calibrated`` (default) is a logistic estimate of
+P(BEV IoU >= 0.5) from the selected box's evidence and the 2D score::
 
-    p = sigmoid(w_iou * S_IoU + w_pts * S_pts + w_n * log(1 + points in the box) + b)
+    p = sigmoid(w_iou * S_IoU + w_pts * S_pts + w_n * log(1 + points in the box) + b + w_2d * log(score_2d))
+
+For GT2D (score 1) the last term is 0. ``w_2d`` (``two_d_weight``) says how much a real detector's score counts
+against the LiDAR evidence (``python bench/real_detector.py`` measures AP at BEV IoU 0.5 across it on the shared KITTI
+frames' FPN detections).
 
 The weights were fitted per method by ``python bench/confidence.py`` (scikit-learn's LogisticRegression) on the
 base-class proposals of the real sets in ../shared only (KITTI Car / Pedestrian / Cyclist, Argoverse VEHICLE /
@@ -32,9 +36,11 @@ MODES = ("calibrated", "2d", "2d_x_total")
 @dataclass
 class ConfidenceConfig(Settings):
     """``mode``: ``calibrated``, ``2d`` or ``2d_x_total``; ``imcv`` / ``baseline`` / ``baseline_ray`` (for method
-    ``baseline-ray``): (w_iou, w_pts, w_n, b) of each generator's logistic model (see the module docstring)."""
+    ``baseline-ray``): (w_iou, w_pts, w_n, b) of each generator's logistic model; ``two_d_weight``: w_2d, the 2D
+    score's (see the module docstring)."""
 
     mode: str = setting("calibrated", choices=MODES)
+    two_d_weight: float = setting(1.0, ge=0.0)
     imcv: tuple[float, ...] = setting((2.51, 0.67, 1.03, -5.17), length=4)
     baseline: tuple[float, ...] = setting((4.04, 0.53, 0.34, -5.24), length=4)
     baseline_ray: tuple[float, ...] = setting((3.69, 2.16, 0.48, -6.06), length=4)
@@ -73,5 +79,6 @@ def proposal_confidence(score_2d: float, evidence: Evidence, method: str, cfg: C
     s_pts = 0.0 if evidence.s_pts is None else evidence.s_pts
     if cfg.mode == "2d_x_total":
         return float(score_2d) * float(evidence.s_iou if evidence.s_total is None else evidence.s_total)
-    p = box_evidence_probability(evidence.s_iou, s_pts, evidence.points_in_box, cfg.weights(method))
-    return float(score_2d) * float(p)
+    w_iou, w_pts, w_n, bias = cfg.weights(method)
+    bias += cfg.two_d_weight * float(np.log(max(float(score_2d), 1e-12)))
+    return float(box_evidence_probability(evidence.s_iou, s_pts, evidence.points_in_box, (w_iou, w_pts, w_n, bias)))

@@ -89,14 +89,16 @@ class FitResult:
 @dataclass
 class FitProblem:
     """One object to fit: (N, 3) cluster ``points``, (S, 7) ``starts`` (the lattice's best first), its ``views``
-    ((2D box (4,), camera) pairs), (3,) class ``prior`` (l, w, h) and optional (C, 3) ``context`` (the other returns
-    in its view, the free-space term's evidence)."""
+    ((2D box (4,), camera) pairs), (3,) class ``prior`` (l, w, h), optional (C, 3) ``context`` (the other returns
+    in its view, the free-space term's evidence) and ``size_range``, the (low, high) factors of the prior its sizes
+    may take (None: the config's; a well-observed object gets a wider one, :mod:`hqov3d.selector.sizes`)."""
 
     points: np.ndarray
     starts: np.ndarray
     views: list[tuple[np.ndarray, Camera]]
     prior: np.ndarray
     context: np.ndarray | None = None
+    size_range: tuple[float, float] | None = None
 
 
 def fit_continuous(points: np.ndarray, starts: np.ndarray, views: list[tuple[np.ndarray, Camera]], prior: np.ndarray,
@@ -167,7 +169,8 @@ def _search(problems: list[FitProblem], pts: np.ndarray, w: np.ndarray, ctx: np.
     n_starts = cfg.starts
     starts = np.stack([_starts(p.starts, n_starts) for p in problems])  # (B, S, 7)
     prior = np.stack([np.asarray(p.prior, dtype=np.float64) for p in problems])  # (B, 3)
-    size_lo, size_hi = (prior * cfg.size_range[0])[:, None, :], (prior * cfg.size_range[1])[:, None, :]
+    ranges = np.array([p.size_range or cfg.size_range for p in problems], dtype=np.float64)  # (B, 2)
+    size_lo, size_hi = (prior * ranges[:, :1])[:, None, :], (prior * ranges[:, 1:])[:, None, :]
     length = prior[:, :2].max(axis=1)
     w_edge = cfg.w_edge * (np.minimum(1.0, length / cfg.edge_length) if cfg.edge_length > 0 else np.ones(len(prior)))
     start_params = starts[..., [0, 1, 3, 4, 5, 6]]  # (B, S, 6)

@@ -171,9 +171,10 @@ def refine_selections(problems: list[FitProblem], selections: list[Selection], g
 
 
 def fit_problem(points: np.ndarray, sel: Selection, views: list[tuple[np.ndarray, Camera]], prior: np.ndarray,
-                context: np.ndarray | None = None) -> FitProblem:
-    """What :func:`refine_selections` needs to fit a lattice selection ``sel`` of (N, 3) cluster points."""
-    return FitProblem(points, _starts_of(sel), views, prior, context)
+                context: np.ndarray | None = None, size_range: tuple[float, float] | None = None) -> FitProblem:
+    """What :func:`refine_selections` needs to fit a lattice selection ``sel`` of (N, 3) cluster points
+    (``size_range``: its own size factors, None: the config's)."""
+    return FitProblem(points, _starts_of(sel), views, prior, context, size_range)
 
 
 def _starts_of(sel: Selection) -> np.ndarray:

@@ -156,7 +156,7 @@ def test_export_bad_input(nuscenes_demo_info, demo_run, kitti_root, tmp_path):
                    ExportConfig(to="kitti", base_classes=BASE_CLASSES), progress=False)
     with pytest.raises(DataError, match="does not fit"):
         run_export(demo_run, DatasetSpec(str(kitti_root)), tmp_path / "x.pkl",
-                   ExportConfig(to="mmdet3d", base_classes=BASE_CLASSES), progress=False)
+                   ExportConfig(to="openpcdet", base_classes=BASE_CLASSES), progress=False)
     (tmp_path / "not_a_run").mkdir()
     with pytest.raises(DataError, match="no summary.json"):
         run_export(tmp_path / "not_a_run", DatasetSpec(str(nuscenes_demo_info)), tmp_path / "x.pkl",

@@ -157,7 +157,7 @@ def test_unknown_class_is_one_line_listing_the_dataset_names(tmp_path):
     need(KITTI)
     proc = _cli("propose", str(KITTI), "--classes", "motorcycle", "--out", str(tmp_path / "p"))
     assert proc.returncode == 2
-    assert "unknown class 'motorcycle'" in proc.stderr and "Car, Van, Truck, Pedestrian" in proc.stderr
+    assert "unknown class 'motorcycle'" in proc.stderr and "Car, Truck, Pedestrian, Cyclist" in proc.stderr
     assert "Traceback" not in proc.stderr and not (tmp_path / "p").exists()
 
 

@@ -1,6 +1,7 @@
 """The detections-file seeker: schema, validation, masks, and what happens to odd records."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 
@@ -86,3 +87,34 @@ def test_empty_file_and_unknown_camera(demo_frame, tmp_path, caplog):
     assert "has no camera 'CAM_TOP'" in caplog.text
     with pytest.raises(DataError, match="detections file does not exist"):
         FileSeeker(tmp_path / "missing.jsonl")
+
+
+def test_kitti_format_folder(kitti_root, demo_frame, tmp_path, caplog):
+    """What a 2D detector run on KITTI writes: <frame>.txt in the label format with a score column."""
+    folder = tmp_path / "dets"
+    folder.mkdir()
+    (folder / "000001.txt").write_text(
+        "Car -1 -1 -10 389.00 181.00 424.00 202.00 -1 -1 -1 -1000 -1000 -1000 -10 0.9985\n"
+        "Cyclist -1 -1 -10 677.00 165.00 689.00 191.00 -1 -1 -1 -1000 -1000 -1000 -10 0.2\n"
+        "DontCare -1 -1 -10 10.00 10.00 20.00 20.00 -1 -1 -1 -1000 -1000 -1000 -10\n"
+        "trash_can -1 -1 -10 500.00 170.00 540.00 200.00 -1 -1 -1 -1000 -1000 -1000 -10\n")
+    (folder / "000002.txt").write_text("")
+    frame = open_dataset(kitti_root).load_frame("000001")
+    with caplog.at_level(logging.INFO):
+        seeker = FileSeeker(folder, score_threshold=0.3)
+        dets = seeker.detect(frame, {"Car": "Car", "Cyclist": "Cyclist", "trash can": "trash can"})
+    assert [(d.camera, d.class_name, d.score) for d in dets] == [("image_2", "Car", 0.9985),
+                                                                 ("image_2", "trash can", 1.0)]
+    assert "below seeker.score_threshold = 0.30 are left out (1 in frame 000001)" in caplog.text  # not silent
+    np.testing.assert_allclose(dets[0].box, [389, 181, 424, 202])
+    assert FileSeeker(folder).detect(open_dataset(kitti_root).load_frame("000002"), {"Car": "Car"}) == []
+    with caplog.at_level(logging.WARNING):  # records without a camera need a one-camera frame
+        assert FileSeeker(folder).detect(dataclasses.replace(demo_frame, frame_id="000001"), {"Car": "Car"}) == []
+    assert "records without a camera need frames with one camera" in caplog.text
+    (folder / "000003.txt").write_text("Car 0 0 0 1 2 3\n")
+    with pytest.raises(DataError, match=r"000003.txt.*line 1: 7 fields, expected 15 or 16"):
+        FileSeeker(folder)
+    empty = tmp_path / "none"
+    empty.mkdir()
+    with pytest.raises(DataError, match="holds <frame>.txt files"):
+        FileSeeker(empty)

@@ -9,16 +9,17 @@ from hqov3d.pipeline.generators.base import STAGES, BoxGenerator, FrameInput, de
 from hqov3d.pipeline.generators.findnprop import OfficialFindNPropagate, RayFindNPropagate
 from hqov3d.pipeline.generators.imcv import IMCVGenerator
 from hqov3d.selector import SelectorConfig
+from hqov3d.selector.sizes import SizeConfig
 
 #: ``--method`` name -> the generator it builds.
 METHODS = ("imcv", "baseline", "baseline-ray")
 
 
 def make_generator(method: str, localizer: LocalizerConfig, selector: SelectorConfig, baseline: BaselineConfig,
-                   nms_iou: float) -> BoxGenerator:
+                   nms_iou: float, sizes: SizeConfig | None = None) -> BoxGenerator:
     """The generator of ``method`` with the settings it uses."""
     if method == "imcv":
-        return IMCVGenerator(localizer, selector, nms_iou)
+        return IMCVGenerator(localizer, selector, nms_iou, sizes)
     if method == "baseline":
         return OfficialFindNPropagate(baseline)
     if method == "baseline-ray":

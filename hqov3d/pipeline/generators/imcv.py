@@ -17,6 +17,7 @@ from hqov3d.localizer import Localization, LocalizerConfig, fitted_placement, lo
 from hqov3d.pipeline.generators.base import FrameInput, detection_view, timer
 from hqov3d.seeker import Detection2D
 from hqov3d.selector import Selection, SelectorConfig, ViewProposal, fit_problem, fuse_views, refine_selections, select
+from hqov3d.selector.sizes import SizeConfig, observation
 
 
 @dataclass
@@ -39,6 +40,7 @@ class IMCVGenerator:
     localizer: LocalizerConfig
     selector: SelectorConfig
     nms_iou: float = 0.1
+    sizes: SizeConfig | None = None  # free_fit: a well-observed object's size searched over sizes.search
     method: ClassVar[str] = "imcv"
 
     def generate(self, inp: FrameInput) -> tuple[list[Proposal], list[SkippedDetection]]:
@@ -94,6 +96,15 @@ class IMCVGenerator:
             context = inp.points[np.setdiff1d(inside, best.localized.indices, assume_unique=True)]
         return _Pending(best, lattice.get(key(best.localized)), det, cam, view, context), None
 
+    def _size_range(self, p: _Pending) -> tuple[float, float] | None:
+        """A wide size search for an object whose evidence pins its extent (``sizes.free_fit``), else None."""
+        sizes = self.sizes
+        if sizes is None or sizes.mode != "data" or not sizes.free_fit:
+            return None
+        obs = observation(p.selection.box, p.selection.s_iou, p.best.localized.points, p.det.box,
+                          p.camera.image_size, sizes)
+        return tuple(sizes.search) if obs is not None and obs.footprint else None  # both sides in view
+
     def _finish(self, pending: list[_Pending], inp: FrameInput) -> list[tuple[ViewProposal | None, str | None]]:
         """The continuous fit of every pending detection in one search, the projected-IoU test, the proposals."""
         t = timer()
@@ -101,7 +112,7 @@ class IMCVGenerator:
         if fit:
             problems = [fit_problem(pending[i].best.localized.points, pending[i].selection,
                                     [(pending[i].det.box, pending[i].camera)], inp.priors[pending[i].det.class_name],
-                                    pending[i].context) for i in fit]
+                                    pending[i].context, self._size_range(pending[i])) for i in fit]
             for i, sel in zip(fit, refine_selections(problems, [pending[i].selection for i in fit], inp.ground,
                                                      self.selector)):
                 best = pending[i].best
