@@ -19,10 +19,10 @@ from hqov3d.classes import KITTI_CLASSES
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
 from hqov3d.data.frame import Frame
 from hqov3d.data.io import image_size_of, read_point_file
+from hqov3d.data.kitti_calib import KittiCalib
 from hqov3d.errors import DataError
 from hqov3d.geometry.box_conversions import boxes_from_kitti
 from hqov3d.geometry.camera import Camera
-from hqov3d.geometry.transforms import check_rigid
 
 log = logging.getLogger(__name__)
 
@@ -30,70 +30,6 @@ KITTI_CHANNELS = ("x", "y", "z", "intensity")
 #: (width, height) of KITTI's colour images (a few raw drives differ by a few pixels): the field of view
 #: a frame without its image is cropped to.
 KITTI_IMAGE_SIZE = (1242, 375)
-_PROJECTION_KEYS = {"image_2": "P2", "image_3": "P3", "image_02": "P2", "image_03": "P3"}
-
-
-class KittiCalib:
-    """Parsed ``calib/*.txt`` (object benchmark keys, or the tracking names ``R_rect``, ``Tr_velo_cam``).
-
-    Attributes:
-        intrinsics: (3, 3) camera matrix of the chosen camera (``P2[:, :3]`` for image_2 / image_02).
-        rect_from_lidar: (4, 4) velodyne -> rectified camera 0.
-        lidar2cam: (4, 4) velodyne -> the chosen camera.
-    """
-
-    def __init__(self, path: Path, frame: str, camera: str = "image_2"):
-        self.path = path
-        if not path.is_file():
-            raise DataError("calibration file does not exist", path, frame)
-        values: dict[str, np.ndarray] = {}
-        for line_no, line in enumerate(path.read_text().splitlines(), 1):
-            if ":" not in line:
-                continue
-            key, _, rest = line.partition(":")
-            try:
-                values[key.strip()] = np.array([float(x) for x in rest.split()], dtype=np.float64)
-            except ValueError as exc:
-                raise DataError(f"line {line_no} ({key.strip()}): {exc}", path, frame) from exc
-        proj_key = _PROJECTION_KEYS.get(camera)
-        if proj_key is None:
-            raise DataError(f"unknown KITTI camera {camera!r}; use image_2 or image_3 (tracking: image_02, "
-                            "image_03)", path, frame)
-
-        def get(key: str, size: int, alt: str | None = None) -> np.ndarray:
-            val = values.get(key, values.get(alt) if alt else None)
-            if val is None:
-                raise DataError(f"missing {key}" + (f" (or {alt})" if alt else ""), path, frame)
-            if val.size != size:
-                raise DataError(f"{key} has {val.size} values, expected {size}", path, frame)
-            return val
-
-        proj = get(proj_key, 12).reshape(3, 4)
-        r0 = np.eye(4)
-        r0[:3, :3] = get("R0_rect", 9, "R_rect").reshape(3, 3)
-        velo = np.eye(4)
-        velo[:3, :] = get("Tr_velo_to_cam", 12, "Tr_velo_cam").reshape(3, 4)
-        try:
-            check_rigid(r0, "R0_rect")
-            check_rigid(velo, "Tr_velo_to_cam")
-        except ValueError as exc:
-            raise DataError(str(exc), path, frame) from exc
-        self.intrinsics = proj[:, :3].copy()
-        if abs(np.linalg.det(self.intrinsics)) < 1e-9:
-            raise DataError(f"{proj_key} has a singular camera matrix", path, frame)
-        shift = np.eye(4)
-        shift[:3, 3] = np.linalg.solve(self.intrinsics, proj[:, 3])
-        self.rect_from_lidar = r0 @ velo
-        self.lidar2cam = shift @ self.rect_from_lidar
-
-    def camera(self, name: str, size: tuple[int, int], image_path: Path | None, frame: str) -> Camera:
-        """A :class:`Camera` with this calibration (``size`` = (width, height))."""
-        try:
-            return Camera(name, self.intrinsics, self.lidar2cam, size, image_path)
-        except ValueError as exc:
-            raise DataError(f"bad calibration: {exc}", self.path, frame) from exc
-
-
 def parse_label_fields(fields: list[str], lead: int, line_no: int, path: Path,
                        frame: str | None) -> np.ndarray | None:
     """Check and convert one KITTI label line, already split into fields.

@@ -20,13 +20,13 @@ from hqov3d.data.io import image_size_of, read_point_file
 from hqov3d.data.kitti import (
     KITTI_CHANNELS,
     KITTI_IMAGE_SIZE,
-    KittiCalib,
     crop_to_view,
     kitti_boxes,
     label_columns,
     label_vocabulary,
     parse_label_fields,
 )
+from hqov3d.data.kitti_calib import KittiCalib
 from hqov3d.errors import DataError
 from hqov3d.geometry.camera import Camera
 

@@ -33,7 +33,6 @@ import numpy as np
 from hqov3d.classes import BASE_CLASSES, resolve_present, to_nuscenes_name
 from hqov3d.config import Settings, fingerprint, setting
 from hqov3d.data import DatasetSpec
-from hqov3d.data.io import load_pickle_safely
 from hqov3d.data.manifest import MANIFEST, RunFolder
 from hqov3d.data.records import FrameRecord, read_record
 from hqov3d.data.run_summary import read_run_summary
@@ -51,6 +50,7 @@ from hqov3d.files import write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
 from hqov3d.pipeline.export_infos import (
     MMDET3D_KITTI_CLASSES,
+    check_info_target,
     gt_attributes,
     kitti_mmdet3d_entry,
     mmdet3d_frame_entry,
@@ -278,25 +278,3 @@ def run_export(predictions: str | Path, spec: DatasetSpec, out: str | Path, cfg:
                     len(missing), predictions, missing[:3])
     folder.write_summary(summary)
     return summary
-
-
-def check_info_target(out: Path, overwrite: bool) -> None:
-    """Refuse to replace an existing file at ``out`` unless ``overwrite`` is set and it is an earlier hqov3d export
-    (its ``<out>.summary.json`` lies beside it, or its ``metainfo['version']`` is ``EXPORT_VERSION``)."""
-    if not out.exists() and not out.is_symlink():
-        return
-    if not out.is_file():
-        raise DataError("exists and is not a file: an info export is one .pkl file; choose another --out", out)
-    ours = out.with_name(out.name + ".summary.json").is_file()
-    if not ours:
-        try:
-            raw = load_pickle_safely(out)
-        except DataError:
-            raw = None
-        ours = isinstance(raw, dict) and isinstance(raw.get("metainfo"), dict) \
-            and raw["metainfo"].get("version") == EXPORT_VERSION
-    if not ours:
-        raise DataError("exists and is not an hqov3d export (no .summary.json beside it, no metainfo version "
-                        f"{EXPORT_VERSION!r}): refusing to replace it; choose another --out", out)
-    if not overwrite:
-        raise DataError("exists (an earlier hqov3d export): pass --overwrite to replace it", out)

@@ -15,8 +15,15 @@ from pathlib import Path
 import numpy as np
 
 from hqov3d.data.frame import Frame
+from hqov3d.data.io import load_pickle_safely
 from hqov3d.data.nuscenes import LIDAR_CHANNEL
-from hqov3d.data.training_infos import FrameLabels, mmdet3d_entry, mmdet3d_instances, openpcdet_info
+from hqov3d.data.training_infos import (
+    EXPORT_VERSION,
+    FrameLabels,
+    mmdet3d_entry,
+    mmdet3d_instances,
+    openpcdet_info,
+)
 from hqov3d.data.training_sensors import (
     CameraRecord,
     matrix_list,
@@ -25,6 +32,7 @@ from hqov3d.data.training_sensors import (
     mmdet3d_lidar_sweeps,
     openpcdet_sweeps,
 )
+from hqov3d.errors import DataError
 from hqov3d.geometry.box_conversions import boxes_to_kitti
 
 
@@ -179,3 +187,25 @@ def kitti_mmdet3d_entry(point_file: Path, root: Path, index: int, frame: Frame, 
             "lidar_points": {"num_pts_feats": int(frame.points.shape[1]), "lidar_path": path(point_file),
                              "Tr_velo_to_cam": matrix_list(rect), "Tr_imu_to_velo": matrix_list(np.eye(4))},
             "instances": instances, "cam_instances": {"CAM2": [dict(i) for i in instances]}}
+
+
+def check_info_target(out: Path, overwrite: bool) -> None:
+    """Refuse to replace an existing file at ``out`` unless ``overwrite`` is set and it is an earlier hqov3d export
+    (its ``<out>.summary.json`` lies beside it, or its ``metainfo['version']`` is ``EXPORT_VERSION``)."""
+    if not out.exists() and not out.is_symlink():
+        return
+    if not out.is_file():
+        raise DataError("exists and is not a file: an info export is one .pkl file; choose another --out", out)
+    ours = out.with_name(out.name + ".summary.json").is_file()
+    if not ours:
+        try:
+            raw = load_pickle_safely(out)
+        except DataError:
+            raw = None
+        ours = isinstance(raw, dict) and isinstance(raw.get("metainfo"), dict) \
+            and raw["metainfo"].get("version") == EXPORT_VERSION
+    if not ours:
+        raise DataError("exists and is not an hqov3d export (no .summary.json beside it, no metainfo version "
+                        f"{EXPORT_VERSION!r}): refusing to replace it; choose another --out", out)
+    if not overwrite:
+        raise DataError("exists (an earlier hqov3d export): pass --overwrite to replace it", out)

@@ -8,9 +8,9 @@ box whose projection overlaps the 2D box well (``min_iou``). Its height is then 
 ground and the 2D box's height at its depth pin it); its length where the returns inside the box span at least
 ``min_span`` of it along its long axis (the LiDAR sees its side), its width where they span that much of its short
 axis (its front or back): a car seen end-on shows its width only, one seen broadside its length only. Its size is the
-box the selector fits with a wide size search around the start (the measurement pass of :mod:`hqov3d.pipeline.sizes`).
-A class's size is, per dimension, the median of its instances that observe it in log size, each weighted by its
-returns, shrunk towards the start by ``strength`` instances' worth::
+box the selector fits with a wide size search around the start (the measurement pass of
+:mod:`hqov3d.pipeline.size_measurement`). A class's size is, per dimension, the median of its instances that
+observe it in log size, each weighted by its returns, shrunk towards the start by ``strength`` instances' worth::
 
     log s = (n * log median + strength * log start) / (n + strength)
 

@@ -18,7 +18,8 @@ from hqov3d.data.io import MAX_POINT_RANGE_M, load_pickle_safely, read_point_fil
 from hqov3d.data.kitti import KittiDataset
 from hqov3d.errors import DataError
 from hqov3d.seeker import detections_file
-from hqov3d.seeker.detections_file import FileSeeker, decode_rle, load_detections
+from hqov3d.seeker.detections_file import FileSeeker, load_detections
+from hqov3d.seeker.rle import decode_rle
 from tests.support.files import FRAME, LOG, TOKEN, digest, kitti_copy, log_copy
 from tests.support.shared import NUSCENES_DEMO_INFO, need
 

@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hqov3d.config import build
-from hqov3d.pipeline.sizes import _capped, read_sizes, sample, write_sizes
+from hqov3d.pipeline.size_measurement import _capped, sample
+from hqov3d.pipeline.sizes import read_sizes, write_sizes
 from hqov3d.selector.sizes import (
     SIZE_BOUNDS,
     ClassSize,
