@@ -78,8 +78,8 @@ def run_set(name: str, path: str, classes, scored, work: Path) -> dict:
             q = evaluate_output(dataset, folder, tuple(scored))
             out["rows"][f"{mode}: {row}"] = {
                 "classes": {c: {"mean_gt_bev_iou": q["classes"][c]["mean_gt_bev_iou"], "gt": q["classes"][c]["gt"],
-                                "size": summary.class_sizes[c]["size"], "source": summary.class_sizes[c]["source"],
-                                "instances": summary.class_sizes[c]["instances"]}
+                                "size": list(summary.class_sizes[c].size), "source": summary.class_sizes[c].source,
+                                "instances": summary.class_sizes[c].instances}
                             for c in scored if c in q["classes"]},
                 "all": q["all"]["mean_gt_bev_iou"], "seconds": seconds, "sizing_seconds": summary.sizing_seconds,
                 "frames": summary.frames}

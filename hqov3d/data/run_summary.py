@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hqov3d.data.class_size import ClassSize
 from hqov3d.data.io import read_json
 from hqov3d.errors import DataError
 from hqov3d.files import write_atomic
@@ -37,9 +38,8 @@ class RunSummary:
             workers, backend, frames_per_second: this invocation's.
         missing_frames: frames the dataset lists without data (propose).
         boxes_per_second: refine; sequences, tracks, tracked_now (frames): track.
-        class_sizes: class -> the size the run used and where it came from (``size``, ``source``: table, user,
-            data, 2D boxes; ``instances``: the well-observed instances behind a measured one; ``start``: its
-            prior); sizing_seconds: the measurement pass's time (:mod:`hqov3d.pipeline.sizes`).
+        class_sizes: class -> the :class:`~hqov3d.data.class_size.ClassSize` the run used (its size, source,
+            instances and start); sizing_seconds: the measurement pass's time (:mod:`hqov3d.pipeline.sizes`).
         results_left_out: classes without a nuScenes detection name, whose boxes ``results_nusc.json`` cannot hold
             (they are in the records and the dataset's own label files); label_names: class -> the one-word type
             the KITTI label files give it (``trash can`` -> ``trash_can``).
@@ -71,7 +71,7 @@ class RunSummary:
     sequences: int | None = None
     tracks: int | None = None
     tracked_now: int | None = None
-    class_sizes: dict[str, dict] = field(default_factory=dict)
+    class_sizes: dict[str, ClassSize] = field(default_factory=dict)
     sizing_seconds: float = 0.0
     results_left_out: list[str] = field(default_factory=list)
     label_names: dict[str, str] = field(default_factory=dict)
@@ -81,7 +81,8 @@ class RunSummary:
         return self.frames - len(self.failed)
 
     def to_json(self) -> dict[str, Any]:
-        return {"schema": "hqov3d-run-summary", **asdict(self)}
+        return {"schema": "hqov3d-run-summary", **asdict(self),
+                "class_sizes": {c: s.to_json() for c, s in self.class_sizes.items()}}
 
     @classmethod
     def from_json(cls, data: dict[str, Any], source: str | Path = SUMMARY) -> RunSummary:
@@ -96,8 +97,10 @@ class RunSummary:
         if data.get("schema") == "hqov3d-run-summary":
             known = {k: v for k, v in data.items() if k in cls.__dataclass_fields__}
             try:
+                known["class_sizes"] = {str(c): ClassSize.from_json(v)
+                                        for c, v in (known.get("class_sizes") or {}).items()}
                 return cls(**known)
-            except TypeError as exc:
+            except (TypeError, KeyError, ValueError, AttributeError) as exc:
                 raise DataError(f"not a run summary ({exc})", source) from None
         return cls._legacy(data)
 

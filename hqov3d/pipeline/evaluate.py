@@ -91,7 +91,7 @@ def _run_sizes(pred: Path) -> dict[str, dict]:
     if not pred.is_dir():
         return {}
     try:
-        return dict(read_run_summary(pred).class_sizes or {})
+        return {c: s.to_json() for c, s in read_run_summary(pred).class_sizes.items()}
     except DataError:
         return {}
 

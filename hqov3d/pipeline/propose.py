@@ -247,7 +247,7 @@ def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, run: Run
                          wall_seconds=wall, processed=len(result.processed), workers=run.workers,
                          backend=run.backend, missing_frames=dataset.missing_frames(),
                          frames_per_second=len(result.processed) / wall if result.processed and wall > 0 else None,
-                         class_sizes={c: s.to_json() for c, s in sizes.items()}, sizing_seconds=measured)
+                         class_sizes=dict(sizes), sizing_seconds=measured)
     write_outputs(out, frame_ids, result.records, summary)
     folder.write_summary(summary)
     return summary

@@ -21,12 +21,12 @@ import time
 
 import numpy as np
 
+from hqov3d.data.class_size import ClassSize
 from hqov3d.geometry.boxes import points_in_boxes
 from hqov3d.localizer import fitted_placement, localize, split_ground
 from hqov3d.pipeline.generators import FrameInput, IMCVGenerator
 from hqov3d.seeker import Detection2D
 from hqov3d.selector.sizes import (
-    ClassSize,
     SizeConfig,
     SizeObservation,
     clamp,

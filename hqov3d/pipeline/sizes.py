@@ -7,9 +7,9 @@ import json
 import logging
 from pathlib import Path
 
+from hqov3d.data.class_size import ClassSize
 from hqov3d.files import write_atomic
 from hqov3d.pipeline.size_measurement import measure_sizes
-from hqov3d.selector.sizes import ClassSize
 
 log = logging.getLogger(__name__)
 SIZES = "sizes.json"

@@ -83,3 +83,18 @@ def test_the_typed_parts_write_the_flat_provenance_of_every_earlier_version():
     untracked = Proposal(np.zeros(7), "car", 0.5, evidence=Evidence(s_iou=0.4),
                          track=TrackInfo(track_frames=1, reselected=False, s_iou=0.9))
     assert untracked.provenance()["s_iou"] == 0.4  # only a reselection's scores stand in for the evidence's
+
+
+def test_a_run_summary_keeps_its_class_sizes_typed(tmp_path):
+    from hqov3d.data.class_size import ClassSize
+    from hqov3d.data.run_summary import RunSummary, read_run_summary
+
+    sizes = {"trash can": ClassSize((0.61234, 0.5, 1.0), "data", 7), "car": ClassSize((3.9, 1.62, 1.5), "table", 0,
+                                                                                       (3.9, 1.62, 1.5))}
+    RunSummary("propose", "imcv", "fp", ["trash can", "car"], class_sizes=sizes).write(tmp_path)
+    back = read_run_summary(tmp_path)
+    assert back.class_sizes == sizes and back.class_sizes["trash can"].size == (0.6123, 0.5, 1.0)
+    data = json.loads((tmp_path / "summary.json").read_text())
+    data["class_sizes"]["car"] = {"source": "table"}  # no size: not a summary this version wrote
+    with pytest.raises(DataError, match="not a run summary"):
+        RunSummary.from_json(data)

@@ -73,6 +73,9 @@ def test_config_checks_and_super_categories():
     assert cfg.super_category("truck") == 0 and cfg.super_category("traffic_cone") == 4
     assert cfg.super_category("van") == 0  # nearest size prior: car
     assert cfg.super_category("Pedestrian") == 4  # KITTI name via its nuScenes name
+    # a class nobody annotated has no prior: the size its run measured picks the nearest class
+    assert cfg.super_category("trash can", (0.6, 0.6, 1.0)) == cfg.super_category("traffic_cone")
+    assert cfg.super_category("bicycle rack", (2.0, 0.6, 0.9)) == cfg.super_category("bicycle")
 
 
 def test_step_with_frames_without_boxes():

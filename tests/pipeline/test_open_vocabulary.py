@@ -46,7 +46,7 @@ def test_free_text_class_is_proposed_with_its_size_from_the_data(trash_can_run):
     summary = read_run_summary(out)
     assert summary.classes == ["trash can"]
     size = summary.class_sizes["trash can"]
-    assert size["source"] == "data" and size["instances"] >= 1  # no table has a trash can: measured
+    assert size.source == "data" and size.instances >= 1  # no table has a trash can: measured
     names = {p.name for r in read_records(out).values() for p in r.proposals}
     assert names == {"trash can"}
     assert (out / "sizes.json").is_file()
@@ -103,7 +103,7 @@ def test_kitti_layout_with_its_own_names_proposes_and_evaluates_without_a_prior(
     _ok(["propose", str(root), "--classes", ",".join(classes), "--set", "sizes.table=false", "--out", str(out)])
     summary = read_run_summary(out)
     assert summary.frames == frames and tuple(summary.classes) == classes
-    assert {summary.class_sizes[c]["source"] for c in classes} <= {"data", "2D boxes"}  # no table, no user prior
+    assert {summary.class_sizes[c].source for c in classes} <= {"data", "2D boxes"}  # no table, no user prior
     assert {p.name for r in read_records(out).values() for p in r.proposals} == set(classes)
     _ok(["evaluate", str(out), "--data", str(root), "--out", str(tmp_path / "eval")])
     metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())

@@ -8,11 +8,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hqov3d.config import build
+from hqov3d.data.class_size import ClassSize
 from hqov3d.pipeline.size_measurement import _capped, sample
 from hqov3d.pipeline.sizes import read_sizes, write_sizes
 from hqov3d.selector.sizes import (
     SIZE_BOUNDS,
-    ClassSize,
     SizeConfig,
     SizeObservation,
     clamp,
