@@ -169,9 +169,20 @@ def _within_gap(pts: np.ndarray, merged: np.ndarray, lo: np.ndarray, hi: np.ndar
                 pts_hi: np.ndarray, gap: float) -> bool:
     """Whether the closest pair of ``pts`` (P, 3) and ``merged`` (M, 3) is at most ``gap`` apart, exactly as
     ``sqrt(min |p - m|^2) <= gap``. Bounding boxes farther apart than the gap (by a margin far above rounding) answer
-    at once; otherwise the squared distances are taken in row blocks, so memory stays bounded on dense clusters."""
+    at once; otherwise a k-d tree of the larger set finds each point's nearest neighbour (dense merged sweeps hold
+    thousands of points a cluster: all pairs cost P x M). Where the nearest distance lies within rounding of the gap,
+    the squared distances are taken exactly, in row blocks, so the answer never depends on the tree's arithmetic."""
+    from scipy.spatial import cKDTree
+
     box_gap = np.maximum(np.maximum(pts_lo - hi, lo - pts_hi), 0.0)
-    if float(np.sqrt((box_gap * box_gap).sum())) > gap * (1 + 1e-9) + 1e-12:
+    slack = gap * 1e-9 + 1e-12
+    if float(np.sqrt((box_gap * box_gap).sum())) > gap + slack:
+        return False
+    small, large = (pts, merged) if len(pts) <= len(merged) else (merged, pts)
+    nearest = float(cKDTree(large).query(small, k=1, distance_upper_bound=gap + 2 * slack)[0].min())
+    if nearest < gap - slack:
+        return True
+    if not nearest <= gap + slack:  # inf: no neighbour within the gap and its rounding
         return False
     block = max(1, (1 << 18) // max(len(merged), 1))
     best = np.inf
