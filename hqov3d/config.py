@@ -222,10 +222,19 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def merge(base: dict, extra: dict) -> dict:
+def merge(base: dict, extra: dict, prefix: str = "") -> dict:
+    """``base`` with ``extra``'s values on top, tables merged key by key.
+
+    Raises:
+        ConfigError: a key that is a table on one side and a value on the other (``data = 5`` in a config file
+            beside ``--split``), naming it: such a value would otherwise be dropped without a word.
+    """
     out = dict(base)
     for k, v in extra.items():
-        out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        if k in out and isinstance(v, dict) != isinstance(out[k], dict):
+            value = v if not isinstance(v, dict) else out[k]
+            raise ConfigError(f"{prefix}{k} must be a table of settings, got {value!r}")
+        out[k] = merge(out[k], v, f"{prefix}{k}.") if isinstance(v, dict) and k in out else v
     return out
 
 

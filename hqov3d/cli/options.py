@@ -83,6 +83,8 @@ def command_values(section: str, config: Path | None, sets: list[str] | None, **
 def part(cls: type[T], values: dict[str, Any], key: str | None = None, **fixed: Any) -> T:
     """Config ``cls`` from ``values[key]`` (the whole table without the sub-tables when ``key`` is None)."""
     table = values.get(key, {}) if key else {k: v for k, v in values.items() if k not in ("data", "run")}
+    if not isinstance(table, dict):
+        raise ConfigError(f"{key} must be a table of settings, got {table!r}")
     try:
         return build(cls, {**table, **fixed}, prefix=f"{key}." if key else "")
     except (ValueError, TypeError) as exc:
@@ -91,7 +93,10 @@ def part(cls: type[T], values: dict[str, Any], key: str | None = None, **fixed: 
 
 def dataset_spec(path: Path | str, values: dict[str, Any]) -> DatasetSpec:
     """The one way a command's DATA argument and its ``data`` sub-table become a :class:`DatasetSpec`."""
-    data = dict(values.get("data", {}))
+    data = values.get("data", {})
+    if not isinstance(data, dict):
+        raise ConfigError(f"data must be a table of settings, got {data!r}")
+    data = dict(data)
     if "path" in data:
         raise ConfigError("data.path is the command's DATA argument, not a config key")
     if data.get("data_root") is not None:
