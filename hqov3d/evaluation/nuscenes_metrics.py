@@ -20,6 +20,7 @@ import numpy as np
 
 from hqov3d.classes import ClassMap
 from hqov3d.data.dataset import Dataset
+from hqov3d.data.io import read_json
 from hqov3d.data.label_files import detection_boxes
 from hqov3d.data.records import FrameRecord, Proposal
 from hqov3d.evaluation.groundtruth import devkit_slots, frame_ground_truth
@@ -42,7 +43,7 @@ def proposal_key(p: Proposal) -> tuple:
 def canonical_results(path: Path, folder: Path) -> Path:
     """A copy of a nuScenes results file with samples sorted by token and each sample's boxes by score, class and
     position, so DetectionEval's tie-breaking by position cannot depend on the file's order."""
-    data = json.loads(Path(path).read_text())
+    data = read_json(path, "nuScenes results file")
 
     def key(b: dict) -> tuple:
         return (-float(b["detection_score"]), b["detection_name"], *(round(float(v), 4) for v in b["translation"]),

@@ -182,7 +182,7 @@ def kitti_mmdet3d_entry(point_file: Path, root: Path, index: int, frame: Frame, 
     image = {"img_path": path(cam.image_path), "height": int(height), "width": int(width),
              "cam2img": matrix_list(p2), "lidar2cam": matrix_list(rect), "lidar2img": matrix_list(p2 @ rect)}
     fid = frame.frame_id
-    return {"sample_idx": int(fid) if fid.isdigit() else int(index), "token": fid,
+    return {"sample_idx": int(fid) if fid.isascii() and fid.isdigit() else int(index), "token": fid,
             "images": {"CAM2": image, "R0_rect": matrix_list(np.eye(4))},
             "lidar_points": {"num_pts_feats": int(frame.points.shape[1]), "lidar_path": path(point_file),
                              "Tr_velo_to_cam": matrix_list(rect), "Tr_imu_to_velo": matrix_list(np.eye(4))},

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hqov3d.data.io import read_text
 from hqov3d.data.label_files import frame_kitti_lines
 from hqov3d.data.training_infos import FrameLabels
 from hqov3d.files import write_atomic
@@ -52,7 +53,7 @@ def write_kitti_frame(out: Path, dataset, frame, labels: FrameLabels, is_base) -
         source = dataset.root / "label_2" / f"{fid}.txt"
         lines, dont_care = [], []
         if source.is_file():
-            for line in source.read_text().splitlines():
+            for line in read_text(source, "KITTI label file", fid).splitlines():
                 fields = line.split()
                 if fields and fields[0] == "DontCare":
                     dont_care.append(line)
