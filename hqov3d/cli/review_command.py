@@ -34,6 +34,8 @@ def review(
     summary = build_review(run, spec, out, cfg, overwrite=overwrite)
     typer.echo(f"review page of {summary.frames} frames ({summary.written} written"
                + (", resumed" if summary.resumed else "") + f") -> {out / 'index.html'}")
+    if summary.decisions_kept_as:
+        typer.echo(f"{out / 'decisions.json'} did not fit this run: kept as {summary.decisions_kept_as}")
     if serve:
         from hqov3d.review.server import make_server
 

@@ -4,9 +4,11 @@
 and per proposal the filter fields, small even for 10,000 frames), ``assets/`` (the page's own script and style:
 plain canvas 2D, no third-party code), ``frames/<key>.js`` and ``images/<key>/<camera>.jpg`` per frame
 (:mod:`hqov3d.review.framedata`; loaded only when the frame is shown), ``summary.json`` and ``manifest.json``. The
-page's decisions are saved by ``--serve``'s server as ``decisions.json`` (never deleted by ``--overwrite``) or
-downloaded. Building resumes: a frame whose data file exists is not written again (frame files are written last and
-atomically). Nothing is written into the run or the dataset.
+page's decisions are saved by ``--serve``'s server as ``decisions.json`` or downloaded. They are never deleted:
+a rebuild keeps a ``decisions.json`` that fits the run and moves one that does not (``--overwrite`` for another run,
+or the run redone) to ``decisions.<time>.json`` (:mod:`hqov3d.review.store`). Building resumes: a frame whose data
+file exists is not written again (frame files are written last and atomically). Nothing is written into the run or
+the dataset.
 """
 from __future__ import annotations
 
@@ -23,11 +25,12 @@ from hqov3d.data.manifest import MANIFEST, RunFolder
 from hqov3d.data.records import read_records
 from hqov3d.data.run_summary import read_run_summary
 from hqov3d.errors import DataError
-from hqov3d.review.decisions import VERSION
+from hqov3d.review.decisions import VERSION, run_identity
 from hqov3d.review.framedata import frame_key, frame_payload, index_entry, install_page, write_frame_script, write_index
+from hqov3d.review.store import set_aside_unfit
 
 log = logging.getLogger(__name__)
-#: What ``review`` writes in its folder (the only files ``--overwrite`` deletes there; decisions.json stays).
+#: What ``review`` writes in its folder (the only files ``--overwrite`` deletes there; decisions*.json stay).
 REVIEW_FILES = ("index.html", "index.js", "assets/*", "frames/*.js", "images/*/*.jpg", "summary.json", MANIFEST)
 
 
@@ -73,6 +76,8 @@ def build_review(run: str | Path, spec: DatasetSpec, out: str | Path, cfg: Revie
     fp = fingerprint([summary.fingerprint, str(run.resolve()), dataclasses.asdict(spec), dataclasses.asdict(cfg),
                       VERSION, [records[f].to_json() for f in sorted(records)]])
     resumed = folder.claim(fp, order, overwrite)
+    run_fp, run_classes = run_identity(run)
+    kept = set_aside_unfit(out, records, run_classes, run_fp)  # saved decisions are never lost
     install_page(out)
     entries, written, failed, names = [], 0, {}, set(classes)
     for fid in tqdm(order, desc="review page", unit="frame", disable=not progress):
@@ -95,7 +100,7 @@ def build_review(run: str | Path, spec: DatasetSpec, out: str | Path, cfg: Revie
     write_index(out, str(run.resolve()), summary.fingerprint, summary.method, str(dataset.root), dataset.kind,
                 classes, sorted(names), entries)
     result = ReviewSummary(str(run), str(out), len(order), written, resumed, failed, classes,
-                           dataclasses.asdict(cfg))
+                           dataclasses.asdict(cfg), kept and str(kept))
     folder.write_summary(result)
     return result
 
@@ -103,7 +108,8 @@ def build_review(run: str | Path, spec: DatasetSpec, out: str | Path, cfg: Revie
 @dataclass
 class ReviewSummary:
     """What ``review`` wrote (``REVIEW_DIR/summary.json``): the frames of the page, how many frame files were
-    written now, whether it resumed, frames without page data (frame id -> reason), the classes, the config."""
+    written now, whether it resumed, frames without page data (frame id -> reason), the classes, the config, and
+    where a ``decisions.json`` that did not fit this run was kept (None: none was moved)."""
 
     run: str
     out: str
@@ -113,6 +119,7 @@ class ReviewSummary:
     failed: dict[str, str]
     classes: list[str]
     config: dict
+    decisions_kept_as: str | None = None
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)

@@ -127,7 +127,7 @@ def index_entry(frame_id: str, record: FrameRecord, gt_count: int, classes: list
 
 
 STATIC = Path(__file__).parent / "static"
-ASSETS = ("views.js", "review.js", "review.css")  # the page's own code: no third-party files to license
+ASSETS = ("views.js", "saving.js", "review.js", "review.css")  # the page's own code: no third-party files to license
 
 
 def install_page(out: Path) -> None:

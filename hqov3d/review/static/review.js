@@ -1,13 +1,16 @@
 /* hqov3d review page: frame list, filters, per-frame loading, selection, decisions, saving.
    The index (window.HQOV3D_REVIEW_INDEX) lists frames; a frame's data file calls HQOV3D_REVIEW.frame(payload)
-   when the page injects it (pages opened from disk cannot fetch JSON). */
+   when the page injects it (pages opened from disk cannot fetch JSON). Saving: saving.js (HQVS). */
 "use strict";
 (function () {
   var IX = window.HQOV3D_REVIEW_INDEX, $ = function (id) { return document.getElementById(id); };
   var served = /^https?:$/.test(location.protocol);
   var LSKEY = "hqov3d-review:" + (IX.fingerprint || "") + ":" + IX.run;  // two runs of one config stay apart
+  var UNSAVED = LSKEY + ":unsaved";  // served: this browser's changes not saved yet (all its tabs')
+  // dec: the decisions shown; mine: this page's changes since it loaded or saved; rev: the revision of the
+  // server's file they are based on
   var S = {list: [], pos: -1, frame: null, pts: null, sel: -1, hov: -1, view: null, cache: {}, order: [],
-           pending: {}, dec: {}, dirty: false, t0: 0};
+           pending: {}, dec: {}, mine: {}, rev: null, dirty: false, t0: 0};
   var timing = window.__review = {openMs: null, firstFrameMs: null, steps: [], ready: false};
   var PROV_NAMES = [["camera", "camera"], ["cameras", "cameras"], ["box2d", "2D box"], ["score_2d", "2D score"],
     ["label", "2D label"], ["s_geo", "S_geo"], ["s_pts", "S_pts"], ["s_iou", "S_IoU"], ["s_total", "S_total"],
@@ -16,20 +19,7 @@
     ["score_before", "score before refinement"], ["iou_pred", "predicted IoU"], ["refined", "refined (gate)"],
     ["track_id", "track id"], ["fit_gain", "fit gain"], ["candidates", "candidates"], ["seed", "seed"]];
 
-  try { S.dec = JSON.parse(localStorage.getItem(LSKEY) || "{}") || {}; } catch (e) { S.dec = {}; }
-  pruneDecisions();
-
-  /* Stored decisions for frames or proposals this page does not have (the run changed since) are dropped, so
-     that a save never carries keys the server and export would refuse. */
-  function pruneDecisions() {
-    var keys = {};
-    IX.frames.forEach(function (f) { keys[f.id] = {}; f.p.forEach(function (r) { keys[f.id][r[4]] = true; }); });
-    Object.keys(S.dec).forEach(function (fid) {
-      if (!keys[fid]) { delete S.dec[fid]; return; }
-      Object.keys(S.dec[fid]).forEach(function (k) { if (!keys[fid][k]) delete S.dec[fid][k]; });
-      if (!Object.keys(S.dec[fid]).length) delete S.dec[fid];
-    });
-  }
+  if (!served) S.dec = HQVS.prune(HQVS.stored(LSKEY), IX.frames);  // from disk: the whole work is in localStorage
 
   window.HQOV3D_REVIEW = {frame: function (p) {
     S.cache[p.id] = p; S.order.push(p.id);
@@ -55,9 +45,11 @@
     if (!S.dec[fid]) S.dec[fid] = {};
     if (d) S.dec[fid][key] = d; else delete S.dec[fid][key];
     if (!Object.keys(S.dec[fid]).length) delete S.dec[fid];
+    (S.mine[fid] = S.mine[fid] || {})[key] = d || null;
     S.dirty = true;
-    try { localStorage.setItem(LSKEY, JSON.stringify(S.dec)); } catch (e) { /* private mode: memory only */ }
-    $("savestate").textContent = "unsaved changes";
+    if (served) HQVS.keep(UNSAVED, fid, key, d || null);
+    else try { localStorage.setItem(LSKEY, JSON.stringify(S.dec)); } catch (e) { /* private mode: memory only */ }
+    status("unsaved changes");
     refreshRow(S.pos);
     render();
   }
@@ -69,19 +61,45 @@
     var a = document.createElement("a");
     a.href = URL.createObjectURL(blob); a.download = "decisions.json";
     document.body.appendChild(a); a.click(); a.remove();
-    S.dirty = false; $("savestate").textContent = "downloaded decisions.json";
+    S.dirty = false; status("downloaded decisions.json");
+  }
+  /* the save state line; bad: in red; offer: with a button that reloads the saved decisions */
+  function status(text, bad, offer) {
+    var el = $("savestate");
+    el.textContent = text; el.className = bad ? "bad" : "";
+    if (!offer) return;
+    var b = document.createElement("button");
+    b.id = "b-reload"; b.textContent = "reload saved decisions"; b.onclick = reloadSaved;
+    b.title = "load what was saved meanwhile, with your unsaved changes on top";
+    el.appendChild(document.createTextNode(" ")); el.appendChild(b);
   }
   function save() {
     if (!served) return download();
-    var x = new XMLHttpRequest();
-    x.open("POST", "api/decisions"); x.setRequestHeader("Content-Type", "application/json");
-    x.onload = function () {
-      var r = {}; try { r = JSON.parse(x.responseText); } catch (e) { r = {error: x.responseText}; }
-      $("savestate").textContent = x.status === 200 ? "saved to " + r.path : "NOT saved: " + (r.error || x.status);
-      if (x.status === 200) S.dirty = false;
-    };
-    x.onerror = function () { $("savestate").textContent = "NOT saved: server unreachable (try download)"; };
-    x.send(JSON.stringify(decisionsFile()));
+    var sent = JSON.parse(JSON.stringify(S.mine));
+    HQVS.post(decisionsFile(), S.rev, function (code, r, rev) {
+      if (code !== 200) {
+        return status("NOT saved: " + (code ? r.error || "HTTP " + code : "the server is unreachable") +
+                      (code === 409 || code === 428 ? "" : " (your changes stay in this browser; or download)"),
+                      true, code === 409 || code === 428);
+      }
+      S.rev = rev;
+      HQVS.keep(UNSAVED, null, null, null, sent);
+      S.dirty = HQVS.count(HQVS.forget(S.mine, sent)) > 0;  // changes made while it was on its way stay unsaved
+      status((S.dirty ? "saved (later changes not yet) to " : "saved to ") + r.path +
+             (r.kept ? "; the earlier file did not fit this run and is kept as " + r.kept : ""));
+    });
+  }
+  /* the decisions saved meanwhile (by another tab), with this page's unsaved changes on top */
+  function reloadSaved() {
+    HQVS.load(function (ok, base, rev) {
+      if (!ok) return status("NOT reloaded: the server is unreachable (your changes stay in this browser)", true);
+      S.rev = rev; S.dec = HQVS.prune(HQVS.overlay(base, S.mine), IX.frames);
+      var n = HQVS.count(S.mine);
+      S.dirty = n > 0;
+      status(n ? "reloaded the saved decisions with your " + n + " unsaved changes on top: save again"
+               : "reloaded the saved decisions");
+      applyFilters();
+    });
   }
   function act(action, extra) {
     var p = current(); if (!p) return;
@@ -338,14 +356,16 @@
   $("runinfo").textContent = (IX.method || "") + " · " + IX.kind + " · " + IX.frames.length + " frames · " + IX.run;
   $("f-class").innerHTML += IX.classes.map(function (c, j) { return '<option value="' + j + '">' + esc(c) + "</option>"; }).join("");
   function start() { applyFilters(); timing.openMs = performance.now(); timing.ready = true; }
-  if (served && !Object.keys(S.dec).length) {
-    var x = new XMLHttpRequest();
-    x.open("GET", "api/decisions");
-    x.onload = function () {
-      try { var r = JSON.parse(x.responseText); if (r && r.decisions) S.dec = r.decisions; } catch (e) { /* none yet */ }
+  if (served) {  // what the server saved, with this browser's unsaved changes on top
+    HQVS.load(function (ok, base, rev) {
+      S.mine = HQVS.prune(HQVS.stored(UNSAVED), IX.frames);
+      S.rev = ok ? rev : null;
+      S.dec = HQVS.prune(HQVS.overlay(base, S.mine), IX.frames);
+      var n = HQVS.count(S.mine);
+      S.dirty = n > 0;
+      if (!ok) status("could not load the saved decisions: reload the page before saving", true);
+      else if (n) status(n + " unsaved changes kept in this browser: save them");
       start();
-    };
-    x.onerror = start;
-    x.send();
+    });
   } else start();
 })();
