@@ -108,6 +108,7 @@ def train_denoiser_cmd(
     device: Annotated[Optional[str], typer.Option(help="cpu or cuda.")] = None,
     seed: Annotated[Optional[int], typer.Option(help="Seed.")] = None,
     restart: Annotated[bool, typer.Option(help="Start over even if --out holds a checkpoint.")] = False,
+    overwrite: OverwriteOpt = False,
     config: ConfigOpt = None, set_: SetOpt = None, data_flags: dict | None = None,
 ) -> None:
     """Train the ACA denoiser on base-class ground truth of one or more datasets (multi-GPU: run it under torchrun)."""
@@ -118,7 +119,8 @@ def train_denoiser_cmd(
                             novel_classes=_names(novel_classes), data=data_flags,
                             train={"epochs": epochs, "batch_frames": batch, "lr": lr, "device": device, "seed": seed})
     cfg = part(DenoiserConfig, values)
-    summary = run_train_denoiser([dataset_spec(d, values) for d in data], cfg, out, restart=restart)
+    summary = run_train_denoiser([dataset_spec(d, values) for d in data], cfg, out, restart=restart,
+                                 overwrite=overwrite)
     typer.echo(f"trained {summary.epochs} epochs on {summary.frames} frames -> {out} "
                f"(last loss {summary.last_loss or float('nan'):.4f}, {summary.steps_per_second or 0:.1f} steps/s)")
 

@@ -9,7 +9,8 @@ Folder layout::
 A checkpoint is replaced in three moves, so that a process killed at any moment leaves a consistent one: the new
 tensors go to ``*.safetensors.next``; ``checkpoint.json`` is replaced atomically (the commit point; it records the
 new files' hashes); the ``.next`` files are renamed over the old ones. :func:`recover` (run before every read)
-finishes the renames of a committed checkpoint and deletes the ``.next`` files of an uncommitted one.
+finishes the renames of a committed checkpoint and deletes the ``.next`` files of an uncommitted one. A write that
+fails (a full disk) deletes what it wrote before the commit and stops with one line; the previous checkpoint stays.
 """
 from __future__ import annotations
 
@@ -19,9 +20,11 @@ import json
 from pathlib import Path
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
+from safetensors.torch import save as serialize
 
 from hqov3d.config import build, fingerprint
+from hqov3d.data.io import read_json
 from hqov3d.denoiser.config import DenoiserConfig
 from hqov3d.errors import DataError
 from hqov3d.files import remove_temporaries, write_atomic
@@ -31,6 +34,8 @@ ARCHITECTURE = ("bev", "model")
 
 
 TENSOR_FILES = ("model.safetensors", "optimizer.safetensors")
+#: Every file a checkpoint write leaves or may leave in its folder.
+CHECKPOINT_FILES = (*TENSOR_FILES, *(name + ".next" for name in TENSOR_FILES), "checkpoint.json")
 
 
 def sha256_of(path: Path) -> str:
@@ -38,14 +43,21 @@ def sha256_of(path: Path) -> str:
 
 
 def _save_next(tensors: dict[str, torch.Tensor], path: Path) -> str:
-    """Write ``path.next`` (fsynced) and return its SHA-256."""
+    """Write ``path.next`` (fsynced) and return its SHA-256. Serialised in memory and written here, so that a full
+    disk is an ``OSError`` like any other write's (safetensors' own writer reports it as its own error type)."""
     import os
 
     nxt = path.with_name(path.name + ".next")
-    save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(nxt))
-    with open(nxt, "rb") as f:
-        os.fsync(f.fileno())
-    return sha256_of(nxt)
+    payload = serialize({k: v.detach().cpu().contiguous() for k, v in tensors.items()})
+    try:
+        with open(nxt, "wb") as f:
+            f.write(payload)
+            f.flush()
+            os.fsync(f.fileno())
+    except BaseException:
+        nxt.unlink(missing_ok=True)
+        raise
+    return hashlib.sha256(payload).hexdigest()
 
 
 def recover(folder: Path, writer: bool = False) -> None:
@@ -63,7 +75,7 @@ def recover(folder: Path, writer: bool = False) -> None:
         return
     try:
         hashes = json.loads((folder / "checkpoint.json").read_text()).get("sha256", {})
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError, AttributeError):  # unreadable: nothing counts as committed
         hashes = {}
     for nxt in pending:
         target = nxt.with_name(nxt.name[: -len(".next")])
@@ -81,21 +93,36 @@ def recover(folder: Path, writer: bool = False) -> None:
 
 def save_checkpoint(folder: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None, cfg: DenoiserConfig,
                     state: dict) -> None:
-    """Write the checkpoint's files crash-safely (see the module docstring)."""
+    """Write the checkpoint's files crash-safely (see the module docstring).
+
+    Raises:
+        DataError: a write failed (a full disk, lost permissions): nothing of this write is left before its commit
+            and the previous checkpoint stays.
+    """
     folder.mkdir(parents=True, exist_ok=True)
     recover(folder, writer=True)
-    hashes = {"model.safetensors": _save_next(model.state_dict(), folder / "model.safetensors")}
-    if optimizer is not None:
-        opt = optimizer.state_dict()
-        tensors = {f"state.{idx}.{name}": (v if torch.is_tensor(v) else torch.tensor(v))
-                   for idx, st in opt["state"].items() for name, v in st.items()}
-        tensors["rng.torch"] = torch.get_rng_state()
-        hashes["optimizer.safetensors"] = _save_next(tensors, folder / "optimizer.safetensors")
-        state = {**state, "param_groups": opt["param_groups"]}
-    write_atomic(folder / "checkpoint.json", json.dumps(
-        {"config": dataclasses.asdict(cfg), "fingerprint": fingerprint(cfg), **state, "sha256": hashes}, indent=1,
-        default=list))
-    recover(folder, writer=True)
+    committed = False
+    try:
+        hashes = {"model.safetensors": _save_next(model.state_dict(), folder / "model.safetensors")}
+        if optimizer is not None:
+            opt = optimizer.state_dict()
+            tensors = {f"state.{idx}.{name}": (v if torch.is_tensor(v) else torch.tensor(v))
+                       for idx, st in opt["state"].items() for name, v in st.items()}
+            tensors["rng.torch"] = torch.get_rng_state()
+            hashes["optimizer.safetensors"] = _save_next(tensors, folder / "optimizer.safetensors")
+            state = {**state, "param_groups": opt["param_groups"]}
+        write_atomic(folder / "checkpoint.json", json.dumps(
+            {"config": dataclasses.asdict(cfg), "fingerprint": fingerprint(cfg), **state, "sha256": hashes},
+            indent=1, default=list))
+        committed = True
+        recover(folder, writer=True)
+    except OSError as exc:
+        if not committed:  # the old checkpoint.json still names the old tensors: the new ones are garbage
+            for name in TENSOR_FILES:
+                (folder / (name + ".next")).unlink(missing_ok=True)
+        raise DataError(f"cannot write the checkpoint of epoch {state.get('epoch')} ({exc.strerror or exc}); the "
+                        "run stops, the previous checkpoint stays, and the same command resumes from it once the "
+                        "problem is fixed", folder) from exc
 
 
 def read_checkpoint_json(folder: Path) -> dict:
@@ -103,10 +130,10 @@ def read_checkpoint_json(folder: Path) -> dict:
     path = Path(folder) / "checkpoint.json"
     if not path.is_file():
         raise DataError("not a denoiser checkpoint (no checkpoint.json)", folder)
-    try:
-        return json.loads(path.read_text())
-    except ValueError as exc:
-        raise DataError(f"corrupt checkpoint.json: {exc}", path) from exc
+    meta = read_json(path, "checkpoint.json")
+    if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
+        raise DataError("corrupt checkpoint.json: not a denoiser checkpoint's (no config table)", path)
+    return meta
 
 
 def config_of(meta: dict) -> DenoiserConfig:

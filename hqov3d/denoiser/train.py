@@ -29,7 +29,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hqov3d.config import fingerprint
 from hqov3d.data import DatasetSpec
 from hqov3d.denoiser.checkpoint import (
     architecture_differences,
@@ -43,6 +42,7 @@ from hqov3d.denoiser.diffusion import cosine_alpha_bar
 from hqov3d.denoiser.frames import FrameSet
 from hqov3d.denoiser.model import AcaDenoiser
 from hqov3d.denoiser.train_step import train_step
+from hqov3d.denoiser.training_data import check_resumable, data_fingerprint, data_state, unique_specs
 from hqov3d.errors import DataError
 
 log = logging.getLogger(__name__)
@@ -84,12 +84,19 @@ def distributed(device: str) -> tuple[int, int, int]:
 
 
 def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, out: str | Path, progress: bool = True,
-                   restart: bool = False, proposals: list[dict] | None = None) -> TrainingSummary:
-    """Train (or resume) on one dataset or several mixed (:class:`~hqov3d.denoiser.frames.FrameSet`) and return the
-    training summary (also in ``out/checkpoint.json``). ``proposals``: per dataset, frame id -> ((P, 7) boxes, P
-    names) of base-class proposals, the pairs ``train.proposal_pairs`` trains on (see
-    :func:`hqov3d.pipeline.train.run_train_denoiser`, which makes them)."""
-    specs = [spec] if isinstance(spec, DatasetSpec) else list(spec)
+                   restart: bool = False, proposals: list[dict] | None = None,
+                   state: list[dict] | None = None) -> TrainingSummary:
+    """Train (or resume) on one dataset or several mixed (:class:`~hqov3d.denoiser.frames.FrameSet`; a dataset
+    given twice counts once) and return the training summary (also in ``out/checkpoint.json``). ``proposals``: per
+    dataset, frame id -> ((P, 7) boxes, P names) of base-class proposals, the pairs ``train.proposal_pairs`` trains
+    on (see :func:`hqov3d.pipeline.train.run_train_denoiser`, which makes them). ``state``: the datasets'
+    :func:`~hqov3d.denoiser.training_data.data_state` where the caller has it. Resuming needs the configuration, the
+    data and its state of the checkpoint (:func:`~hqov3d.denoiser.training_data.check_resumable`)."""
+    specs, kept = unique_specs([spec] if isinstance(spec, DatasetSpec) else list(spec))
+    if proposals is not None:
+        proposals = [proposals[k] for k in kept]
+    if state is not None:
+        state = [state[k] for k in kept]
     from tqdm import tqdm
 
     out = Path(out)
@@ -104,17 +111,10 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
     history: list[dict] = []
     start_epoch = 0
     data_fp = data_fingerprint(specs)
+    state = state if state is not None else data_state(specs)
     if (out / "checkpoint.json").is_file() and not restart:
         meta = read_checkpoint_json(out)
-        if resume_key(config_of(meta)) != resume_key(cfg):
-            diff = architecture_differences(cfg, config_of(meta)) or ["training settings differ"]
-            raise DataError("holds a checkpoint of another configuration (" + "; ".join(diff) +
-                            "); use another --out or --restart", out)
-        trained_on = meta.get("trained_on", {})
-        if trained_on.get("data_fingerprint", data_fp) != data_fp:
-            was = ", ".join(f"{d.get('path')} (split {d.get('split')})" for d in trained_on.get("datasets", []))
-            raise DataError(f"holds a checkpoint trained on other data ({was or 'unknown'}); resuming would mix "
-                            "them: use another --out or --restart", out)
+        check_resumable(meta, cfg, data_fp, state, out)
         from safetensors.torch import load_file
 
         model.load_state_dict(load_file(str(out / "model.safetensors")))
@@ -188,7 +188,7 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
                 "epoch": epoch + 1, "history": history,
                 "trained_on": {"dataset": dataclasses.asdict(specs[0]),
                                "datasets": [dataclasses.asdict(s) for s in specs], "frames": len(frames),
-                               "box_counts": counts, "data_fingerprint": data_fp}})
+                               "box_counts": counts, "data_fingerprint": data_fp, "data_state": state}})
             log.info("epoch %d: loss %.4f (%d steps, %.1f steps/s)", epoch + 1, entry["loss"] or float("nan"),
                      entry["steps"], entry["steps_per_second"] or 0.0)
     if world > 1:
@@ -196,21 +196,6 @@ def train_denoiser(spec: DatasetSpec | list[DatasetSpec], cfg: DenoiserConfig, o
 
         dist.barrier()
     return TrainingSummary(str(out), tc.epochs, history, len(frames), world)
-
-
-def resume_key(cfg: DenoiserConfig) -> str:
-    """What a resumed run must share with the checkpoint: everything but the epoch count (a run may go on for more
-    epochs; there is no learning-rate schedule to stretch), the device and the loader's worker count."""
-    return fingerprint(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, epochs=1, device="cpu",
-                                                                          num_workers=0)))
-
-
-def data_fingerprint(specs: list[DatasetSpec]) -> str:
-    """What a checkpoint was trained on (datasets by absolute path, split and loader options): resuming needs the
-    same."""
-    return fingerprint([dataclasses.asdict(dataclasses.replace(
-        s, path=str(Path(s.path).resolve()), data_root=s.data_root and str(Path(s.data_root).resolve())))
-        for s in specs])
 
 
 def box_counts(seen: dict[int, list[str]], frames: int, classes: list[str], world: int,
