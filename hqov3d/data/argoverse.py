@@ -11,7 +11,6 @@
 """
 from __future__ import annotations
 
-import json
 import logging
 from functools import lru_cache
 from pathlib import Path
@@ -22,7 +21,7 @@ from hqov3d.classes import ARGOVERSE_CLASSES
 from hqov3d.data.argoverse_labels import read_argoverse_labels
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
 from hqov3d.data.frame import Frame
-from hqov3d.data.io import drop_bad_points, image_size_of
+from hqov3d.data.io import drop_bad_points, image_size_of, is_ascii_number, read_json
 from hqov3d.data.ply import read_ply_vertices
 from hqov3d.errors import DataError
 from hqov3d.geometry.camera import Camera
@@ -33,8 +32,6 @@ log = logging.getLogger(__name__)
 POINT_CHANNELS = ("x", "y", "z", "intensity", "ring")
 CALIB_FILE = "vehicle_calibration_info.json"
 LABEL_DIR = "per_sweep_annotations_amodal"
-#: Most a pose may be away from the sweep or image it is used for (poses exist at every sensor time).
-MAX_POSE_GAP_S = 0.05
 
 
 def se3(rotation_wxyz, translation) -> np.ndarray:
@@ -51,7 +48,7 @@ def _stamps(folder: Path, prefix: str, suffix: str) -> dict[int, Path]:
     out = {}
     for p in folder.glob(f"{prefix}*{suffix}") if folder.is_dir() else ():
         stem = p.name[len(prefix):len(p.name) - len(suffix)]
-        if stem.isdigit():
+        if is_ascii_number(stem):
             out[int(stem)] = p
     return out
 
@@ -86,6 +83,27 @@ class _Log:
         stamps, paths = self.images[camera]
         i, gap = _nearest(stamps, ns)
         return (int(stamps[i]), paths[i], gap) if i >= 0 else (0, None, gap)
+
+
+def calibration_entries(data: object, path: Path) -> dict[str, dict]:
+    """``key`` -> ``value`` of a calibration file's ``camera_data_`` list.
+
+    Raises:
+        DataError: no such list, an entry without ``key`` / ``value``, or a camera listed twice (which one is
+            right is not for the reader to guess), naming the file and the camera.
+    """
+    try:
+        items = [(c["key"], c["value"]) for c in data["camera_data_"]]
+    except (KeyError, TypeError) as exc:
+        raise DataError(f"bad calibration file: {type(exc).__name__}: {exc}", path) from None
+    entries: dict[str, dict] = {}
+    for key, value in items:
+        if not isinstance(key, str):
+            raise DataError(f"bad calibration file: camera key {key!r} is not a string", path)
+        if key in entries:
+            raise DataError(f"camera {key!r} is listed twice in camera_data_ (which entry is right?)", path)
+        entries[key] = value
+    return entries
 
 
 class ArgoverseDataset(Dataset):
@@ -161,16 +179,19 @@ class ArgoverseDataset(Dataset):
                 for ns in sorted(set(lg.labels) - set(lg.sweeps))}
 
     def _pose(self, lg: _Log, ns: int, frame_id: str) -> np.ndarray:
-        """(4, 4) city_SE3_egovehicle at ``ns`` (exact file, else the nearest within ``MAX_POSE_GAP_S``)."""
-        i, gap = _nearest(lg.pose_ns, ns)
-        if gap > MAX_POSE_GAP_S:
-            raise DataError(f"no ego pose within {MAX_POSE_GAP_S * 1e3:.0f} ms of {ns} (nearest: "
-                            f"{'none' if i < 0 else f'{gap * 1e3:.1f} ms away'})", lg.root / "poses", frame_id)
-        path = lg.poses[int(lg.pose_ns[i])]
+        """(4, 4) city_SE3_egovehicle at ``ns``, from its own pose file: Argoverse writes one at every sensor time,
+        so a missing one is a missing file, not a gap to bridge with another time's pose (the ego moves ~0.4 m in
+        the 40 ms to the next one)."""
+        path = lg.poses.get(ns)
+        if path is None:
+            i, gap = _nearest(lg.pose_ns, ns)
+            nearest = "no pose file at all" if i < 0 else f"the nearest is {gap * 1e3:.1f} ms away"
+            raise DataError(f"no ego pose file city_SE3_egovehicle_{ns}.json for sensor time {ns} ({nearest}; "
+                            "another time's pose would misplace the frame)", lg.root / "poses", frame_id)
+        data = read_json(path, "pose file", frame_id)
         try:
-            data = json.loads(path.read_text())
             return se3(data["rotation"], data["translation"])
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+        except (ValueError, KeyError, TypeError, IndexError) as exc:
             raise DataError(f"bad pose: {type(exc).__name__}: {exc}", path, frame_id) from exc
 
     def lidar2global(self, frame_id: str) -> np.ndarray:
@@ -180,10 +201,7 @@ class ArgoverseDataset(Dataset):
         """Camera name -> ((3, 3) K, (4, 4) cam_from_ego) for every camera with an image folder in the log."""
         lg = self.logs[log_name]
         path = lg.root / CALIB_FILE
-        try:
-            entries = {c["key"]: c["value"] for c in json.loads(path.read_text())["camera_data_"]}
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise DataError(f"bad calibration file: {type(exc).__name__}: {exc}", path) from exc
+        entries = calibration_entries(read_json(path, "calibration file"), path)
         out = {}
         for cam in lg.images:
             value = entries.get(f"image_raw_{cam}")

@@ -6,12 +6,12 @@
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from hqov3d.data.dataset import Annotations, bad_box_rows, warn_dropped_boxes
+from hqov3d.data.io import read_json
 from hqov3d.errors import DataError
 from hqov3d.geometry.boxes import wrap_angle
 from hqov3d.geometry.transforms import quaternion_matrix
@@ -32,10 +32,7 @@ def read_argoverse_labels(path: Path, frame: str | None = None) -> Annotations:
         DataError: malformed JSON, a missing or non-numeric field, a rotation that is not a unit quaternion or a
             tilt over ``MAX_BOX_TILT``; the message names the file, the frame and the box index.
     """
-    try:
-        items = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise DataError(f"malformed label file: {type(exc).__name__}: {exc}", path, frame) from exc
+    items = read_json(path, "label file", frame)
     if not isinstance(items, list):
         raise DataError(f"expected a list of boxes, got {type(items).__name__}", path, frame)
     rows, names, tracks = [], [], []

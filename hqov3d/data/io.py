@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import logging
 import pickle
+import re
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +55,12 @@ class _RestrictedUnpickler(pickle.Unpickler):
                                      "containers are allowed in info files")
 
 
+def is_ascii_number(text: str) -> bool:
+    """Whether ``text`` is a non-negative integer in ASCII digits: ``str.isdigit`` also accepts '٣' and '²', which
+    ``int()`` reads as 3 or refuses, so a file named with them must not become a frame number."""
+    return re.fullmatch(r"[0-9]+", text) is not None
+
+
 def read_text(path: str | Path, what: str = "file", frame: str | None = None) -> str:
     """A text file's content as UTF-8.
 
@@ -79,7 +86,7 @@ def parse_json(text: str, source: str | Path, what: str = "JSON file", frame: st
     """
     try:
         return json.loads(text)
-    except RecursionError:
+    except (RecursionError, MemoryError):  # json's C decoder counts its depth against the recursion limit
         raise DataError(f"the {what} is nested too deeply to be read", source, frame) from None
     except ValueError as exc:
         raise DataError(f"the {what} is not valid JSON ({exc})", source, frame) from None

@@ -18,7 +18,7 @@ import numpy as np
 from hqov3d.classes import KITTI_CLASSES
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
 from hqov3d.data.frame import Frame
-from hqov3d.data.io import image_size_of, read_point_file
+from hqov3d.data.io import image_size_of, read_point_file, read_text
 from hqov3d.data.kitti_calib import KittiCalib
 from hqov3d.errors import DataError
 from hqov3d.geometry.box_conversions import boxes_from_kitti
@@ -76,7 +76,7 @@ def parse_kitti_labels(path: Path, frame: str) -> dict[str, np.ndarray | list]:
         ``hwl_xyz_ry`` (M, 7) and ``score`` (M,) (NaN where absent).
     """
     rows, names = [], []
-    for line_no, line in enumerate(path.read_text().splitlines(), 1):
+    for line_no, line in enumerate(read_text(path, "label file", frame).splitlines(), 1):
         fields = line.split()
         if not fields:
             continue
@@ -159,8 +159,9 @@ class KittiDataset(Dataset):
                 path = self._label_path(fid)
                 if path.is_file():
                     try:
-                        types.update(line.split(None, 1)[0] for line in path.read_text().splitlines() if line.strip())
-                    except (OSError, UnicodeDecodeError):
+                        types.update(line.split(None, 1)[0] for line in read_text(path, "label file").splitlines()
+                                     if line.strip())
+                    except DataError:
                         continue  # the frame's own load says what is wrong with its file
             self._vocabulary = label_vocabulary(types)
         return self._vocabulary

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hqov3d.data.io import read_text
 from hqov3d.errors import DataError
 from hqov3d.geometry.camera import Camera
 from hqov3d.geometry.transforms import check_rigid
@@ -27,14 +28,17 @@ class KittiCalib:
         if not path.is_file():
             raise DataError("calibration file does not exist", path, frame)
         values: dict[str, np.ndarray] = {}
-        for line_no, line in enumerate(path.read_text().splitlines(), 1):
+        for line_no, line in enumerate(read_text(path, "calibration file", frame).splitlines(), 1):
             if ":" not in line:
                 continue
             key, _, rest = line.partition(":")
             try:
-                values[key.strip()] = np.array([float(x) for x in rest.split()], dtype=np.float64)
+                numbers = np.array([float(x) for x in rest.split()], dtype=np.float64)
             except ValueError as exc:
                 raise DataError(f"line {line_no} ({key.strip()}): {exc}", path, frame) from exc
+            if not np.all(np.isfinite(numbers)):  # a NaN matrix would project every point nowhere, silently
+                raise DataError(f"line {line_no} ({key.strip()}): non-finite values {numbers.tolist()}", path, frame)
+            values[key.strip()] = numbers
         proj_key = _PROJECTION_KEYS.get(camera)
         if proj_key is None:
             raise DataError(f"unknown KITTI camera {camera!r}; use image_2 or image_3 (tracking: image_02, "
@@ -43,7 +47,8 @@ class KittiCalib:
         def get(key: str, size: int, alt: str | None = None) -> np.ndarray:
             val = values.get(key, values.get(alt) if alt else None)
             if val is None:
-                raise DataError(f"missing {key}" + (f" (or {alt})" if alt else ""), path, frame)
+                needed = f" (the projection of camera {camera})" if key == proj_key else ""
+                raise DataError(f"missing {key}" + (f" (or {alt})" if alt else "") + needed, path, frame)
             if val.size != size:
                 raise DataError(f"{key} has {val.size} values, expected {size}", path, frame)
             return val

@@ -9,6 +9,7 @@ image_02's view at KITTI's nominal image size, because the labels only cover tha
 from __future__ import annotations
 
 import logging
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,7 +17,7 @@ import numpy as np
 
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary
 from hqov3d.data.frame import Frame
-from hqov3d.data.io import image_size_of, read_point_file
+from hqov3d.data.io import image_size_of, is_ascii_number, read_point_file, read_text
 from hqov3d.data.kitti import (
     KITTI_CHANNELS,
     KITTI_IMAGE_SIZE,
@@ -65,11 +66,11 @@ def parse_tracking_labels(path: Path, seq: str) -> SequenceLabels:
     out = SequenceLabels()
     index, tracks, names, rows = [], [], [], []
     seen: dict[tuple[int, str], int] = {}
-    for line_no, line in enumerate(path.read_text().splitlines(), 1):
+    for line_no, line in enumerate(read_text(path, "label file").splitlines(), 1):
         fields = line.split()
         if not fields:
             continue
-        frame_no = int(fields[0]) if fields[0].isdigit() else None
+        frame_no = int(fields[0]) if is_ascii_number(fields[0]) else None
         frame = None if frame_no is None else frame_id_of(seq, frame_no)
         vals = parse_label_fields(fields, 2, line_no, path, frame)
         if frame_no is None:
@@ -81,6 +82,8 @@ def parse_tracking_labels(path: Path, seq: str) -> SequenceLabels:
         if vals is None:  # one bad annotation (non-finite, a size that is not positive): logged, dropped alone
             continue
         try:
+            if not re.fullmatch(r"-?[0-9]+", fields[1]):  # int() would take '٣' too
+                raise ValueError(fields[1])
             track = str(int(fields[1]))
         except ValueError:
             raise DataError(f"line {line_no}: track id {fields[1]!r} is not an integer", path, frame) from None
@@ -127,7 +130,7 @@ class KittiTrackingDataset(Dataset):
         found = sorted(scanned | {p.stem for p in labels.glob("*.txt")})
         if wanted is not None:
             # "3" means sequence 0003: ids are zero-padded to four digits
-            wanted = [s if s in found or not s.isdigit() else s.zfill(4) for s in wanted]
+            wanted = [s if s in found or not is_ascii_number(s) else s.zfill(4) for s in wanted]
             unknown = [s for s in wanted if s not in found]
             if unknown:
                 raise DataError(f"unknown sequence(s) {', '.join(unknown)}; this split has "
@@ -136,7 +139,7 @@ class KittiTrackingDataset(Dataset):
         self._scans: dict[str, tuple[str, int, Path]] = {}  # frame id -> sequence, frame index, point file
         for seq in self.sequences:
             for path in sorted((velo / seq).glob("*.bin")):
-                if not path.stem.isdigit():
+                if not is_ascii_number(path.stem):
                     log.warning("%s: not a KITTI scan name (expected <frame>.bin), ignored", path)
                     continue
                 self._scans[frame_id_of(seq, int(path.stem))] = (seq, int(path.stem), path)

@@ -27,7 +27,7 @@ import numpy as np
 from hqov3d.classes import NUSCENES_CLASSES
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary, bad_box_rows
 from hqov3d.data.frame import Frame
-from hqov3d.data.io import read_point_file
+from hqov3d.data.io import read_json, read_point_file
 from hqov3d.errors import DataError
 from hqov3d.geometry.box_conversions import boxes_from_nuscenes
 from hqov3d.geometry.camera import Camera
@@ -136,7 +136,9 @@ class NuScenesDataset(Dataset):
             return set(predefined[split])
         path = self.root / self.version / "splits.json"
         if path.is_file():
-            custom = json.loads(path.read_text())
+            custom = read_json(path, "splits file")
+            if not isinstance(custom, dict):
+                raise DataError("expected an object of split name -> scene names", path)
             if split in custom:
                 return set(custom[split])
             raise DataError(f"split {split!r} is not in {sorted(custom)} nor a predefined split", path)

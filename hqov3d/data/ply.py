@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hqov3d.data.io import is_ascii_number
 from hqov3d.errors import DataError
 
 #: PLY scalar type names (both spellings) -> little-endian numpy type codes.
@@ -67,7 +68,7 @@ def _parse_header(head: bytes, path: Path, frame: str | None) -> tuple[int, int,
             if element == "vertex":
                 if count is not None:
                     raise fail(f"line {line_no}: a second vertex element")
-                if not words[2].isdigit():
+                if not is_ascii_number(words[2]):
                     raise fail(f"line {line_no}: vertex count {words[2]!r} is not a non-negative integer")
                 count = int(words[2])
             else:

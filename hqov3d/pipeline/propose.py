@@ -150,7 +150,22 @@ class ProposeJob(Job):
         return 1.0 if on_gpu else 0.0
 
     def build(self) -> ProposeWorker:
-        return ProposeWorker(self.spec, self.cfg)
+        # a detections file was read by the run: its records come with each frame's item, the file is not read again
+        return ProposeWorker(self.spec, self.cfg, {} if self.cfg.seeker.seeker == "file" else None)
+
+
+@dataclass(frozen=True)
+class FrameDetections(WorkItem):
+    """A frame's item with the frame's records of the run's detections file (the only ones its worker gets)."""
+
+    detections: tuple[dict, ...] = ()
+
+
+def detection_items(frame_ids: list[str], by_frame: dict[str, list[dict]] | None) -> list[WorkItem]:
+    """One item per frame, carrying its detections file records where the run has a file (``by_frame``)."""
+    if by_frame is None:
+        return frame_items(frame_ids)
+    return [FrameDetections(f, (f,), tuple(by_frame.get(f, ()))) for f in frame_ids]
 
 
 def run_classes(cfg: ProposeConfig, dataset, where: str = "this dataset"):
@@ -160,18 +175,22 @@ def run_classes(cfg: ProposeConfig, dataset, where: str = "this dataset"):
 
 
 class ProposeWorker:
-    """One process's dataset, seeker, mask source and box generator (models load once per process)."""
+    """One process's dataset, seeker, mask source and box generator (models load once per process). ``detections``:
+    the records of the ``file`` seeker's file, already read (by frame; None: the seeker reads the file)."""
 
-    def __init__(self, spec: DatasetSpec, cfg: ProposeConfig) -> None:
+    def __init__(self, spec: DatasetSpec, cfg: ProposeConfig,
+                 detections: dict[str, list[dict]] | None = None) -> None:
         self.dataset, self.cfg, self.generator = spec.open(), cfg, cfg.generator()
         cmap = run_classes(cfg, self.dataset, f"{self.dataset.kind} data")
         # GT2D matches annotations by their native names; detectors and detection files by the classes' own names
         self.classes = cmap.label_to_class() if cfg.seeker.seeker == "gt2d" else {c: c for c in cmap.classes}
-        self.seeker = make_seeker(cfg.seeker)
+        self.seeker = make_seeker(cfg.seeker, detections)
         self.masks = make_mask_source(cfg.seeker, self.dataset.root)
 
     def process(self, item: WorkItem, record) -> list[tuple[FrameRecord, Frame]]:
         rec = record(item.name)
+        if isinstance(item, FrameDetections):  # the frame's records came with it: the seeker holds only those
+            self.seeker.by_frame = {rec.frame_id: list(item.detections)}
         start = time.perf_counter()
         frame = self.dataset.load_frame(rec.frame_id)
         if not frame.cameras:
@@ -189,16 +208,15 @@ class ProposeWorker:
         return [(rec, frame)]
 
 
-def _warn_foreign_detections(cfg: ProposeConfig, dataset, where: str) -> None:
-    """A detections file naming frames the run does not have says so (another split? another dataset?)."""
+def read_run_detections(cfg: ProposeConfig, frame_ids: list[str], where: str) -> dict[str, list[dict]] | None:
+    """The run's frames' records of its detections file, read and validated once, here (strict: a bad record stops
+    the run before any work; the frames of the file that the run lacks are dropped with a warning); None without
+    one."""
     if cfg.seeker.seeker != "file" or not cfg.seeker.detections:
-        return
+        return None
     from hqov3d.seeker.detections_file import load_detections
 
-    unknown = set(load_detections(Path(cfg.seeker.detections), skip_invalid=True)) - set(dataset.frame_ids())
-    if unknown:
-        log.warning("%s: %d frames of the detections file are not in %s (e.g. %s)", cfg.seeker.detections,
-                    len(unknown), where, sorted(unknown)[:3])
+    return load_detections(Path(cfg.seeker.detections), cfg.seeker.skip_invalid, set(frame_ids), where)
 
 
 def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, run: RunOptions | None = None,
@@ -220,14 +238,15 @@ def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, run: Run
     cfg = dataclasses.replace(cfg, priors={**cfg.priors, **{c: s for c, s in starts.items() if s is not None}})
     frame_ids = dataset.frame_ids()[:run.limit] if run.limit else dataset.frame_ids()
     fp = fingerprint({"spec": resolved(spec), "cfg": _resolved_seeker(cfg)})  # ./data and /abs/data are one run
-    _warn_foreign_detections(cfg, dataset, spec.path)
+    detections = read_run_detections(cfg, frame_ids, f"the first {run.limit} frames of {spec.path}" if run.limit
+                                     else spec.path)
     folder.claim(fp, frame_ids, overwrite)
     started = time.perf_counter()
     built: list[ProposeWorker] = []  # this process's worker, made only where the measurement needs one
 
     def worker() -> ProposeWorker:
         if not built:
-            built.append(ProposeWorker(spec, cfg))
+            built.append(ProposeWorker(spec, cfg, detections))
         return built[0]
 
     sizes = run_sizes(cfg, cmap, starts, sources, worker, frame_ids, out, fp, progress)
@@ -239,7 +258,10 @@ def run_propose(spec: DatasetSpec, cfg: ProposeConfig, out: str | Path, run: Run
     local = built[0] if built and run.workers <= 1 and not remote else None
     if local is not None:
         local.cfg = cfg
-    result = run_items(job, frame_items(frame_ids), run, progress, desc=f"propose ({cfg.method})", local_worker=local)
+    if local is not None:  # this process's worker already holds every frame's records: items need not carry them
+        detections = None
+    result = run_items(job, detection_items(frame_ids, detections), run, progress, desc=f"propose ({cfg.method})",
+                       local_worker=local)
     config = dataclasses.asdict(cfg)
     wall = result.wall_seconds + measured
     summary = RunSummary("propose", cfg.method, fp, list(cmap.classes),

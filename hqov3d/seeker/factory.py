@@ -28,8 +28,9 @@ def check_seeker_files(cfg: SeekerConfig) -> None:
         raise DataError("masks 'sam' need local SAM weights (--sam-dir DIR); nothing is downloaded")
 
 
-def make_seeker(cfg: SeekerConfig) -> Seeker:
-    """The configured seeker (models load their local weights here, once)."""
+def make_seeker(cfg: SeekerConfig, detections: dict[str, list[dict]] | None = None) -> Seeker:
+    """The configured seeker (models load their local weights here, once). ``detections``: the ``file`` seeker's
+    records already read (:func:`~hqov3d.seeker.detections_file.load_detections`); None: it reads the file."""
     if cfg.seeker == "gt2d":
         from hqov3d.seeker.gt2d import GroundTruthSeeker
 
@@ -39,7 +40,8 @@ def make_seeker(cfg: SeekerConfig) -> Seeker:
 
         if not cfg.detections:
             raise ValueError("seeker 'file' needs a detections file (--detections FILE)")
-        return FileSeeker(Path(cfg.detections), cfg.score_threshold, cfg.min_box_pixels, cfg.skip_invalid)
+        return FileSeeker(Path(cfg.detections), cfg.score_threshold, cfg.min_box_pixels, cfg.skip_invalid,
+                          detections)
     from hqov3d.seeker.open_vocabulary import OpenVocabularySeeker
 
     if not cfg.model_dir:

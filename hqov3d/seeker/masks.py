@@ -1,17 +1,29 @@
 """Foreground masks per 2D box: the synthetic world's instance masks (``oracle``) and SAM (``sam``)."""
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
 import numpy as np
 
 from hqov3d.data.frame import Frame
+from hqov3d.data.io import read_json
 from hqov3d.errors import DataError
 from hqov3d.seeker.types import Detection2D
 
 log = logging.getLogger(__name__)
+
+
+def _mask_values(path: Path, frame: str) -> dict:
+    """A mask's ``<value>: <annotation token>`` file.
+
+    Raises:
+        DataError: missing, not JSON, nested too deeply or not an object, naming the file and the frame.
+    """
+    values = read_json(path, "instance mask values file", frame)
+    if not isinstance(values, dict):
+        raise DataError("expected an object of mask value -> annotation token", path, frame)
+    return values
 
 
 def _crop(image: np.ndarray, box: np.ndarray) -> np.ndarray:
@@ -43,7 +55,7 @@ class OracleMasks:
                 from PIL import Image
 
                 mask = np.asarray(Image.open(stem.with_suffix(".png")))
-                values = {ann: int(v) for v, ann in json.loads(stem.with_suffix(".json").read_text()).items()}
+                values = {ann: int(v) for v, ann in _mask_values(stem.with_suffix(".json"), frame.frame_id).items()}
                 cache[det.camera] = (mask, values)
             mask, values = cache[det.camera]
             crop = _crop(mask, det.box)

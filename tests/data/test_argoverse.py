@@ -291,7 +291,7 @@ def test_malformed_label_json_and_tilted_box(argo_log, tmp_path):
     with pytest.raises(DataError, match="box 2: roll/pitch tilt"):
         ds.annotations(ids[0])
     (tmp_path / "log_copy" / name).write_text('[{"center": ')
-    with pytest.raises(DataError, match="malformed label file"):
+    with pytest.raises(DataError, match="label file is not valid JSON"):
         ds.annotations(ids[0])
 
 

@@ -266,7 +266,8 @@ def test_detection_count_is_capped_per_camera_by_score(tmp_path, monkeypatch, ca
     monkeypatch.setattr(detections_file, "MAX_DETECTIONS_PER_CAMERA", 50)  # the same cap, a smaller file
     scores = [0.1] * 10 + [0.5] * 42 + [0.9] * 3  # 55 in CAM_FRONT of f0: 5 of the 0.1s go, the last in the file
     recs = [dict(_rec(score=s), box=[100, 100, 200 + i, 180]) for i, s in enumerate(scores)]
-    side = [dict(_rec(score=0.2), camera="CAM_BACK")] * 50 + [_rec(frame="f1")]  # at the cap / another frame
+    side = [dict(_rec(score=0.2), camera="CAM_BACK", box=[100, 100, 200 + i, 180]) for i in range(50)] \
+        + [_rec(frame="f1")]  # at the cap (50 distinct ones: repeats are one detection) / another frame
     path = _write_dets(tmp_path / "dets.jsonl", recs + side)
     for skip in (False, True):
         caplog.clear()
