@@ -178,16 +178,17 @@ class ArgoverseDataset(Dataset):
         return {str(ns): f"no lidar/PC_{ns}.ply" for lg in self.logs.values()
                 for ns in sorted(set(lg.labels) - set(lg.sweeps))}
 
-    def _pose(self, lg: _Log, ns: int, frame_id: str) -> np.ndarray:
-        """(4, 4) city_SE3_egovehicle at ``ns``, from its own pose file: Argoverse writes one at every sensor time,
-        so a missing one is a missing file, not a gap to bridge with another time's pose (the ego moves ~0.4 m in
-        the 40 ms to the next one)."""
+    def _pose(self, lg: _Log, ns: int, frame_id: str, what: str = "the sweep") -> np.ndarray:
+        """(4, 4) city_SE3_egovehicle at ``ns`` (the time of ``what``), from its own pose file: Argoverse writes one
+        at every sensor time, so a missing one is a missing file, not a gap to bridge with another time's pose (the
+        ego moves ~0.4 m in the 40 ms to the next one)."""
         path = lg.poses.get(ns)
         if path is None:
             i, gap = _nearest(lg.pose_ns, ns)
-            nearest = "no pose file at all" if i < 0 else f"the nearest is {gap * 1e3:.1f} ms away"
-            raise DataError(f"no ego pose file city_SE3_egovehicle_{ns}.json for sensor time {ns} ({nearest}; "
-                            "another time's pose would misplace the frame)", lg.root / "poses", frame_id)
+            nearest = "the log has no pose file" if i < 0 else f"the nearest pose is {gap * 1e3:.1f} ms away"
+            raise DataError(f"missing ego pose file of {what} (time {ns}); {nearest}, and another time's pose "
+                            "would misplace the frame", lg.root / "poses" / f"city_SE3_egovehicle_{ns}.json",
+                            frame_id)
         data = read_json(path, "pose file", frame_id)
         try:
             return se3(data["rotation"], data["translation"])
@@ -250,7 +251,7 @@ class ArgoverseDataset(Dataset):
                 skipped.append(name)
                 continue
             # The ego moves between the sweep and the exposure: go through the city frame.
-            lidar2cam = cam_from_ego @ invert_rigid(self._pose(lg, img_ns, frame_id)) @ ego2city
+            lidar2cam = cam_from_ego @ invert_rigid(self._pose(lg, img_ns, frame_id, f"the {name} image")) @ ego2city
             if path.parent not in self._sizes:
                 size = image_size_of(path, frame_id)
                 if size is None:

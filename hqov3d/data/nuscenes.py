@@ -15,7 +15,6 @@
 """
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass
 from itertools import islice
@@ -81,6 +80,17 @@ def find_versions(dataroot: Path) -> list[str]:
         if dataroot.is_dir() else []
 
 
+def _table_error(tables: Path, exc: Exception) -> DataError:
+    """Why the devkit could not load a table folder: its first table that is no UTF-8 JSON or is nested too deeply
+    (named: the devkit's own error does not say which), else ``exc``."""
+    for path in sorted(tables.glob("*.json")):
+        try:
+            read_json(path, "nuScenes table")
+        except DataError as bad:
+            return bad
+    return DataError(f"nuscenes-devkit cannot load version {tables.name}: {type(exc).__name__}: {exc}", tables.parent)
+
+
 class NuScenesDataset(Dataset):
     """Keyframes of a nuScenes release (or anything in its layout, such as ``hqov3d synth`` output).
 
@@ -114,9 +124,8 @@ class NuScenesDataset(Dataset):
         self.version, self.sweeps, self.nonfinite = version, sweeps, nonfinite
         try:
             self.nusc = NuScenes(version=version, dataroot=str(dataroot), verbose=False)
-        except (KeyError, json.JSONDecodeError, AssertionError, FileNotFoundError) as exc:
-            raise DataError(f"nuscenes-devkit cannot load version {version}: {type(exc).__name__}: {exc}",
-                            dataroot) from exc
+        except (KeyError, ValueError, RecursionError, AssertionError, FileNotFoundError) as exc:  # ValueError: JSON
+            raise _table_error(dataroot / version, exc) from exc
         self.split = split
         scenes = self._split_scenes(split)
         samples = [s for s in self.nusc.sample if scenes is None or

@@ -7,23 +7,27 @@ from pathlib import Path
 import numpy as np
 
 from hqov3d.data.frame import Frame
-from hqov3d.data.io import read_json
+from hqov3d.data.io import is_ascii_number, read_json
 from hqov3d.errors import DataError
 from hqov3d.seeker.types import Detection2D
 
 log = logging.getLogger(__name__)
 
 
-def _mask_values(path: Path, frame: str) -> dict:
-    """A mask's ``<value>: <annotation token>`` file.
+def _mask_values(path: Path, frame: str) -> dict[str, int]:
+    """Annotation token -> pixel value, from a mask's ``{"<value>": "<annotation token>"}`` file.
 
     Raises:
-        DataError: missing, not JSON, nested too deeply or not an object, naming the file and the frame.
+        DataError: missing, not JSON, nested too deeply, not an object or a value that is not an ASCII integer,
+            naming the file and the frame.
     """
     values = read_json(path, "instance mask values file", frame)
     if not isinstance(values, dict):
         raise DataError("expected an object of mask value -> annotation token", path, frame)
-    return values
+    bad = [v for v in values if not is_ascii_number(v)]
+    if bad:
+        raise DataError(f"mask values must be non-negative integers, got {bad[:3]}", path, frame)
+    return {ann: int(v) for v, ann in values.items()}
 
 
 def _crop(image: np.ndarray, box: np.ndarray) -> np.ndarray:
@@ -55,7 +59,7 @@ class OracleMasks:
                 from PIL import Image
 
                 mask = np.asarray(Image.open(stem.with_suffix(".png")))
-                values = {ann: int(v) for v, ann in _mask_values(stem.with_suffix(".json"), frame.frame_id).items()}
+                values = _mask_values(stem.with_suffix(".json"), frame.frame_id)
                 cache[det.camera] = (mask, values)
             mask, values = cache[det.camera]
             crop = _crop(mask, det.box)

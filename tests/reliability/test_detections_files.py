@@ -10,7 +10,6 @@ import pytest
 
 from hqov3d.data import DatasetSpec
 from hqov3d.errors import DataError
-from hqov3d.pipeline.propose import FrameDetections, ProposeConfig, ProposeJob, detection_items
 from hqov3d.seeker import SeekerConfig
 from hqov3d.seeker import detections_file as detections_module
 from hqov3d.seeker.detections_file import load_detections
@@ -82,6 +81,8 @@ def test_frames_outside_the_run_are_checked_then_dropped(tmp_path, caplog):
 
 def test_each_frame_item_carries_only_its_records_and_workers_never_read_the_file(synth_world, tmp_path,
                                                                                    monkeypatch):
+    from hqov3d.pipeline.propose import FrameDetections, ProposeConfig, ProposeJob, detection_items
+
     by_frame = {"a": [{"frame": "a"}], "b": [{"frame": "b"}, {"frame": "b"}]}
     items = detection_items(["a", "b", "c"], by_frame)
     assert [(i.name, len(i.detections)) for i in items] == [("a", 1), ("b", 2), ("c", 0)]
@@ -95,3 +96,27 @@ def test_each_frame_item_carries_only_its_records_and_workers_never_read_the_fil
     cfg = ProposeConfig(classes=("cone",), seeker=SeekerConfig(seeker="file", detections=str(path)))
     worker = ProposeJob(DatasetSpec(str(synth_world)), cfg, "fp", str(tmp_path / "out")).build()
     assert worker.seeker.by_frame == {}
+
+
+@pytest.mark.slow
+def test_two_workers_propose_once_per_distinct_detection(tmp_path):
+    """Each record twice and 2000 records of frames the run lacks, over two workers: the proposals of the plain
+    file in one process, record for record."""
+    from hqov3d.pipeline.propose import ProposeConfig, run_propose
+    from hqov3d.pipeline.runner import RunOptions
+    from tests.support.shared import DATA, need
+
+    data, plain = need(DATA / "kitti" / "training"), need(DATA / "detections" / "kitti_object_fpn2d.jsonl")
+    lines = plain.read_text().splitlines()
+    noisy = _write(tmp_path / "noisy.jsonl", [ln for ln in lines for _ in (0, 1)]
+                   + [json.dumps(_rec(frame=f"9{i:05d}", camera="image_2")) for i in range(2000)])
+    proposals = {}
+    for name, path, workers in (("plain", plain, 1), ("noisy", noisy, 2)):
+        cfg = ProposeConfig(classes=("Car", "Pedestrian", "Cyclist"),
+                            seeker=SeekerConfig(seeker="file", detections=str(path)))
+        summary = run_propose(DatasetSpec(str(data)), cfg, tmp_path / name, RunOptions(workers=workers),
+                              progress=False)
+        records = [json.loads(p.read_text()) for p in sorted((tmp_path / name / "frames").glob("*.json"))]
+        assert summary.processed == len(records) > 0 and all(r["status"] == "ok" for r in records)
+        proposals[name] = [(r["frame_id"], r["detections"], [p["box"] for p in r["proposals"]]) for r in records]
+    assert proposals["noisy"] == proposals["plain"]

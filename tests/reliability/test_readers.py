@@ -72,9 +72,10 @@ def test_a_missing_pose_file_fails_its_frame_instead_of_borrowing_another_time(t
     root = log_copy(tmp_path)
     (root / "poses" / f"city_SE3_egovehicle_{bad}.json").unlink()  # a symlink of the copy; the shared file stays
     ds = ArgoverseDataset(root)
-    with pytest.raises(DataError, match=rf"no ego pose file city_SE3_egovehicle_{bad}\.json.*ms away") as err:
+    with pytest.raises(DataError, match=r"missing ego pose file of the sweep .*the nearest pose is [\d.]+ ms away"
+                       ) as err:
         ds.load_frame(bad)
-    assert err.value.frame == bad
+    assert err.value.frame == bad and err.value.path.endswith(f"poses/city_SE3_egovehicle_{bad}.json")
     assert ds.load_frame(sweeps[6]).lidar2global is not None  # the other sweeps keep their own poses
 
 
@@ -159,3 +160,26 @@ def test_tracking_calibration_mismatches_fail_the_frame(tmp_path):
         ds.load_frame(ds.frame_ids()[0])
     assert err.value.path.endswith("calib/0000.txt")
 
+
+
+def test_a_missing_pose_at_the_image_time_names_the_camera(tmp_path, sweeps):
+    ds = ArgoverseDataset(LOG)
+    img_ns = ds.logs["sample_log"].image_at("stereo_front_left", int(sweeps[2]))[0]
+    root = log_copy(tmp_path)
+    (root / "poses" / f"city_SE3_egovehicle_{img_ns}.json").unlink()
+    with pytest.raises(DataError, match=rf"missing ego pose file of the stereo_front_left image \(time {img_ns}\)"):
+        ArgoverseDataset(root).load_frame(sweeps[2])
+
+
+@pytest.mark.parametrize("content, says", [(DEEP.encode(), "nested too deeply"), (b'[{"token": "\xff"}]',
+                                                                                  "not UTF-8 text")])
+def test_a_nuscenes_table_the_devkit_cannot_decode_is_named(tmp_path, content, says):
+    from hqov3d.data.nuscenes import NuScenesDataset
+
+    tables = tmp_path / "v1.0-mini"
+    tables.mkdir()
+    (tables / "category.json").write_bytes(content)  # the devkit's first table
+    (tables / "sample.json").write_text("[]")
+    with pytest.raises(DataError, match=says) as err:
+        NuScenesDataset(tmp_path)
+    assert err.value.path == str(tables / "category.json")
