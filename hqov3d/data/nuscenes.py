@@ -15,7 +15,6 @@
 """
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass
 from itertools import islice
@@ -27,7 +26,7 @@ import numpy as np
 from hqov3d.classes import NUSCENES_CLASSES
 from hqov3d.data.dataset import Annotations, Dataset, DatasetSummary, bad_box_rows
 from hqov3d.data.frame import Frame
-from hqov3d.data.io import read_point_file
+from hqov3d.data.io import read_json, read_point_file
 from hqov3d.errors import DataError
 from hqov3d.geometry.box_conversions import boxes_from_nuscenes
 from hqov3d.geometry.camera import Camera
@@ -81,6 +80,17 @@ def find_versions(dataroot: Path) -> list[str]:
         if dataroot.is_dir() else []
 
 
+def _table_error(tables: Path, exc: Exception) -> DataError:
+    """Why the devkit could not load a table folder: its first table that is no UTF-8 JSON or is nested too deeply
+    (named: the devkit's own error does not say which), else ``exc``."""
+    for path in sorted(tables.glob("*.json")):
+        try:
+            read_json(path, "nuScenes table")
+        except DataError as bad:
+            return bad
+    return DataError(f"nuscenes-devkit cannot load version {tables.name}: {type(exc).__name__}: {exc}", tables.parent)
+
+
 class NuScenesDataset(Dataset):
     """Keyframes of a nuScenes release (or anything in its layout, such as ``hqov3d synth`` output).
 
@@ -114,9 +124,8 @@ class NuScenesDataset(Dataset):
         self.version, self.sweeps, self.nonfinite = version, sweeps, nonfinite
         try:
             self.nusc = NuScenes(version=version, dataroot=str(dataroot), verbose=False)
-        except (KeyError, json.JSONDecodeError, AssertionError, FileNotFoundError) as exc:
-            raise DataError(f"nuscenes-devkit cannot load version {version}: {type(exc).__name__}: {exc}",
-                            dataroot) from exc
+        except (KeyError, ValueError, RecursionError, AssertionError, FileNotFoundError) as exc:  # ValueError: JSON
+            raise _table_error(dataroot / version, exc) from exc
         self.split = split
         scenes = self._split_scenes(split)
         samples = [s for s in self.nusc.sample if scenes is None or
@@ -136,7 +145,9 @@ class NuScenesDataset(Dataset):
             return set(predefined[split])
         path = self.root / self.version / "splits.json"
         if path.is_file():
-            custom = json.loads(path.read_text())
+            custom = read_json(path, "splits file")
+            if not isinstance(custom, dict):
+                raise DataError("expected an object of split name -> scene names", path)
             if split in custom:
                 return set(custom[split])
             raise DataError(f"split {split!r} is not in {sorted(custom)} nor a predefined split", path)
