@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import tempfile
+import weakref
 from pathlib import Path
 from urllib.parse import quote
 
@@ -60,3 +62,75 @@ def remove_temporaries(folder: str | Path, recursive: bool = True) -> int:
     for path in stale:
         path.unlink(missing_ok=True)
     return len(stale)
+
+
+#: The file a run holds locked while it owns its output folder (:class:`FolderLock`).
+LOCK_NAME = ".hqov3d-lock"
+_HELD: weakref.WeakValueDictionary[str, FolderLock] = weakref.WeakValueDictionary()  # this process's locks by folder
+
+
+class FolderBusy(Exception):
+    """Another process holds the folder's lock; ``holder`` is what its lock file says (its pid), or ""."""
+
+    def __init__(self, folder: Path, holder: str) -> None:
+        super().__init__(f"{folder} is locked by {holder or 'another process'}")
+        self.folder, self.holder = folder, holder
+
+
+class FolderLock:
+    """An exclusive claim of ``folder`` (which must exist) by this process: ``flock`` on :data:`LOCK_NAME`, so the
+    kernel drops it when the process dies however it dies (a killed run's lock never blocks the next one). The lock
+    file names the holder's pid; :meth:`release` (or this object's end) removes it. A folder this process locked
+    before and never released (a run that ended in an error) is taken over: one process runs one command at a time.
+
+    Raises:
+        FolderBusy: another process holds the lock.
+    """
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder, self.path, self._fd = Path(folder), Path(folder) / LOCK_NAME, -1
+        key = str(self.folder.resolve())
+        earlier = _HELD.get(key)
+        if earlier is not None:
+            earlier.release()
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: runs into one folder at once are not kept apart
+            logging.getLogger(__name__).warning("no file locks on this platform: %s is not locked", folder)
+            return
+        for _ in range(10):  # the file we opened may be unlinked by a releasing holder before we lock it
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, _MODE)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.read(fd, 200).decode(errors="replace").strip()
+                os.close(fd)
+                raise FolderBusy(self.folder, holder) from None
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
+            except FileNotFoundError:
+                same = False
+            if same:
+                os.ftruncate(fd, 0)
+                os.write(fd, f"pid {os.getpid()}\n".encode())
+                self._fd = fd
+                _HELD[key] = self
+                return
+            os.close(fd)
+        raise FolderBusy(self.folder, "another process (its lock file keeps changing)")
+
+    def release(self) -> None:
+        """Drop the lock and remove its file (idempotent)."""
+        if self._fd < 0:
+            return
+        fd, self._fd = self._fd, -1
+        try:
+            self.path.unlink(missing_ok=True)  # while still locked: whoever opened it before retries on a new one
+        finally:
+            os.close(fd)
+
+    def __del__(self) -> None:
+        try:
+            self.release()
+        except Exception:  # noqa: BLE001  (interpreter shutdown, folder gone: the kernel drops the lock anyway)
+            pass

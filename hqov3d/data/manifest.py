@@ -7,6 +7,11 @@
   it covers at least the frames already there (so every record in the folder belongs to the outputs written beside
   it). Anything else is refused unless ``overwrite``, which deletes only the files the tool writes there.
 * A folder that is not empty and holds no manifest is not the tool's: refused, even with ``overwrite``.
+* ``overwrite`` replaces a run of the same command only: another command's run (its own file layout) is refused,
+  so no folder ever mixes two commands' files.
+* A run holds its folder locked from :meth:`RunFolder.claim` to :meth:`RunFolder.write_summary`
+  (:class:`~hqov3d.files.FolderLock`): a second run started into it meanwhile is refused; a killed run's lock dies
+  with it. A claim removes the temporaries a killed run left in the folders the command writes.
 """
 from __future__ import annotations
 
@@ -18,7 +23,7 @@ from pathlib import Path
 from hqov3d.data.records import FrameRecord
 from hqov3d.data.run_summary import RunSummary
 from hqov3d.errors import DataError
-from hqov3d.files import remove_temporaries, write_atomic
+from hqov3d.files import LOCK_NAME, TEMP_PREFIX, FolderBusy, FolderLock, remove_temporaries, write_atomic
 
 log = logging.getLogger(__name__)
 MANIFEST = "manifest.json"
@@ -90,15 +95,28 @@ def _legacy(out: Path) -> Manifest | None:
     return Manifest("?", summary.fingerprint, frames=sorted(frames))
 
 
+def own_folders(out: Path, patterns: tuple[str, ...] = RUN_FILES) -> list[Path]:
+    """``out`` and the folders the tool writes there by ``patterns`` (not a nested run's folders)."""
+    dirs = {str(Path(pattern).parent) for pattern in patterns} - {"."}
+    return [out, *sorted({p for d in dirs for p in out.glob(d) if p.is_dir()})]
+
+
+def remove_own_temporaries(out: Path, patterns: tuple[str, ...] = RUN_FILES) -> int:
+    """Delete the temporaries of the tool's atomic writes that a killed run left in :func:`own_folders`."""
+    stale = sum(remove_temporaries(folder, recursive=False) for folder in own_folders(out, patterns))
+    if stale:
+        log.info("removed %d temporary files of an interrupted run in %s", stale, out)
+    return stale
+
+
 def clear_own_files(out: Path, patterns: tuple[str, ...] = RUN_FILES) -> int:
     """Delete the files the tool writes in ``out`` (``patterns``) and its temporaries; nothing else."""
-    removed = 0
+    removed = remove_own_temporaries(out, patterns)
     for pattern in patterns:
         for path in out.glob(pattern):
             if path.is_file():
                 path.unlink()
                 removed += 1
-    removed += remove_temporaries(out)
     tops = {pattern.split("/")[0] for pattern in patterns if "/" in pattern}
     for folder in sorted((p for top in tops for p in [out / top, *(out / top).rglob("*")] if p.is_dir()),
                          key=lambda p: -len(p.parts)):
@@ -107,20 +125,45 @@ def clear_own_files(out: Path, patterns: tuple[str, ...] = RUN_FILES) -> int:
     return removed
 
 
-def prepare_output(out: str | Path, manifest: Manifest, overwrite: bool = False,
-                   patterns: tuple[str, ...] = RUN_FILES) -> bool:
-    """Make ``out`` ready for ``manifest``'s run; returns whether it resumes a previous one.
+def _is_ours(path: Path) -> bool:
+    """The lock file, or a temporary of an atomic write (all a run killed before its manifest leaves)."""
+    return path.name == LOCK_NAME or (path.name.startswith(TEMP_PREFIX) and path.name.endswith(".tmp"))
+
+
+def previous_run(out: Path) -> Manifest | None:
+    """The manifest of the run in ``out`` (None: no folder, or an empty one).
 
     Raises:
-        DataError: ``out`` belongs to another run (without ``overwrite``), or is not the tool's.
+        DataError: ``out`` is not empty and not the tool's, or its manifest is unreadable.
+    """
+    if not out.is_dir() or all(_is_ours(p) for p in out.iterdir()):
+        return None
+    old = _read(out) or _legacy(out)
+    if old is None:
+        raise DataError(f"--out is not empty and was not written by hqov3d (no {MANIFEST}); choose a new or "
+                        "empty folder", out)
+    return old
+
+
+def prepare_output(out: str | Path, manifest: Manifest, overwrite: bool = False,
+                   patterns: tuple[str, ...] = RUN_FILES) -> bool:
+    """Make ``out`` ready for ``manifest``'s run; returns whether it resumes a previous one. The caller holds the
+    folder (:meth:`RunFolder.claim` locks it first).
+
+    Raises:
+        DataError: ``out`` belongs to another run (without ``overwrite``), another command's run (even with it), or
+            is not the tool's.
     """
     out = Path(out)
-    if out.is_dir() and any(out.iterdir()):
-        old = _read(out) or _legacy(out)
-        if old is None:
-            raise DataError(f"--out is not empty and was not written by hqov3d (no {MANIFEST}); choose a new or "
-                            "empty folder", out)
-        same = old.command in (manifest.command, "?") and old.fingerprint == manifest.fingerprint
+    old = previous_run(out)
+    resumed = False
+    if old is not None:
+        frame_run = set(RUN_FILES) <= set(patterns)  # a run of an earlier version ("?") is a frame run
+        if old.command != manifest.command and not (old.command == "?" and frame_run):
+            what = f"a {old.command} run" if old.command != "?" else "a frame run of an earlier hqov3d version"
+            raise DataError(f"--out holds {what}, and {manifest.command} neither resumes nor replaces another "
+                            "command's run; choose another --out", out)
+        same = old.fingerprint == manifest.fingerprint
         covered = set(old.frames) <= set(manifest.frames)
         if not (same and covered):
             who = f"a {old.command} run" if old.command != "?" else "a run of an earlier hqov3d version or"
@@ -133,11 +176,10 @@ def prepare_output(out: str | Path, manifest: Manifest, overwrite: bool = False,
                                 "--overwrite to replace that run's files", out)
             log.warning("--overwrite: deleting %d files of the previous run in %s", clear_own_files(out, patterns),
                         out)
-            resumed = False
         else:
             resumed = True
-    else:
-        resumed = False
+    if out.is_dir():
+        remove_own_temporaries(out, patterns)  # a killed run's (a resumed or never-begun one's)
     out.mkdir(parents=True, exist_ok=True)
     write_atomic(out / MANIFEST, json.dumps(asdict(manifest), indent=1))
     return resumed
@@ -147,10 +189,10 @@ class RunFolder:
     """The output of one command, guarded the same way for every command that writes one.
 
     Built before any work, it refuses an output that is or holds one of the command's ``inputs``
-    (:func:`check_apart`); :meth:`claim` then makes the folder this run's (its manifest: resume the same run,
-    refuse another, ``overwrite`` deletes only the files in ``files``), and :meth:`write_summary` writes the run's
-    summary last. ``folder=False``: the output is one file (an info export), whose summary goes beside it as
-    ``<out>.summary.json``.
+    (:func:`check_apart`); :meth:`claim` then locks the folder and makes it this run's (its manifest: resume the
+    same run, refuse another, ``overwrite`` deletes only the files in ``files``), and :meth:`write_summary` writes
+    the run's summary last and lets the folder go. ``folder=False``: the output is one file (an info export),
+    whose summary goes beside it as ``<out>.summary.json``.
     """
 
     def __init__(self, out: str | Path, command: str, inputs: dict[str, str | Path | None],
@@ -158,13 +200,36 @@ class RunFolder:
         check_apart(out, inputs, command, folder=folder)
         self.out, self.command, self.files, self.folder = Path(out), command, files, folder
         self.inputs = {k: str(v) for k, v in inputs.items() if v}
+        self._lock: FolderLock | None = None
 
     def claim(self, fingerprint: str, frames: list[str] | tuple[str, ...] = (), overwrite: bool = False) -> bool:
-        """Make the folder this run's (see :func:`prepare_output`); returns whether it resumes an earlier one."""
+        """Lock the folder and make it this run's (see :func:`prepare_output`); returns whether it resumes an
+        earlier run. The lock is held until :meth:`write_summary` (or :meth:`release`).
+
+        Raises:
+            DataError: another run holds the folder now, or :func:`prepare_output` refuses it.
+        """
         if not self.folder:
             raise ValueError("a single-file output has no folder to claim")
-        return prepare_output(self.out, Manifest(self.command, fingerprint, self.inputs, list(frames)), overwrite,
-                              self.files)
+        previous_run(self.out)  # a folder that is not the tool's gets no lock file either
+        self.out.mkdir(parents=True, exist_ok=True)
+        try:
+            self._lock = FolderLock(self.out)
+        except FolderBusy as busy:
+            raise DataError(f"--out is in use by another hqov3d run ({busy.holder or 'another process'}); wait "
+                            "for it to end or choose another --out", self.out) from None
+        try:
+            return prepare_output(self.out, Manifest(self.command, fingerprint, self.inputs, list(frames)),
+                                  overwrite, self.files)
+        except BaseException:
+            self.release()
+            raise
+
+    def release(self) -> None:
+        """Let other runs into the folder (idempotent; a process that ends releases it anyway)."""
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     @property
     def summary_path(self) -> Path:
@@ -174,4 +239,5 @@ class RunFolder:
         """Write ``summary`` (anything with ``to_json()``, or a dict) atomically; returns its path."""
         data = summary.to_json() if hasattr(summary, "to_json") else summary
         write_atomic(self.summary_path, json.dumps(data, indent=1, default=str))
+        self.release()  # the summary comes last: the run is done
         return self.summary_path

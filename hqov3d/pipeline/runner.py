@@ -5,8 +5,9 @@ each frame's record (and its native label files, :mod:`hqov3d.pipeline.outputs`)
 Work comes in :class:`WorkItem` units: one frame (``propose``, ``refine``) or one sequence (``track``, whose frames
 are tracked together). An item whose frames all have a record of the same configuration fingerprint is not done
 again; an item that failed (bad input) is retried on the next run. One item's failure is logged and recorded for
-each of its frames; the run goes on. A failure to write (a full disk) stops the run at once, and the next run
-resumes there.
+each of its frames; the run goes on. A worker process that dies (the OOM killer) fails the item it held, the other
+items still run (:mod:`hqov3d.pipeline.pool`), and the run then ends in an error naming it, to be run again. A
+failure to write (a full disk) stops the run at once, and the next run resumes there.
 
 A command describes its work as a :class:`Job`: a picklable description that every process turns into its own
 worker once (:meth:`Job.build`: open the dataset, load the models), then calls per item.
@@ -14,11 +15,9 @@ worker once (:meth:`Job.build`: open the dataset, load the models), then calls p
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import os
 import time
 import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Protocol
@@ -27,8 +26,8 @@ from hqov3d.config import Settings, setting
 from hqov3d.data.frame import Frame
 from hqov3d.data.records import FrameRecord, read_record
 from hqov3d.errors import DataError
-from hqov3d.files import remove_temporaries
 from hqov3d.pipeline.outputs import write_native_labels
+from hqov3d.pipeline.pool import WorkerDied, map_in_processes, setup_pool_process
 
 log = logging.getLogger(__name__)
 BACKENDS = ("local", "ray")
@@ -167,75 +166,28 @@ def mark_failed(record: FrameRecord, exc: BaseException) -> None:
                     "traceback, please report it", traceback.format_exc())
 
 
-def remove_stale_temporaries(out: Path) -> int:
-    """Delete the temporary files of the tool's own atomic writes that a killed run left behind (one writer per
-    folder; :data:`hqov3d.files.TEMP_PREFIX` marks them, so no other file is touched)."""
-    folders = [out, out / "frames", out / "kitti", *out.glob("argoverse/*/per_sweep_annotations_amodal")]
-    stale = sum(remove_temporaries(folder, recursive=False) for folder in folders)  # not in a nested run's folders
-    if stale:
-        log.info("removed %d temporary files of an interrupted run in %s", stale, out)
-    return stale
-
-
-def setup_pool_process(parent: int) -> None:
-    """Make a pool process of parent pid ``parent`` (started with spawn) a good one: it dies with its parent, and
-    it uses one BLAS/OpenMP thread, since N spinning thread pools on N cores slow every worker down several times
-    over (measured: 2 workers on 2 cores took 2.4x longer than 1 without this)."""
-    from threadpoolctl import threadpool_limits
-
-    _die_with_parent(parent)
-    _PROCESS.threads = threadpool_limits(limits=1)
-
-
 def _init_pool_worker(job: Job | None, parent: int) -> None:
-    """A pool worker (:func:`setup_pool_process`), with its job's worker built once."""
-    setup_pool_process(parent)
+    """A pool worker (:func:`~hqov3d.pipeline.pool.setup_pool_process`), with its job's worker built once."""
+    _PROCESS.threads = setup_pool_process(parent)
     if job is not None:
         _worker(job)
 
 
-def _die_with_parent(parent: int) -> None:
-    """A worker whose parent (pid ``parent``) is killed stops at once instead of writing on: Linux delivers SIGKILL
-    when the parent dies (``PR_SET_PDEATHSIG``); elsewhere a watchdog thread notices the parent is gone."""
-    import ctypes
-    import signal
-    import sys
-    import threading
-
-    if sys.platform.startswith("linux"):
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1 = PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent:  # the parent died while this process was starting
-        os._exit(1)
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(1)
-
-    threading.Thread(target=watch, daemon=True, name="hqov3d-parent-watch").start()
-
-
-def parallel_map(fn: Callable, items: list, workers: int, job: Job | None = None) -> Iterable[tuple[Any, Any]]:
-    """``(item, fn(item))`` for every item, in ``workers`` spawned processes (:func:`setup_pool_process`; ``job``'s
-    worker built once in each) as they finish; here, in order, when ``workers`` is 1. An exception (a full disk,
-    Ctrl-C) cancels what has not started and is raised."""
+def parallel_map(fn: Callable, items: list, workers: int, job: Job | None = None, keep_going: bool = False
+                 ) -> Iterable[tuple[Any, Any]]:
+    """``(item, fn(item))`` for every item, in ``workers`` spawned processes (``job``'s worker built once in each)
+    as they finish; here, in order, when ``workers`` is 1. An exception (a full disk, Ctrl-C) stops the pool and is
+    raised. A worker process that dies (:mod:`hqov3d.pipeline.pool`) raises a DataError naming the item, or with
+    ``keep_going`` gives that item a :class:`~hqov3d.pipeline.pool.WorkerDied` while the other items still run."""
     if workers <= 1 or len(items) <= 1:
         for item in items:
             yield item, fn(item)
         return
-    # spawn, not fork: the parent may hold OpenMP/BLAS thread pools (DBSCAN, torch) a forked child inherits locked
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_init_pool_worker, initargs=(job, os.getpid())) as pool:
-        futures = {pool.submit(fn, item): item for item in items}
-        try:
-            for fut in as_completed(futures):
-                yield futures[fut], fut.result()
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
+    for item, result in map_in_processes(fn, items, workers, _init_pool_worker, (job, os.getpid())):
+        if isinstance(result, WorkerDied) and not keep_going:
+            raise DataError(f"{result} while processing {getattr(item, 'name', item)}; run the same command again "
+                            "to resume (with fewer --workers if memory ran out)")
+        yield item, result
 
 
 def _done(out: Path, item: WorkItem, fingerprint: str) -> list[FrameRecord] | None:
@@ -261,8 +213,7 @@ def run_items(job: Job, items: list[WorkItem], run: RunOptions | None = None, pr
 
     run = run or RunOptions()
     out = Path(job.out)
-    out.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(out)
+    out.mkdir(parents=True, exist_ok=True)  # the caller's RunFolder.claim made it (and removed stale temporaries)
     records: dict[str, FrameRecord] = {}
     todo = []
     for item in items:
@@ -283,11 +234,37 @@ def run_items(job: Job, items: list[WorkItem], run: RunOptions | None = None, pr
     else:
         if run.workers <= 1 or len(todo) <= 1:  # a fresh worker (and dataset object) for every local run
             _PROCESS.key, _PROCESS.worker = (None, None) if local_worker is None else (_key(job), local_worker)
-        results = parallel_map(partial(process_item, job), todo, run.workers, job)
+        results = parallel_map(partial(process_item, job), todo, run.workers, job, keep_going=True)
+    died: list[tuple[WorkItem, str]] = []
     for item, written in results:
-        if isinstance(written, str):  # the item's task died (Ray): every frame of it failed
-            written = [{**job.record(f).to_json(), "status": "failed", "error": written} for f in item.frames]
+        if isinstance(written, (str, WorkerDied)):  # its worker process (or Ray task) died: every frame failed
+            died.append((item, str(written)))
+            written = [_write_failed(job, f, str(written)) for f in item.frames]
         records.update((d["frame_id"], FrameRecord.from_json(d)) for d in written)
         bar.update(len(item.frames))
     bar.close()
+    if died:
+        _raise_died(died, len(todo), out)
     return RunResult(records, [f for i in todo for f in i.frames], time.perf_counter() - start)
+
+
+def _write_failed(job: Job, frame_id: str, reason: str) -> dict:
+    """Record frame ``frame_id`` as failed for ``reason``, here in the parent; returns the record's JSON."""
+    record = job.record(frame_id)
+    record.fail(reason)
+    try:
+        return record.write(job.out)
+    except OSError as exc:
+        raise DataError(f"cannot write the frame's record ({exc.strerror or exc}); the run stops and resumes "
+                        "from this frame once the problem is fixed", job.out, frame_id) from exc
+
+
+def _raise_died(died: list[tuple[WorkItem, str]], total: int, out: Path) -> None:
+    """End a run in which worker processes died, once every other item is done and recorded: a death is no frame's
+    fault (most likely memory ran out), so the run must not look finished."""
+    (item, reason), more = died[0], len(died) - 1
+    what = "frame" if item.frames == (item.name,) else "sequence"
+    others = f" (and {more} more)" if more else ""
+    raise DataError(f"{reason} while processing {what} {item.name}{others}; its frames are recorded as failed, the "
+                    f"other {total - len(died)} {what}s' are kept: run the same command again to retry them (with "
+                    "fewer --workers if memory ran out)", out)
