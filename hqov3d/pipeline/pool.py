@@ -80,6 +80,7 @@ def _die_with_parent(parent: int) -> None:
 
 def _serve(conn: Connection, fn: Callable, initializer: Callable | None, initargs: tuple) -> None:
     """A worker's loop: ``(index, item)`` in, ``("ok" | "error", index, value)`` out, until None or EOF."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it stops the workers
     try:
         if initializer is not None:
             initializer(*initargs)
@@ -127,10 +128,10 @@ def map_in_processes(fn: Callable, items: list, workers: int, initializer: Calla
     slots: list[_Slot] = []
     clean = False
     try:
-        while todo or any(s.held for s in slots):
+        while todo or any(s.held is not None for s in slots):
             while len(slots) < min(workers, len(todo) + sum(s.held is not None for s in slots)):
                 here, there = ctx.Pipe()
-                process = ctx.Process(target=_serve, args=(there, fn, initializer, initargs), daemon=True)
+                process = ctx.Process(target=_serve, args=(there, fn, initializer, initargs))  # may have children
                 process.start()
                 there.close()
                 slots.append(_Slot(process, here))
