@@ -170,11 +170,14 @@ def run_evaluate(dataset: Dataset, pred: str | Path, out: str | Path, cfg: Evalu
         report["review"] = review_comparison(dataset, records, review, cmap, subsets, truth, split, cfg.min_points)
     folder.claim(fingerprint([str(pred.resolve()), classes, base, novel, split, cfg.min_points, camera_view]
                              + ([review.to_json()] if review else [])), sorted(records), overwrite)
-    write_atomic(out / "metrics.json", json.dumps(report, indent=1))
-    write_atomic(out / "report.md", markdown(report))
-    if cfg.pictures:
-        write_plots(out, mdl, det, acc, list(classes), slots)
-        write_worst_pictures(out, dataset, records, report["worst_frames"])
+    try:
+        write_atomic(out / "metrics.json", json.dumps(report, indent=1))
+        write_atomic(out / "report.md", markdown(report))
+        if cfg.pictures:
+            write_plots(out, mdl, det, acc, list(classes), slots)
+            write_worst_pictures(out, dataset, records, report["worst_frames"])
+    finally:
+        folder.release()  # evaluate writes no summary: its report is the last file
     return report
 
 

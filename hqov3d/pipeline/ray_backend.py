@@ -4,7 +4,8 @@ Ray is an optional extra (``pip install 'hqov3d[ray]'``). Every node needs hqov3
 OUT at the same paths (a shared filesystem), exactly as local worker processes do: a task loads its frame from
 DATA, writes its record to OUT atomically and returns the record to the driver, which keeps the progress bar, the
 resumption bookkeeping and the summary files. A task that dies (node lost, process killed) is retried by Ray
-``max_retries`` times and then recorded as a failed frame, which the next run retries; it never stops the run.
+``max_retries`` times and then recorded as a failed frame, which the next run retries; the other tasks run on,
+and the run then ends with one line naming the frame (exit 2), as a dead local worker does.
 """
 from __future__ import annotations
 
