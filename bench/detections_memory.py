@@ -78,11 +78,12 @@ def main() -> None:
                                     "box": [100.0 + i % 500, 120.5, 180.25 + i % 500, 200.0],
                                     "score": 0.5 + (i % 1000) / 2000}) + "\n")
         rows = {}
-        for name, path in (("shared file alone", DETECTIONS), (f"+ {args.foreign} foreign records", large)):
+        alone, with_foreign = "shared file alone", f"+ {args.foreign} foreign records"
+        for name, path in ((alone, DETECTIONS), (with_foreign, large)):
             peak, wall, code = peak_propose(path, Path(tmp) / name.replace(" ", "_"), args.source.resolve())
             rows[name] = {"peak_tree_rss_mb": round(peak, 1), "wall_s": round(wall, 1), "exit_code": code}
         size_mb = large.stat().st_size / 2**20
-    extra = rows[f"+ {args.foreign} foreign records"]["peak_tree_rss_mb"] - rows["shared file alone"]["peak_tree_rss_mb"]
+    extra = rows[with_foreign]["peak_tree_rss_mb"] - rows[alone]["peak_tree_rss_mb"]
     print(f"propose --workers 2, KITTI shared frames; large file {size_mb:.1f} MB; source {args.source}")
     print(f"{'detections':<32} {'peak RSS (MB)':>14} {'wall (s)':>9} {'exit':>5}")
     for name, row in rows.items():
