@@ -5,6 +5,7 @@ import hashlib
 import logging
 import os
 import tempfile
+import time
 import weakref
 from pathlib import Path
 from urllib.parse import quote
@@ -103,7 +104,12 @@ class FolderLock:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                holder = os.read(fd, 200).decode(errors="replace").strip()
+                holder = ""
+                for _ in range(50):  # the holder writes its pid just after it locks: give it a moment
+                    holder = os.pread(fd, 200, 0).decode(errors="replace").strip()
+                    if holder:
+                        break
+                    time.sleep(0.01)
                 os.close(fd)
                 raise FolderBusy(self.folder, holder) from None
             try:
