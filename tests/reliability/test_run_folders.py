@@ -135,13 +135,15 @@ def test_a_folder_in_use_is_refused_and_left_alone(kitti_run, tmp_path):
 
 def _claim_at_once(out: str, fingerprint: str, start, hold, results) -> None:
     """One of several runs started at once into ``out``: claim it, report, and hold it until told."""
+    folder = RunFolder(Path(out), "propose", {})  # kept until the end: a run holds its folder while it lives
     start.wait()
     try:
-        RunFolder(Path(out), "propose", {}).claim(fingerprint, ["a"])
+        folder.claim(fingerprint, ["a"])
         results.put((fingerprint, "claimed"))
     except DataError as exc:
         results.put((fingerprint, str(exc)))
     hold.wait()
+    folder.release()
 
 
 @pytest.mark.slow
@@ -160,5 +162,6 @@ def test_runs_started_at_once_into_one_folder_claim_it_once(tmp_path):
             run.join(timeout=30)
     winners = [fp for fp, what in outcome.items() if what == "claimed"]
     assert len(winners) == 1, outcome
-    assert all("in use by another hqov3d run (pid " in what for fp, what in outcome.items() if fp != winners[0])
+    losers = [what for fp, what in outcome.items() if fp != winners[0]]
+    assert all("in use by another hqov3d run (pid " in what for what in losers), outcome
     assert json.loads((tmp_path / "out" / "manifest.json").read_text())["fingerprint"] == winners[0]
