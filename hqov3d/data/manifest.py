@@ -20,6 +20,7 @@ import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from hqov3d.data.io import read_json
 from hqov3d.data.records import FrameRecord
 from hqov3d.data.run_summary import RunSummary
 from hqov3d.errors import DataError
@@ -72,9 +73,13 @@ def _read(out: Path) -> Manifest | None:
     path = out / MANIFEST
     if not path.is_file():
         return None
+    data = read_json(path, MANIFEST)
+    if not isinstance(data, dict) or data.get("tool", "hqov3d") != "hqov3d" \
+            or not {"command", "fingerprint"} <= set(data):
+        raise DataError(f"--out holds a {MANIFEST} hqov3d did not write; choose a new or empty folder", path)
     try:
-        return Manifest(**json.loads(path.read_text()))
-    except (OSError, ValueError, TypeError) as exc:
+        return Manifest(**data)
+    except TypeError as exc:
         raise DataError(f"unreadable {MANIFEST} ({exc}); not resuming into this folder", path) from exc
 
 
@@ -145,6 +150,20 @@ def previous_run(out: Path) -> Manifest | None:
     return old
 
 
+def refuse_other_command(out: Path, old: Manifest, command: str, patterns: tuple[str, ...] = RUN_FILES) -> None:
+    """Refuse ``out``'s run ``old`` to ``command`` (writing ``patterns``) unless it is ``command``'s own: neither
+    resumed nor replaced, even with ``--overwrite`` (its files are not this command's to delete).
+
+    Raises:
+        DataError: ``old`` is another command's run, naming it.
+    """
+    frame_run = set(RUN_FILES) <= set(patterns)  # a run of an earlier version ("?") is a frame run
+    if old.command != command and not (old.command == "?" and frame_run):
+        what = f"a {old.command} run" if old.command != "?" else "a frame run of an earlier hqov3d version"
+        raise DataError(f"--out holds {what}, and {command} neither resumes nor replaces another command's run; "
+                        "choose another --out", out)
+
+
 def prepare_output(out: str | Path, manifest: Manifest, overwrite: bool = False,
                    patterns: tuple[str, ...] = RUN_FILES) -> bool:
     """Make ``out`` ready for ``manifest``'s run; returns whether it resumes a previous one. The caller holds the
@@ -158,11 +177,7 @@ def prepare_output(out: str | Path, manifest: Manifest, overwrite: bool = False,
     old = previous_run(out)
     resumed = False
     if old is not None:
-        frame_run = set(RUN_FILES) <= set(patterns)  # a run of an earlier version ("?") is a frame run
-        if old.command != manifest.command and not (old.command == "?" and frame_run):
-            what = f"a {old.command} run" if old.command != "?" else "a frame run of an earlier hqov3d version"
-            raise DataError(f"--out holds {what}, and {manifest.command} neither resumes nor replaces another "
-                            "command's run; choose another --out", out)
+        refuse_other_command(out, old, manifest.command, patterns)
         same = old.fingerprint == manifest.fingerprint
         covered = set(old.frames) <= set(manifest.frames)
         if not (same and covered):

@@ -24,8 +24,7 @@ import numpy as np
 
 from hqov3d.config import fingerprint
 from hqov3d.data import DatasetSpec
-from hqov3d.data.io import read_json
-from hqov3d.data.manifest import MANIFEST, RUN_FILES, Manifest, RunFolder
+from hqov3d.data.manifest import MANIFEST, RUN_FILES, Manifest, RunFolder, previous_run, refuse_other_command
 from hqov3d.data.records import read_records
 from hqov3d.denoiser.checkpoint import CHECKPOINT_FILES, config_of, read_checkpoint_json
 from hqov3d.denoiser.config import DenoiserConfig
@@ -123,17 +122,10 @@ def _checkpoint(out: Path) -> dict | None:
 
 
 def _refuse_foreign(out: Path) -> None:
-    """Refuse another command's folder, even with ``--overwrite``: its files are not train-denoiser's to delete."""
-    path = out / MANIFEST
-    if not path.is_file():
-        return
-    manifest = read_json(path, MANIFEST)
-    ours = isinstance(manifest, dict) and manifest.get("tool", "hqov3d") == "hqov3d"
-    command = manifest.get("command") if ours else None
-    if command != COMMAND:
-        what = f"a {command} run" if isinstance(command, str) else "a manifest.json hqov3d did not write"
-        raise DataError(f"--out holds {what}, not a train-denoiser checkpoint; choose another --out (--overwrite "
-                        "never replaces another command's or tool's files)", out)
+    """Refuse another command's folder or another tool's manifest before reading any checkpoint there, even with
+    ``--overwrite`` (the run-folder guard's own rules, applied this early)."""
+    if (out / MANIFEST).is_file():
+        refuse_other_command(out, previous_run(out), COMMAND, TRAIN_FILES)
 
 
 def _earlier_checkpoint(out: Path) -> bool:
