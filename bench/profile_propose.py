@@ -4,7 +4,7 @@
                                               [--cases kitti,kitti-tracking,nuscenes-novel,nuscenes-all10]
                                               [--out bench/results/profile_propose.json]
 
-Per case (the real KITTI object frames and KITTI tracking frames with Car, Pedestrian, Cyclist, Truck, Van; the
+Per case (the real KITTI object frames and KITTI tracking frames with Car, Van, Pedestrian, Cyclist; the
 real nuScenes keyframe with the paper's novel classes and with all ten): one untimed run (imports, first calls),
 then ``--repeat`` runs whose per-stage ``timings_ms`` (what ``propose`` records per frame) are averaged over frames;
 the table shows the median over runs. One more run under cProfile gives the top functions by own time and the
@@ -33,7 +33,8 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist", "Truck", "Van")
+KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist", "Truck")
+TRACKING_CLASSES = ("Car", "Van", "Pedestrian", "Cyclist")
 NUSCENES_PKL = "nuscenes_demo/n015-2018-07-24-11-22-45+0800.pkl"
 STAGES = ("load", "seeker", "ground", "localizer", "selector", "nms", "total")
 #: cumulative time of these functions (name as cProfile reports it: file suffix, function)
@@ -52,7 +53,7 @@ def cases(data: Path) -> dict[str, tuple[str, tuple[str, ...] | None]]:
     from hqov3d.classes import NUSCENES_CLASSES
 
     return {"kitti": (str(data / "kitti"), KITTI_CLASSES),
-            "kitti-tracking": (str(data / "kitti_tracking"), KITTI_CLASSES),
+            "kitti-tracking": (str(data / "kitti_tracking"), TRACKING_CLASSES),
             "nuscenes-novel": (str(data / NUSCENES_PKL), None),
             "nuscenes-all10": (str(data / NUSCENES_PKL), NUSCENES_CLASSES)}
 

@@ -1,5 +1,6 @@
 """Label files in each dataset's own format, written at the edge: nuScenes detection results (the devkit's
-``DetectionBox``), KITTI ``label_2`` lines and Argoverse 1 per-sweep records."""
+``DetectionBox``, whose serialised fields are written without importing the devkit), KITTI ``label_2`` lines and
+Argoverse 1 per-sweep records."""
 from __future__ import annotations
 
 import json
@@ -11,7 +12,7 @@ import numpy as np
 from hqov3d.classes import to_nuscenes_name
 from hqov3d.errors import DataError
 from hqov3d.files import write_atomic
-from hqov3d.geometry.box_conversions import boxes_to_kitti, boxes_to_nuscenes
+from hqov3d.geometry.box_conversions import boxes_to_global, boxes_to_kitti
 
 log = logging.getLogger(__name__)
 #: The nuScenes detection challenge's limit (the devkit refuses results with more boxes in a sample).
@@ -49,17 +50,27 @@ def detection_boxes(sample_token: str, boxes: np.ndarray, names: list[str | None
     else zero, and then the attribute follows them. ``scores`` None: ground truth (score -1, no attribute)."""
     from nuscenes.eval.detection.data_classes import DetectionBox
 
+    return [DetectionBox(**fields) for fields in _detection_fields(sample_token, boxes, names, scores, lidar2global,
+                                                                   num_pts, velocities)]
+
+
+def _detection_fields(sample_token: str, boxes: np.ndarray, names: list[str | None], scores: np.ndarray | None,
+                      lidar2global: np.ndarray | None, num_pts: np.ndarray | None = None,
+                      velocities: np.ndarray | None = None) -> list[dict]:
+    """The keywords of :func:`detection_boxes`' ``DetectionBox`` of each box, which its ``serialize()`` returns as
+    they are: so a results file is written without importing the devkit."""
     keep = [i for i, n in enumerate(names) if n is not None]
     if not keep:
         return []
     pose = np.eye(4) if lidar2global is None else np.asarray(lidar2global)
+    centres, wlh, quats = boxes_to_global(np.asarray(boxes)[keep], pose)
     out = []
-    for i, b in zip(keep, boxes_to_nuscenes(np.asarray(boxes)[keep], pose)):
-        ego = np.asarray(b.center) - pose[:3, 3]
+    for i, centre, size, rotation in zip(keep, centres, wlh, quats):
+        ego = centre - pose[:3, 3]
         vel = None if velocities is None or not np.all(np.isfinite(velocities[i])) else np.asarray(velocities[i])
-        out.append(DetectionBox(
-            sample_token=sample_token, translation=tuple(float(v) for v in b.center),
-            size=tuple(float(v) for v in b.wlh), rotation=tuple(float(v) for v in b.orientation.elements),
+        out.append(dict(
+            sample_token=sample_token, translation=tuple(float(v) for v in centre),
+            size=tuple(float(v) for v in size), rotation=tuple(float(v) for v in rotation),
             velocity=(0.0, 0.0) if vel is None else (float(vel[0]), float(vel[1])),
             ego_translation=tuple(float(v) for v in ego),
             num_pts=int(num_pts[i]) if num_pts is not None else -1, detection_name=names[i],
@@ -84,8 +95,12 @@ def nuscenes_result_boxes(sample_token: str, boxes: np.ndarray, names: list[str]
                     sample_token, len(keep), MAX_BOXES_PER_SAMPLE, MAX_BOXES_PER_SAMPLE)
         dropped = set(keep) - {keep[i] for i in order}
         names = [None if i in dropped else n for i, n in enumerate(names)]
-    return [b.serialize() for b in detection_boxes(sample_token, boxes, names, scores, lidar2global,
-                                                   velocities=velocities)]
+    entries = _detection_fields(sample_token, boxes, names, scores, lidar2global, velocities=velocities)
+    for entry in entries:  # what DetectionBox's constructor asserts of a prediction
+        if not all(np.isfinite(entry[key]).all() for key in ("translation", "size", "rotation", "ego_translation")
+                   ) or not np.isfinite(entry["detection_score"]):
+            raise ValueError(f"sample {sample_token}: a {entry['detection_name']} box with a NaN or infinite value")
+    return entries
 
 
 def write_nuscenes_results(path: str | Path, results: dict[str, list[dict]], meta: dict | None = None) -> None:

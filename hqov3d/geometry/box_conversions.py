@@ -56,6 +56,25 @@ def boxes_to_nuscenes(
     return out
 
 
+def boxes_to_global(boxes: np.ndarray, lidar2global: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What :func:`boxes_to_nuscenes` makes of (N, 7) LiDAR-frame boxes, as arrays and without the devkit (whose
+    import costs a second): (N, 3) global centres, (N, 3) sizes as ``wlh`` and (N, 4) orientations (w, x, y, z).
+    The arithmetic is the devkit ``Box``'s own (``rotate`` then ``translate``), so the numbers are the same."""
+    from pyquaternion import Quaternion
+
+    boxes = as_boxes(boxes)
+    lidar2global = np.asarray(lidar2global, dtype=np.float64)
+    rot = Quaternion(matrix=lidar2global[:3, :3], rtol=1e-4, atol=1e-4)
+    rot_matrix = rot.rotation_matrix
+    centres, wlh, quats = np.zeros((len(boxes), 3)), np.zeros((len(boxes), 3)), np.zeros((len(boxes), 4))
+    for i, b in enumerate(boxes):  # one np.dot per box, as Box.rotate does (a batched product may round otherwise)
+        centre = np.dot(rot_matrix, np.array(b[:3].tolist()))
+        centre += lidar2global[:3, 3]
+        centres[i], wlh[i] = centre, [b[4], b[3], b[5]]
+        quats[i] = (rot * Quaternion(axis=[0.0, 0.0, 1.0], angle=float(b[6]))).elements
+    return centres, wlh, quats
+
+
 def boxes_from_nuscenes(nusc_boxes: list, global2lidar: np.ndarray) -> np.ndarray:
     """Convert nuscenes-devkit ``Box`` objects in the global frame to LiDAR-frame boxes.
 

@@ -5,19 +5,27 @@ from hqov3d.localizer.fit import fit_box
 from hqov3d.localizer.ground import GroundConfig, GroundModel, split_ground
 from hqov3d.localizer.localizer import (
     Clusters,
-    Localization,
     Localized,
     LocalizerConfig,
-    Placement,
     cluster_candidates,
     fits_prior,
-    fitted_placement,
     geometry_scores,
-    localize,
     merge_clusters,
+    merge_steps,
+    run_merges,
     size_limit,
+)
+from hqov3d.localizer.seeds import (
+    Localization,
+    Placement,
+    best_placement,
+    fitted_placement,
+    localize,
+    seed_merge_steps,
+    seed_merges,
 )
 
 __all__ = ["Clusters", "GroundConfig", "GroundModel", "Localization", "Localized", "LocalizerConfig", "Placement",
-           "cluster_candidates", "cluster_labels", "eps_components", "fit_box", "fits_prior", "fitted_placement",
-           "geometry_scores", "localize", "merge_clusters", "size_limit", "split_ground"]
+           "best_placement", "cluster_candidates", "cluster_labels", "eps_components", "fit_box", "fits_prior",
+           "fitted_placement", "geometry_scores", "localize", "merge_clusters", "merge_steps", "run_merges",
+           "seed_merge_steps", "seed_merges", "size_limit", "split_ground"]

@@ -28,12 +28,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Callable
+from typing import Generator
 
 import numpy as np
 
 from hqov3d.config import Settings, setting
-from hqov3d.data.evidence import Evidence
 from hqov3d.geometry.camera import Camera
 from hqov3d.localizer.dbscan import cluster_labels
 from hqov3d.localizer.fit import fit_box
@@ -165,19 +164,26 @@ def cluster_candidates(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, cf
     return Clusters(points, indices, labels, s_geo, np.argsort(-s_geo, kind="stable")[: cfg.max_clusters])
 
 
+#: Up to this many point pairs the merge-gap test takes every pair (exact by definition) instead of a k-d tree.
+_ALL_PAIRS = 1 << 14
+
+
 def _within_gap(pts: np.ndarray, merged: np.ndarray, lo: np.ndarray, hi: np.ndarray, pts_lo: np.ndarray,
                 pts_hi: np.ndarray, gap: float) -> bool:
     """Whether the closest pair of ``pts`` (P, 3) and ``merged`` (M, 3) is at most ``gap`` apart, exactly as
     ``sqrt(min |p - m|^2) <= gap``. Bounding boxes farther apart than the gap (by a margin far above rounding) answer
-    at once; otherwise a k-d tree of the larger set finds each point's nearest neighbour (dense merged sweeps hold
+    at once; a few pairs are all measured; otherwise a k-d tree of the larger set finds each point's nearest
+    neighbour (dense merged sweeps hold
     thousands of points a cluster: all pairs cost P x M). Where the nearest distance lies within rounding of the gap,
     the squared distances are taken exactly, in row blocks, so the answer never depends on the tree's arithmetic."""
-    from scipy.spatial import cKDTree
-
     box_gap = np.maximum(np.maximum(pts_lo - hi, lo - pts_hi), 0.0)
     slack = gap * 1e-9 + 1e-12
     if float(np.sqrt((box_gap * box_gap).sum())) > gap + slack:
         return False
+    if len(pts) * len(merged) <= _ALL_PAIRS:  # few pairs: all of them cost less than building a tree
+        return not np.sqrt(((pts[:, None, :] - merged[None, :, :]) ** 2).sum(-1).min()) > gap
+    from scipy.spatial import cKDTree  # imported here: most frames never need it (its import is ~150 ms)
+
     small, large = (pts, merged) if len(pts) <= len(merged) else (merged, pts)
     nearest = float(cKDTree(large).query(small, k=1, distance_upper_bound=gap + 2 * slack)[0].min())
     if nearest < gap - slack:
@@ -191,15 +197,49 @@ def _within_gap(pts: np.ndarray, merged: np.ndarray, lo: np.ndarray, hi: np.ndar
     return not np.sqrt(best) > gap
 
 
+#: A merge in progress (:func:`merge_steps`): it yields each box whose projected IoU it needs, is sent that IoU, and
+#: returns the merged cluster.
+MergeSteps = Generator[np.ndarray, float, Localized]
+
+
 def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Camera, prior: np.ndarray,
                    cfg: LocalizerConfig) -> Localized:
     """Algorithm 1 from the ``seed``-th best cluster: greedy merge in descending ``S_geo``."""
+    return run_merges([merge_steps(clusters, seed, prior, cfg)], [(box2d, camera)])[0]
+
+
+def run_merges(merges: list[MergeSteps], views: list[tuple[np.ndarray, Camera]]) -> list[Localized]:
+    """Run merges side by side, ``views[i]`` the (2D box (4,), camera) of ``merges[i]``: each round, every camera
+    projects the boxes its merges wait on in one call (each IoU is the same as its box's alone)."""
+    done: list[Localized | None] = [None] * len(merges)
+    waiting = {i: next(m) for i, m in enumerate(merges)}
+    while waiting:
+        by_camera: dict[int, list[int]] = {}
+        for i in waiting:
+            by_camera.setdefault(id(views[i][1]), []).append(i)
+        answers: dict[int, float] = {}
+        for members in by_camera.values():
+            box2d = np.stack([np.asarray(views[i][0], dtype=np.float64).reshape(4) for i in members])
+            iou = views[members[0]][1].projected_iou(np.stack([waiting[i] for i in members]), box2d)
+            answers.update(zip(members, iou.tolist()))
+        still = {}
+        for i in waiting:
+            try:
+                still[i] = merges[i].send(answers[i])
+            except StopIteration as stop:
+                done[i] = stop.value
+        waiting = still
+    return done  # type: ignore[return-value]
+
+
+def merge_steps(clusters: Clusters, seed: int, prior: np.ndarray, cfg: LocalizerConfig) -> MergeSteps:
+    """:func:`merge_clusters` as a coroutine that asks for each projected IoU (see :data:`MergeSteps`)."""
     order = clusters.order
     first = order[seed]
     rows = clusters.members(first)
     merged = clusters.points[rows]
     box = fit_box(merged)
-    s_iou = projected_iou(box, camera, box2d)
+    s_iou = yield box
     geo, count = float(clusters.s_geo[first]), 1
     limit = size_limit(prior, cfg.size_tolerance)
     if cfg.merge:
@@ -226,7 +266,7 @@ def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Cam
             trial_box = fit_box(trial)
             if not fits_prior(trial_box, limit):
                 continue
-            trial_iou = projected_iou(trial_box, camera, box2d)
+            trial_iou = yield trial_box
             if trial_iou > s_iou:
                 merged, box, s_iou, lo, hi = trial, trial_box, trial_iou, new_lo, new_hi
                 rows = np.concatenate([rows, new_rows])
@@ -234,60 +274,3 @@ def merge_clusters(clusters: Clusters, seed: int, box2d: np.ndarray, camera: Cam
                 count += 1
     return Localized(merged, clusters.indices[rows], box, geo, s_iou, int(len(clusters.points)),
                      int(len(clusters.s_geo)), count)
-
-
-#: How a localized cluster becomes a box: (box (7,), rank, S_IoU, its evidence). The pipeline passes the Proposal
-#: Selector; without one the fitted box stands (the "without selector" ablation).
-Placement = Callable[[Localized], tuple[np.ndarray, float, float, Evidence]]
-
-
-def fitted_placement(loc: Localized) -> tuple[np.ndarray, float, float, Evidence]:
-    """The localizer's own fitted box, ranked by its projected IoU."""
-    return loc.box, loc.s_iou, loc.s_iou, Evidence(s_iou=loc.s_iou)
-
-
-@dataclass
-class Localization:
-    """The best merge of :func:`localize`: the merged cluster, the box ``place`` made of it (its rank, projected IoU
-    and evidence) and from which seed."""
-
-    localized: Localized
-    box: np.ndarray
-    rank: float
-    s_iou: float
-    evidence: Evidence
-    seed: int
-
-
-def localize(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, camera: Camera, prior: np.ndarray,
-             cfg: LocalizerConfig, place: Placement = fitted_placement,
-             indices: np.ndarray | None = None) -> Localization | None:
-    """Localize one detection (steps 2-4 of the module docstring): the merge from each of the ``cfg.seed_attempts``
-    best clusters (or until one projects with IoU >= ``cfg.stop_iou``); the best-ranked attempt wins, ties to the
-    earlier seed.
-
-    Args:
-        points: (N, 3) non-ground LiDAR points projecting into the detection's mask.
-        uv: (N, 2) their pixels.
-        box2d: (4,) the 2D box.
-        camera: the detection's camera.
-        prior: (3,) class size prior (l, w, h).
-        cfg: settings.
-        place: turns a merged cluster into a box (see :data:`Placement`).
-        indices: (N,) the points' indices in the caller's array (default ``arange(N)``).
-
-    Returns:
-        the best attempt, or None when there are no points.
-    """
-    clusters = cluster_candidates(points, uv, box2d, cfg, indices=indices)
-    if clusters is None:
-        return None
-    best = None
-    for seed in range(min(cfg.seed_attempts, len(clusters.order))):
-        loc = merge_clusters(clusters, seed, box2d, camera, prior, cfg)
-        box, rank, s_iou, evidence = place(loc)
-        if best is None or rank > best.rank:
-            best = Localization(loc, box, rank, s_iou, evidence, seed)
-        if s_iou >= cfg.stop_iou:
-            break
-    return best

@@ -3,17 +3,20 @@ point coverage and projected IoU, then a continuous fit (:mod:`hqov3d.selector.c
 across cameras (:mod:`hqov3d.selector.views`)."""
 from hqov3d.selector.continuous import ContinuousFitConfig
 from hqov3d.selector.selector import (
+    LatticeProblem,
     Selection,
     SelectorConfig,
     candidate_boxes,
     fit_problem,
     rate_boxes,
+    rate_many,
     refine_selection,
     refine_selections,
     select,
+    select_many,
 )
 from hqov3d.selector.views import ViewProposal, best_of_groups, fuse_views, overlap_groups, view_groups
 
-__all__ = ["ContinuousFitConfig", "Selection", "SelectorConfig", "ViewProposal", "best_of_groups", "candidate_boxes",
-           "fit_problem", "fuse_views", "overlap_groups", "rate_boxes", "refine_selection", "refine_selections",
-           "select", "view_groups"]
+__all__ = ["ContinuousFitConfig", "LatticeProblem", "Selection", "SelectorConfig", "ViewProposal", "best_of_groups",
+           "candidate_boxes", "fit_problem", "fuse_views", "overlap_groups", "rate_boxes", "rate_many",
+           "refine_selection", "refine_selections", "select", "select_many", "view_groups"]

@@ -32,7 +32,7 @@ import numpy as np
 from hqov3d.config import Settings, setting
 from hqov3d.data.evidence import Evidence
 from hqov3d.errors import ConfigError
-from hqov3d.geometry.boxes import box_frame_xy, points_in_boxes, wrap_angle
+from hqov3d.geometry.boxes import as_boxes, box_frame_xy, wrap_angle
 from hqov3d.geometry.camera import Camera
 from hqov3d.localizer.ground import GroundModel
 from hqov3d.selector.continuous import ContinuousFitConfig, FitProblem, fit_many, subsample
@@ -84,6 +84,25 @@ class Selection:
 def candidate_boxes(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, sensor: np.ndarray,
                     ground: GroundModel, cfg: SelectorConfig) -> np.ndarray:
     """(K, 7) candidates for a cluster (N, 3) with fitted box (7,), prior (l, w, h) and sensor position (3,)."""
+    return candidate_boxes_many([(points, fitted, prior)], sensor, ground, cfg)[0]
+
+
+def candidate_boxes_many(clusters: list[tuple[np.ndarray, np.ndarray, np.ndarray]], sensor: np.ndarray,
+                         ground: GroundModel, cfg: SelectorConfig) -> list[np.ndarray]:
+    """:func:`candidate_boxes` of several (points, fitted, prior) clusters; the ground under all of them is looked up
+    in one call (its cost is per call, not per box)."""
+    placed = [_candidate_xy(points, fitted, prior, sensor, cfg) for points, fitted, prior in clusters]
+    if not placed:
+        return []
+    xy = np.concatenate([np.stack([cx, cy], 1) for cx, cy, _, _ in placed])
+    floor = np.split(ground.ground_z(xy), np.cumsum([len(cx) for cx, _, _, _ in placed])[:-1])
+    return [np.column_stack([cx, cy, z + size[:, 2] / 2, size, wrap_angle(yaw)])
+            for (cx, cy, size, yaw), z in zip(placed, floor)]
+
+
+def _candidate_xy(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, sensor: np.ndarray,
+                  cfg: SelectorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The candidates' (K,) centres x and y, (K, 3) sizes and (K,) yaws (see the module docstring)."""
     yaws = np.arange(cfg.num_yaws) * (np.pi / max(cfg.num_yaws, 1))  # 0 yaws: the fitted box's heading only
     if cfg.include_fitted_yaw:
         yaws = np.append(yaws, fitted[6])
@@ -109,9 +128,18 @@ def candidate_boxes(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, s
         anchored = np.where(near_lo, lo - slide + extent / 2, hi + slide - extent / 2)
         centre.append(np.where(longer, anchored, mid))
     cu, cv = centre
-    cx, cy = cu * c - cv * s, cu * s + cv * c
-    cz = ground.ground_z(np.stack([cx, cy], 1)) + size[:, 2] / 2
-    return np.column_stack([cx, cy, cz, size, wrap_angle(yaw)])
+    return cu * c - cv * s, cu * s + cv * c, size, yaw
+
+
+@dataclass
+class LatticeProblem:
+    """One cluster to place on the lattice: (N, 3) ``points``, their (7,) ``fitted`` box, the ``views`` ((2D box
+    (4,), camera) pairs) it was detected in and its (3,) class ``prior``."""
+
+    points: np.ndarray
+    fitted: np.ndarray
+    views: list[tuple[np.ndarray, Camera]]
+    prior: np.ndarray
 
 
 def select(points: np.ndarray, fitted: np.ndarray, views: list[tuple[np.ndarray, Camera]], prior: np.ndarray,
@@ -124,29 +152,89 @@ def select(points: np.ndarray, fitted: np.ndarray, views: list[tuple[np.ndarray,
         prior: (3,) class size prior; ground: the frame's ground model.
         refine: run the continuous fit (default ``cfg.refine``).
     """
-    sensor = np.zeros(3)  # the points are LiDAR returns: their visible side faces the LiDAR
-    cands = candidate_boxes(points, fitted, prior, sensor, ground, cfg)
-    s_pts, s_iou, total = rate_boxes(points, cands, views, cfg)
-    order = np.argsort(-total, kind="stable")
-    k = int(order[0])
-    sel = Selection(cands[k], float(s_pts[k]), float(s_iou[k]), float(total[k]), len(cands),
-                    starts=cands[order[: cfg.fit.starts]])
+    sel = select_many([LatticeProblem(points, fitted, views, prior)], ground, cfg)[0]
     if cfg.refine if refine is None else refine:
         sel = refine_selection(points, sel, views, prior, ground, cfg)
     return sel
 
 
+def select_many(problems: list[LatticeProblem], ground: GroundModel, cfg: SelectorConfig) -> list[Selection]:
+    """The lattice's best candidate (no continuous fit) of each problem, all scored together: each camera projects
+    the candidates of every problem it sees in one call. Every number is computed as for the problem alone, so
+    the selections do not depend on which problems share the batch."""
+    sensor = np.zeros(3)  # the points are LiDAR returns: their visible side faces the LiDAR
+    cands = candidate_boxes_many([(p.points, p.fitted, p.prior) for p in problems], sensor, ground, cfg)
+    out = []
+    for cand, (s_pts, s_iou, total) in zip(cands, rate_many([p.points for p in problems], cands,
+                                                            [p.views for p in problems], cfg)):
+        order = np.argsort(-total, kind="stable")
+        k = int(order[0])
+        out.append(Selection(cand[k], float(s_pts[k]), float(s_iou[k]), float(total[k]), len(cand),
+                             starts=cand[order[: cfg.fit.starts]]))
+    return out
+
+
 def rate_boxes(points: np.ndarray, boxes: np.ndarray, views: list[tuple[np.ndarray, Camera]], cfg: SelectorConfig
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """S_pts, S_IoU (mean over the views) and S_total, each (K,), of (K, 7) boxes for (N, 3) cluster points."""
+    return rate_many([points], [boxes], [views], cfg)[0]
+
+
+def rate_many(points: list[np.ndarray], boxes: list[np.ndarray], views: list[list[tuple[np.ndarray, Camera]]],
+              cfg: SelectorConfig) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """:func:`rate_boxes` of several problems: ``points[i]`` (N_i, 3), ``boxes[i]`` (K_i, 7), ``views[i]``."""
     # A dense cluster's coverage from an even subsample of it: the share barely moves, the cost drops
-    scored, weights = subsample(points, cfg.max_points)
-    s_pts = points_in_boxes(scored, boxes, cfg.points_margin).T.astype(np.float64) @ weights
-    s_iou = np.zeros(len(boxes))
-    for box2d, camera in views:
-        s_iou += camera.projected_iou(boxes, box2d)
-    s_iou /= len(views)
-    return s_pts, s_iou, cfg.alpha_pts * s_pts + (1 - cfg.alpha_pts) * s_iou
+    subsamples = [subsample(np.asarray(pts, dtype=np.float64), cfg.max_points) for pts in points]
+    inside = _points_in_boxes_padded([scored for scored, _ in subsamples], boxes, cfg.points_margin)
+    s_pts = [inside[i][: len(scored)].T.astype(np.float64) @ weights for i, (scored, weights) in enumerate(subsamples)]
+    # Every camera scores all the boxes it sees at once; per_view[i][v] is problem i's IoU in its view v.
+    per_view: list[list[np.ndarray]] = [[np.zeros(0)] * len(v) for v in views]
+    by_camera: dict[int, tuple[Camera, list[tuple[int, int]]]] = {}
+    for i, problem_views in enumerate(views):
+        for v, (_, camera) in enumerate(problem_views):
+            by_camera.setdefault(id(camera), (camera, []))[1].append((i, v))
+    for camera, seen in by_camera.values():
+        stacked = np.concatenate([boxes[i] for i, _ in seen])
+        box2d = np.concatenate([np.broadcast_to(np.asarray(views[i][v][0], dtype=np.float64).reshape(1, 4),
+                                                (len(boxes[i]), 4)) for i, v in seen])
+        iou = camera.projected_iou(stacked, box2d)
+        start = 0
+        for i, v in seen:
+            per_view[i][v] = iou[start:start + len(boxes[i])]
+            start += len(boxes[i])
+    out = []
+    for pts_share, cand, ious in zip(s_pts, boxes, per_view):
+        s_iou = np.zeros(len(cand))
+        for iou in ious:  # summed in the views' order, as one problem alone sums them
+            s_iou += iou
+        s_iou /= len(ious)
+        out.append((pts_share, s_iou, cfg.alpha_pts * pts_share + (1 - cfg.alpha_pts) * s_iou))
+    return out
+
+
+def _points_in_boxes_padded(points: list[np.ndarray], boxes: list[np.ndarray], margin: float) -> list[np.ndarray]:
+    """:func:`hqov3d.geometry.boxes.points_in_boxes` of each (N_i, 3) points and (K_i, 7) boxes, (N_i', K_i) each
+    (rows past N_i are padding), computed for the problems with the same K in one padded array. The arithmetic is
+    ``points_in_boxes``' own, element by element, so every answer is the same as the problem's alone."""
+    out: list[np.ndarray] = [np.zeros((0, 0), bool)] * len(points)
+    by_k: dict[int, list[int]] = {}
+    for i, cand in enumerate(boxes):
+        by_k.setdefault(len(cand), []).append(i)
+    for members in by_k.values():
+        n = max(max(len(points[i]) for i in members), 1)
+        xyz = np.zeros((len(members), n, 3))
+        for row, i in enumerate(members):
+            xyz[row, : len(points[i])] = points[i]
+        box = np.stack([as_boxes(boxes[i]) for i in members])[:, None]  # (B, 1, K, 7)
+        half = box[..., 3:6] / 2.0 + margin
+        c, s = np.cos(box[..., 6]), np.sin(box[..., 6])
+        dx, dy, dz = (xyz[:, :, j:j + 1] - box[..., j] for j in range(3))
+        local_x = dx * c + dy * s
+        local_y = -dx * s + dy * c
+        inside = (np.abs(local_x) <= half[..., 0]) & (np.abs(local_y) <= half[..., 1]) & (np.abs(dz) <= half[..., 2])
+        for row, i in enumerate(members):
+            out[i] = inside[row]
+    return out
 
 
 def refine_selection(points: np.ndarray, sel: Selection, views: list[tuple[np.ndarray, Camera]], prior: np.ndarray,

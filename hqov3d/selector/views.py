@@ -11,7 +11,7 @@ from hqov3d.data.records import Proposal
 from hqov3d.geometry.camera import Camera
 from hqov3d.geometry.iou import bev_iou
 from hqov3d.localizer import GroundModel, fit_box, fits_prior
-from hqov3d.selector.selector import SelectorConfig, select
+from hqov3d.selector.selector import LatticeProblem, SelectorConfig, fit_problem, refine_selections, select_many
 
 
 @dataclass
@@ -110,19 +110,29 @@ def view_groups(items: list[ViewProposal], points: np.ndarray, iou: float, merge
 def fuse_views(items: list[ViewProposal], points: np.ndarray, ground: GroundModel, iou: float, merge_gap: float,
                limits: dict[str, np.ndarray], priors: dict[str, np.ndarray], cfg: SelectorConfig) -> list[Proposal]:
     """One box per object (IMCV): each group of :func:`view_groups` with more than one view is selected again from
-    its joint points and all its 2D boxes; ``priors``: class -> (3,) size prior."""
+    its joint points and all its 2D boxes (every such group of the frame in one batch: the same boxes as one at a
+    time); ``priors``: class -> (3,) size prior."""
+    groups = view_groups(items, points, iou, merge_gap, limits)
+    joint = [i for i, g in enumerate(groups) if len(g) > 1 and cfg.enabled]
+    problems = []
+    for i in joint:
+        pts = points[np.unique(np.concatenate([items[k].points for k in groups[i]]))]
+        problems.append(LatticeProblem(pts, fit_box(pts), [v for k in groups[i] for v in items[k].views],
+                                       priors[items[groups[i][0]].proposal.name]))
+    selections = dict(zip(joint, select_many(problems, ground, cfg)))
+    if cfg.refine and joint:
+        fits = [fit_problem(p.points, selections[i], p.views, p.prior) for i, p in zip(joint, problems)]
+        selections = dict(zip(joint, refine_selections(fits, [selections[i] for i in joint], ground, cfg)))
     out = []
-    for group in view_groups(items, points, iou, merge_gap, limits):
+    for i, group in enumerate(groups):
         prop = items[group[0]].proposal
         ev = prop.evidence
         ev.views = len(group)
-        if len(group) > 1 and cfg.enabled:
-            pts = points[np.unique(np.concatenate([items[i].points for i in group]))]
-            views = [v for i in group for v in items[i].views]
-            sel = select(pts, fit_box(pts), views, priors[prop.name], ground, cfg)
+        if i in selections:
+            sel = selections[i]
             prop.box = sel.box
             ev.s_pts, ev.s_iou, ev.s_total, ev.candidates = sel.s_pts, sel.s_iou, sel.s_total, sel.candidates
-            ev.cameras = [items[i].proposal.view.camera for i in group]
+            ev.cameras = [items[k].proposal.view.camera for k in group]
             if sel.fit_gain is not None:
                 ev.fit_gain = sel.fit_gain
         out.append(prop)

@@ -13,10 +13,29 @@ import numpy as np
 from hqov3d.data.evidence import ClusterEvidence, View
 from hqov3d.data.records import Proposal, SkippedDetection
 from hqov3d.geometry.camera import Camera
-from hqov3d.localizer import Localization, LocalizerConfig, fitted_placement, localize, size_limit
+from hqov3d.localizer import (
+    Localization,
+    LocalizerConfig,
+    best_placement,
+    fitted_placement,
+    localize,
+    run_merges,
+    seed_merge_steps,
+    size_limit,
+)
 from hqov3d.pipeline.generators.base import FrameInput, detection_view, timer
 from hqov3d.seeker import Detection2D
-from hqov3d.selector import Selection, SelectorConfig, ViewProposal, fit_problem, fuse_views, refine_selections, select
+from hqov3d.selector import (
+    LatticeProblem,
+    Selection,
+    SelectorConfig,
+    ViewProposal,
+    fit_problem,
+    fuse_views,
+    refine_selections,
+    select,
+    select_many,
+)
 from hqov3d.selector.sizes import SizeConfig, observation
 
 
@@ -45,10 +64,13 @@ class IMCVGenerator:
 
     def generate(self, inp: FrameInput) -> tuple[list[Proposal], list[SkippedDetection]]:
         outcomes: list[tuple[View, _Pending | ViewProposal | None, str | None]] = []
-        for det in inp.detections:
-            view = detection_view(det)
-            item, reason = self._localize(det, inp, view)
-            outcomes.append((view, item, reason))
+        if self.selector.enabled and not np.isfinite(self.localizer.stop_iou):
+            outcomes.extend(self._localize_frame(inp))
+        else:  # the fitted box alone, or a seed loop that stops on a placement: one detection at a time
+            for det in inp.detections:
+                view = detection_view(det)
+                item, reason = self._localize(det, inp, view)
+                outcomes.append((view, item, reason))
         pending = [i for i, (_, item, _) in enumerate(outcomes) if item is not None]
         for i, (item, reason) in zip(pending, self._finish([outcomes[i][1] for i in pending], inp)):
             outcomes[i] = (outcomes[i][0], item, reason)
@@ -62,8 +84,61 @@ class IMCVGenerator:
         inp.timings["nms"] += t()
         return kept, skipped
 
+    def _localize_frame(self, inp: FrameInput) -> list[tuple[View, _Pending | None, str | None]]:
+        """The localizer and the lattice for every detection of the frame: each detection's merge from every seed,
+        then every distinct merged point set of every detection placed in one batch (the same boxes as
+        :meth:`_localize` one detection at a time, in a fraction of the numpy calls)."""
+        t = timer()
+        masks: list[tuple[np.ndarray, int]] = []  # per detection: the points in its mask, its number of seeds
+        steps, views = [], []
+        for det in inp.detections:
+            proj = inp.projection(det.camera)
+            inside = np.flatnonzero(proj.in_image)
+            inside = inside[det.contains(proj.uv[inside])]
+            seeds = seed_merge_steps(inp.points[inside], proj.uv[inside], det.box, inp.priors[det.class_name],
+                                     self.localizer, indices=inside)
+            steps += seeds
+            views += [(det.box, inp.frame.cameras[det.camera])] * len(seeds)
+            masks.append((inside, len(seeds)))
+        done = iter(run_merges(steps, views))  # every seed of every detection side by side
+        merged = [(inside, [next(done) for _ in range(n)]) for inside, n in masks]
+        inp.timings["localizer"] += t()
+        t = timer()
+        problems: list[LatticeProblem] = []
+        slots: list[list[int]] = []  # per detection, per seed: its problem (seeds merging the same points share one)
+        for det, (_, merges) in zip(inp.detections, merged):
+            own: dict[bytes, int] = {}
+            views = [(det.box, inp.frame.cameras[det.camera])]
+            slot = []
+            for loc in merges:
+                key = np.sort(loc.indices).tobytes()
+                if key not in own:
+                    own[key] = len(problems)
+                    problems.append(LatticeProblem(loc.points, loc.box, views, inp.priors[det.class_name]))
+                slot.append(own[key])
+            slots.append(slot)
+        selections = select_many(problems, inp.ground, self.selector)
+        inp.timings["selector"] += t()
+        out: list[tuple[View, _Pending | None, str | None]] = []
+        for det, (inside, merges), slot in zip(inp.detections, merged, slots):
+            view = detection_view(det)
+            chosen = [selections[k] for k in slot]
+            best = best_placement(merges, [(sel.box, sel.s_total, sel.s_iou, sel.evidence()) for sel in chosen])
+            if best is None:
+                out.append((view, None, "no LiDAR points in the mask"))
+                continue
+            out.append((view, _Pending(best, chosen[best.seed], det, inp.frame.cameras[det.camera], view,
+                                       self._context(inside, best, inp)), None))
+        return out
+
+    def _context(self, inside: np.ndarray, best: Localization, inp: FrameInput) -> np.ndarray | None:
+        """The other returns in the mask: only the free-space term reads them."""
+        if self.selector.fit.w_free == 0:
+            return None
+        return inp.points[np.setdiff1d(inside, best.localized.indices, assume_unique=True)]
+
     def _localize(self, det: Detection2D, inp: FrameInput, view: View) -> tuple[_Pending | None, str | None]:
-        """The localizer and the lattice for one detection."""
+        """The localizer and the lattice for one detection, placing each seed as it goes."""
         t = timer()
         cam, proj, prior = inp.frame.cameras[det.camera], inp.projection(det.camera), inp.priors[det.class_name]
         inside = np.flatnonzero(proj.in_image)
@@ -91,10 +166,7 @@ class IMCVGenerator:
         inp.timings["selector"] += select_ms[0]
         if best is None:
             return None, "no LiDAR points in the mask"
-        context = None  # the other returns in the mask: only the free-space term reads them
-        if self.selector.fit.w_free != 0:
-            context = inp.points[np.setdiff1d(inside, best.localized.indices, assume_unique=True)]
-        return _Pending(best, lattice.get(key(best.localized)), det, cam, view, context), None
+        return _Pending(best, lattice.get(key(best.localized)), det, cam, view, self._context(inside, best, inp)), None
 
     def _size_range(self, p: _Pending) -> tuple[float, float] | None:
         """A wide size search for an object whose evidence pins its extent (``sizes.free_fit``), else None."""
