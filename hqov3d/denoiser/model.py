@@ -85,15 +85,28 @@ class AcaDenoiser(nn.Module):
         return self.backbone(bev)
 
     def _sample(self, maps: torch.Tensor, frame: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
-        """Bilinear samples of (F, C, H, W) maps at (B, K, 2) LiDAR positions of frames (B,) -> (B, K, C)."""
+        """Bilinear samples of (F, C, H, W) maps at (B, K, 2) LiDAR positions of frames (B,) -> (B, K, C).
+
+        One ``grid_sample`` over all frames: each frame's boxes, in their order, fill its row of an (F, B_max, K, 2)
+        grid, padded with positions off the map (zeros, no gradient). Every sample and every gradient sum is the
+        one a call per frame computes, without a call, a mask and a map-sized gradient buffer per frame."""
         extent = self.cfg.bev.extent
-        out = maps.new_zeros((xy.shape[0], xy.shape[1], maps.shape[1]))
-        for f in torch.unique(frame):
-            sel = frame == f
-            grid = (xy[sel] / extent)[None]  # (1, b, K, 2), x -> width, y -> height
-            out[sel] = F.grid_sample(maps[f:f + 1], grid, mode="bilinear", padding_mode="zeros",
-                                     align_corners=False)[0].permute(1, 2, 0)
-        return out
+        grid = xy / extent  # x -> width, y -> height
+        if len(frame) == 0:
+            return maps.new_zeros((0, xy.shape[1], maps.shape[1]))
+        if maps.shape[0] == 1:
+            return F.grid_sample(maps, grid[None], mode="bilinear", padding_mode="zeros",
+                                 align_corners=False)[0].permute(1, 2, 0)
+        order = torch.argsort(frame, stable=True)
+        counts = torch.bincount(frame, minlength=maps.shape[0])
+        starts = torch.cumsum(counts, 0) - counts
+        slot = torch.empty_like(frame)
+        slot[order] = torch.arange(len(frame), device=frame.device) - starts[frame[order]]
+        width = int(counts.max()) if len(frame) else 0
+        padded = grid.new_full((maps.shape[0], width, xy.shape[1], 2), 4.0)  # outside [-1, 1]: sampled as zeros
+        padded[frame, slot] = grid
+        out = F.grid_sample(maps, padded, mode="bilinear", padding_mode="zeros", align_corners=False)
+        return out.permute(0, 2, 3, 1)[frame, slot]
 
     def forward(self, bev: torch.Tensor, frame: torch.Tensor, boxes: torch.Tensor, priors: torch.Tensor,
                 t: torch.Tensor, supers: torch.Tensor, feats: torch.Tensor | None = None,

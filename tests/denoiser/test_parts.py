@@ -50,6 +50,36 @@ def test_bev_raster_and_sampling_agree():
     assert bev[cfg.z_bins].sum() == pytest.approx(np.log1p(1) + np.log1p(2))  # the point at x = 50 m is outside
 
 
+def test_batched_sampling_is_the_per_frame_sampling():
+    """One grid_sample over all frames gives the samples and the map gradients of a call per frame, bit for bit,
+    whatever the frames' order, with a frame without boxes and positions off the map."""
+    from hqov3d.denoiser.model import AcaDenoiser
+
+    cfg = DenoiserConfig(bev=BevConfig(extent=20.0, cell=0.5), model=ModelConfig(channels=8, d_model=16))
+    model = AcaDenoiser(cfg)
+    gen = torch.Generator().manual_seed(0)
+    maps = torch.randn((3, 5, 40, 40), generator=gen, requires_grad=True)
+    frame = torch.tensor([2, 0, 2, 0, 0, 2, 2])  # frame 1 has no boxes
+    xy = torch.rand((len(frame), 9, 2), generator=gen) * 50 - 25  # some beyond the 20 m extent
+    upstream = torch.randn((len(frame), 9, 5), generator=gen)
+    out = model._sample(maps, frame, xy)
+    (grad,) = torch.autograd.grad((out * upstream).sum(), maps)
+    want = torch.zeros_like(out)
+    want_grad = torch.zeros_like(maps)
+    for f in range(3):
+        sel = frame == f
+        if sel.any():
+            one = maps.detach()[f:f + 1].clone().requires_grad_(True)
+            got = torch.nn.functional.grid_sample(one, (xy[sel] / 20.0)[None], align_corners=False)[0]
+            want[sel] = got.permute(1, 2, 0).detach()
+            (want_grad[f:f + 1],) = torch.autograd.grad((got.permute(1, 2, 0) * upstream[sel]).sum(), one)
+    assert torch.equal(out, want) and torch.equal(grad, want_grad)
+    single = model._sample(maps[:1], torch.zeros(4, dtype=torch.long), xy[:4])  # one frame: refine's case
+    direct = torch.nn.functional.grid_sample(maps[:1], (xy[:4] / 20.0)[None], align_corners=False)
+    assert torch.equal(single, direct[0].permute(1, 2, 0))
+    assert model._sample(maps, frame[:0], xy[:0]).shape == (0, 9, 5)
+
+
 def test_schedule_and_ddim_steps():
     ab = cosine_alpha_bar(1000)
     assert ab[0] == 1.0 and torch.all(ab[1:] < ab[:-1]) and float(ab[-1]) < 1e-3
