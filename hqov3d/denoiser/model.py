@@ -102,7 +102,7 @@ class AcaDenoiser(nn.Module):
         starts = torch.cumsum(counts, 0) - counts
         slot = torch.empty_like(frame)
         slot[order] = torch.arange(len(frame), device=frame.device) - starts[frame[order]]
-        width = int(counts.max()) if len(frame) else 0
+        width = int(counts.max())
         padded = grid.new_full((maps.shape[0], width, xy.shape[1], 2), 4.0)  # outside [-1, 1]: sampled as zeros
         padded[frame, slot] = grid
         out = F.grid_sample(maps, padded, mode="bilinear", padding_mode="zeros", align_corners=False)
