@@ -40,6 +40,7 @@ GENERATORS = {
                                                 "localizer": LocalizerConfig(stop_iou=0.3)},
     "IMCV, paper selector, every seed": {"selector": SelectorConfig(refine=False)},
     "IMCV + continuous fit (default)": {},
+    "IMCV + fit, coarse lattice for clusters of <= 10 returns": {"selector": SelectorConfig(coarse_points=10)},
     "IMCV + continuous fit + free space": {"selector": SelectorConfig(fit=ContinuousFitConfig(w_free=0.3))},
 }
 METRICS = (("mean_gt_bev_iou", "BEV IoU/GT"), ("mean_3d_iou", "3D IoU"), ("recall_bev@0.5", "R BEV@0.5"),

@@ -13,9 +13,9 @@ First call: a fresh ``python -m hqov3d.cli propose DATA --limit 1`` per version 
 process (what a user proposing one frame waits), and the same command's ``-X importtime`` top imports.
 
 Cases: the real KITTI object frames, KITTI tracking 0000, the nuScenes keyframe (novel classes and all ten), the
-Argoverse log, the synthetic novel frames (a held-out world of 4 scenes x 3 keyframes, seed 3) and ten merged
-nuScenes-like sweeps (a synthetic world with 9 sweeps before each keyframe, seed 5). No assertions: timings are
-machine-dependent; compare the two columns of one run.
+Argoverse log, the synthetic novel frames (the held-out scenes of a world of 12 scenes x 3 keyframes, seed 3) and
+ten merged nuScenes-like sweeps (a synthetic world with 9 sweeps before each keyframe, seed 5). No assertions:
+timings are machine-dependent; compare the two columns of one run.
 """
 from __future__ import annotations
 
@@ -36,6 +36,8 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The code before issue 25's batching.
+BEFORE = "3d849c1"
 NUSCENES = "nuscenes_demo/n015-2018-07-24-11-22-45+0800.pkl"
 ALL_TEN = ("car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle", "bicycle",
            "traffic_cone", "barrier")
@@ -60,7 +62,7 @@ def cases(shared: Path, work: Path) -> dict[str, tuple[str, dict, str | None]]:
 def make_worlds(work: Path) -> None:
     from hqov3d.pipeline.synth import SynthConfig, generate_world
 
-    generate_world(work / "world", SynthConfig(scenes=4, samples_per_scene=3, seed=3), progress=False)
+    generate_world(work / "world", SynthConfig(scenes=12, samples_per_scene=3, seed=3), progress=False)
     generate_world(work / "sweeps", SynthConfig(scenes=2, samples_per_scene=3, sweeps_per_sample=9, seed=5),
                    progress=False)
 
@@ -132,9 +134,12 @@ def unpack(rev: str, into: Path) -> Path:
     return into
 
 
-def render(res: dict) -> str:
-    lines = [f"ms per frame by stage, before ({res['before']}) and after ({res['after']}), GT2D seeker, IMCV "
-             f"defaults, one core; median of {res['repeat']} runs. Identical: every box, name and score equal.", "",
+def render_speed(res: dict) -> list[str]:
+    """Markdown of :func:`run_speed`'s result (a BENCHMARKS.md section)."""
+    lines = ["## IMCV per frame before and after batching (issue 25)", "",
+             f"`python bench/speed.py --before {res['before']}` (also run by `bench/benchmarks.py`). ms per frame "
+             f"by stage, before ({res['before']}) and after ({res['after']}), GT2D seeker, IMCV defaults, one core; "
+             f"median of {res['repeat']} runs. Identical: every box, name and score equal.", "",
              "| set | frames | boxes | localizer before / after | selector before / after | loc + sel before / after "
              "| target | total before / after | identical |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, c in res["cases"].items():
@@ -150,12 +155,42 @@ def render(res: dict) -> str:
     for name, f in res["first_call"].items():
         top = ", ".join(f"{m} {ms:.0f}" for ms, m in f["after"]["top_imports_ms"][:4])
         lines.append(f"| {name} | {f['before']['wall_ms']:.0f} | {f['after']['wall_ms']:.0f} | {top} |")
-    return "\n".join(lines)
+    return lines + [""]
+
+
+def run_speed(shared: Path, work: Path, before_rev: str = BEFORE, repeat: int = 3,
+              chosen: set[str] | None = None) -> dict:
+    """Every case in both versions, and the first-call times (see the module docstring)."""
+    before = unpack(before_rev, work / "before")
+    make_worlds(work)
+    res = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+           "python": platform.python_version(), "before": before_rev, "repeat": repeat,
+           "after": subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                                   text=True).stdout.strip(), "cases": {}, "first_call": {}}
+    for name, case in cases(shared, work).items():
+        if chosen is not None and name not in chosen:
+            continue
+        if not Path(case[0]).exists():
+            print(f"skipping {name}: {case[0]} not found")
+            continue
+        runs = {"before": run_case(before, case, repeat, work), "after": run_case(ROOT, case, repeat, work)}
+        res["cases"][name] = {**runs, "identical": runs["before"]["boxes"] == runs["after"]["boxes"]}
+        for side in runs.values():
+            del side["boxes"]
+        b, a = (runs[side]["ms_per_frame"] for side in ("before", "after"))
+        print(f"{name}: loc+sel {b['localizer'] + b['selector']:.1f} -> {a['localizer'] + a['selector']:.1f} ms, "
+              f"identical {res['cases'][name]['identical']}", flush=True)
+    for name, path, classes in (("KITTI object", "kitti", "Car,Pedestrian,Cyclist,Truck"),
+                                ("nuScenes keyframe", NUSCENES, None)):
+        if (shared / "data" / path).exists():
+            res["first_call"][name] = {side: first_call(code, str(shared / "data" / path), classes, work)
+                                       for side, code in (("before", before), ("after", ROOT))}
+    return res
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--before", default="3d849c1")
+    ap.add_argument("--before", default=BEFORE)
     ap.add_argument("--shared", type=Path, default=Path(os.environ.get("HQOV3D_SHARED", ROOT.parent / "shared")))
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--cases", default=None, help="comma-separated case names (default: all)")
@@ -166,39 +201,12 @@ def main() -> None:
         child(*args.child[:3], int(args.child[3]), args.child[4])
         return
     with tempfile.TemporaryDirectory() as tmp:
-        work = Path(tmp)
-        before = unpack(args.before, work / "before")
-        make_worlds(work)
-        res = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-               "python": platform.python_version(), "before": args.before, "repeat": args.repeat,
-               "after": subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                                       text=True).stdout.strip(),
-               "command": "python bench/speed.py " + " ".join(sys.argv[1:]), "cases": {}, "first_call": {}}
-        chosen = None if args.cases is None else set(args.cases.split(","))
-        for name, case in cases(args.shared, work).items():
-            if chosen is not None and name not in chosen:
-                continue
-            if not Path(case[0]).exists():
-                print(f"skipping {name}: {case[0]} not found")
-                continue
-            runs = {"before": run_case(before, case, args.repeat, work), "after": run_case(ROOT, case, args.repeat,
-                                                                                             work)}
-            res["cases"][name] = {**runs, "identical": runs["before"]["boxes"] == runs["after"]["boxes"]}
-            for side in runs.values():
-                del side["boxes"]
-            b, a = (runs[side]["ms_per_frame"] for side in ("before", "after"))
-            print(f"{name}: loc+sel {b['localizer'] + b['selector']:.1f} -> {a['localizer'] + a['selector']:.1f} ms, "
-                  f"CPU per frame {runs['before']['cpu_ms_per_frame']:.1f} -> "
-                  f"{runs['after']['cpu_ms_per_frame']:.1f} ms, "
-                  f"identical {res['cases'][name]['identical']}", flush=True)
-        for name, path, classes in (("KITTI object", "kitti", "Car,Pedestrian,Cyclist,Truck"),
-                                    ("nuScenes keyframe", NUSCENES, None)):
-            if (args.shared / "data" / path).exists():
-                res["first_call"][name] = {side: first_call(code, str(args.shared / "data" / path), classes, work)
-                                           for side, code in (("before", before), ("after", ROOT))}
+        res = run_speed(args.shared, Path(tmp), args.before, args.repeat,
+                        None if args.cases is None else set(args.cases.split(",")))
+    res["command"] = "python bench/speed.py " + " ".join(sys.argv[1:])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=1))
-    print(render(res))
+    print("\n".join(render_speed(res)))
     print(f"\nwrote {args.out}")
 
 

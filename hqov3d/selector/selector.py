@@ -25,6 +25,7 @@ objects in one vectorised search.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,6 +53,10 @@ class SelectorConfig(Settings):
     enabled: bool = True  # False: keep the localizer's fitted box (the "without selector" ablation)
     max_points: int = setting(64, ge=1)  # coverage is scored on at most this many of a cluster's points
     refine: bool = True  # the continuous fit after the lattice (False: the lattice's best, the paper's selector)
+    # A cluster of at most coarse_points returns gets a coarse lattice: coarse_yaws yaws, the prior's own size only
+    # (0: off, the default: on the real nuScenes keyframe it cost 0.08-0.13 BEV IoU, BENCHMARKS.md)
+    coarse_points: int = setting(0, ge=0)
+    coarse_yaws: int = setting(8, ge=1)
     fit: ContinuousFitConfig = field(default_factory=ContinuousFitConfig)
 
     def check(self) -> None:
@@ -103,6 +108,8 @@ def candidate_boxes_many(clusters: list[tuple[np.ndarray, np.ndarray, np.ndarray
 def _candidate_xy(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, sensor: np.ndarray,
                   cfg: SelectorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The candidates' (K,) centres x and y, (K, 3) sizes and (K,) yaws (see the module docstring)."""
+    if len(points) <= cfg.coarse_points:  # a few returns cannot tell 24 yaws or 3 sizes apart
+        cfg = dataclasses.replace(cfg, num_yaws=cfg.coarse_yaws, size_scales=(1.0,), coarse_points=0)
     yaws = np.arange(cfg.num_yaws) * (np.pi / max(cfg.num_yaws, 1))  # 0 yaws: the fitted box's heading only
     if cfg.include_fitted_yaw:
         yaws = np.append(yaws, fitted[6])

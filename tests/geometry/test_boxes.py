@@ -152,3 +152,15 @@ def test_kitti_axis_conventions():
 def test_count_points_in_boxes_empty():
     assert count_points_in_boxes(np.zeros((0, 3)), np.zeros((2, 7)) + [0, 0, 0, 1, 1, 1, 0]).tolist() == [0, 0]
     assert points_in_boxes(np.zeros((5, 3)), np.zeros((0, 7))).shape == (5, 0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(boxes(), rigid_any())
+def test_global_boxes_are_the_devkit_boxes_without_the_devkit(bxs, lidar2global):
+    from hqov3d.geometry.box_conversions import boxes_to_global
+
+    centres, wlh, quats = boxes_to_global(bxs, lidar2global)
+    devkit = boxes_to_nuscenes(bxs, lidar2global)
+    assert np.array_equal(centres, np.array([b.center for b in devkit]))  # equal floats, not close ones
+    assert np.array_equal(wlh, np.array([b.wlh for b in devkit]))
+    assert np.array_equal(quats, np.array([b.orientation.elements for b in devkit]))

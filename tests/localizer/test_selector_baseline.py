@@ -27,6 +27,17 @@ def test_candidates_rest_on_the_ground_and_cover_the_points():
     np.testing.assert_allclose(cands[:, 2] - cands[:, 5] / 2, -1.8, atol=0.1)
 
 
+def test_a_sparse_cluster_gets_the_coarse_lattice_only_when_asked():
+    pts, ground = _scene()
+    few = pts[:6]
+    cfg = SelectorConfig(coarse_points=6, coarse_yaws=8)
+    coarse = candidate_boxes(few, fit_box(few), PRIOR, np.zeros(3), ground, cfg)
+    assert coarse.shape == ((8 + 1) * 1 * 3, 7)  # 8 yaws + the fitted one, the prior's size, 3 near-face offsets
+    np.testing.assert_allclose(coarse[:, 3:6], np.broadcast_to(PRIOR, (27, 3)))
+    assert len(candidate_boxes(pts[:7], fit_box(pts[:7]), PRIOR, np.zeros(3), ground, cfg)) == 25 * 3 * 3
+    assert len(candidate_boxes(few, fit_box(few), PRIOR, np.zeros(3), ground, SelectorConfig())) == 25 * 3 * 3
+
+
 def test_selector_finds_the_car_from_its_visible_faces():
     pts, ground = _scene()
     box2d = CAMERA.project_boxes(CAR[None])[0][0]
