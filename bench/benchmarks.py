@@ -1,12 +1,12 @@
 """Regenerate BENCHMARKS.md and bench/results/benchmarks.json in one run: paper-shaped quality tables, ablations,
 the confidence-weight sweep, IMCV with all ten classes novel, speed, and the tables of bench/real_data.py,
-bench/generators.py, bench/tracks.py, bench/confidence.py, bench/sizes.py and bench/real_detector.py (rendered by
-bench/benchmarks_render.py). The paper-shaped tables (novel classes, all ten novel) follow the paper's protocol, the
-Appendix's size priors as given (``sizes.mode = fixed``), with one row of the default (sizes from the data) beside;
-every other table runs the defaults.
+bench/generators.py, bench/tracks.py, bench/confidence.py, bench/sizes.py, bench/real_detector.py and bench/speed.py
+(rendered by bench/benchmarks_render.py). The paper-shaped tables (novel classes, all ten novel) follow the paper's
+protocol, the Appendix's size priors as given (``sizes.mode = fixed``), with one row of the default (sizes from the
+data) beside; every other table runs the defaults.
 
     .venv/bin/python bench/benchmarks.py [--shared ../shared] [--scenes 48] [--epochs 80]
-                                         [--only real|generators|tracks|sizes|real_detector]
+                                         [--only real|generators|tracks|sizes|real_detector|speed]
 
 ``--only`` reruns those tables alone (a few minutes), prints them and writes ``bench/results/<table>.json``;
 BENCHMARKS.md comes from a full run only, so its one stamp holds for every table in it.
@@ -35,6 +35,7 @@ from generators import render_generators, run_generators
 from real_data import render_real, run_real
 from real_detector import render_real_detector, run_real_detector
 from sizes import render_sizes, run_size_tables
+from speed import BEFORE, render_speed, run_speed
 from tracks import render_tracks, run_tracks
 
 from hqov3d.classes import NOVEL_CLASSES, NUSCENES_CLASSES
@@ -49,7 +50,7 @@ from hqov3d.pipeline.runner import RunOptions
 from hqov3d.pipeline.synth import SynthConfig, generate_world
 
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist", "Truck")
-RUN_KEYS = ("real", "generators", "tracks", "sizes", "real_detector")
+RUN_KEYS = ("real", "generators", "tracks", "sizes", "real_detector", "speed")
 #: The paper's protocol in its tables: the Appendix's size priors as given (``sizes.mode = fixed``).
 PAPER = ["sizes.mode=fixed"]
 DENOISERS = {"HQ-OV3D": [], "no-super": ["model.super_category=false"], "direct": ['model.mode="direct"']}
@@ -106,6 +107,9 @@ def _rerun_only(args: argparse.Namespace, started: float) -> None:
         elif args.only == "real_detector":
             tables = {"real_detector": run_real_detector(args.shared, Path(tmp))}
             shown = render_real_detector(tables["real_detector"])
+        elif args.only == "speed":
+            tables = {"speed": run_speed(args.shared, Path(tmp), BEFORE)}
+            shown = render_speed(tables["speed"])
         else:
             tables = {"generators": run_generators(args.shared, Path(tmp))}
             shown = render_generators(tables["generators"])
@@ -262,6 +266,7 @@ def main() -> None:
         res["tables"]["confidence"] = analyse(proposal_rows(args.shared, work / "real"))
         res["tables"]["sizes"] = run_size_tables(args.shared, work / "sizes")
         res["tables"]["real_detector"] = run_real_detector(args.shared, work / "real_detector")
+        res["tables"]["speed"] = run_speed(args.shared, work / "speed", BEFORE)
     res["total_minutes"] = (time.time() - started) / 60
     res["git"] = git_head()
     args.json.parent.mkdir(parents=True, exist_ok=True)

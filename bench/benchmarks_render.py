@@ -8,6 +8,7 @@ from generators import render_generators  # bench/ is on the path as a script's 
 from real_data import render_real
 from real_detector import render_real_detector
 from sizes import render_sizes
+from speed import render_speed
 from tracks import render_tracks
 
 from hqov3d.evaluation.tables import fmt
@@ -111,7 +112,7 @@ def render(res: dict) -> str:
     L += [f"Peak memory of the whole benchmark process: {sp['peak_memory_mb']:.0f} MB.", ""]
     for table, draw in (("real", render_real), ("generators", render_generators), ("tracks", render_tracks),
                         ("confidence", render_confidence), ("sizes", render_sizes),
-                        ("real_detector", render_real_detector)):
+                        ("real_detector", render_real_detector), ("speed", render_speed)):
         if table in res["tables"]:
             L += draw(res["tables"][table])
     return "\n".join(L)
