@@ -181,6 +181,9 @@ def _search(problems: list[FitProblem], pts: np.ndarray, w: np.ndarray, ctx: np.
     for b, prob in enumerate(problems):
         for v, (box2d, camera) in enumerate(prob.views):
             by_camera.setdefault(id(camera), (camera, []))[1].append((b, v, np.asarray(box2d, dtype=np.float64)))
+    # Per camera: the problems and views it sees and their 2D boxes (the same for every evaluation)
+    seen_by = [(camera, np.array([b for b, _, _ in seen]), np.array([v for _, v, _ in seen]),
+                np.stack([b2 for _, _, b2 in seen])) for camera, seen in by_camera.values()]
     n_views = np.array([len(p.views) for p in problems], dtype=np.float64)
     most_views = int(n_views.max())
 
@@ -191,10 +194,9 @@ def _search(problems: list[FitProblem], pts: np.ndarray, w: np.ndarray, ctx: np.
         boxes = np.concatenate([params[..., :2], z[..., None], size, wrap_angle(params[..., 5:6])], axis=-1)
         s_pts, free, edge = fit_terms(pts, w, boxes, sensor, margin, cfg.cap, ctx, ctx_w)
         per_view = np.zeros((most_views,) + s_pts.shape)
-        for camera, seen in by_camera.values():
-            rows, views = np.array([b for b, _, _ in seen]), np.array([v for _, v, _ in seen])
-            box2d = np.repeat(np.stack([b2 for _, _, b2 in seen]), boxes.shape[1], axis=0)
-            per_view[views, rows] = camera.projected_iou(boxes[rows].reshape(-1, 7), box2d).reshape(len(rows), -1)
+        for camera, rows, views, box2d in seen_by:
+            per_view[views, rows] = camera.projected_iou(boxes[rows].reshape(-1, 7), np.repeat(
+                box2d, boxes.shape[1], axis=0)).reshape(len(rows), -1)
         s_iou = per_view[0].copy()
         for v in range(1, most_views):  # each problem's views summed in its own order (missing views add 0)
             s_iou += per_view[v]
