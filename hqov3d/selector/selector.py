@@ -94,11 +94,26 @@ def candidate_boxes(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, s
 
 def candidate_boxes_many(clusters: list[tuple[np.ndarray, np.ndarray, np.ndarray]], sensor: np.ndarray,
                          ground: GroundModel, cfg: SelectorConfig) -> list[np.ndarray]:
-    """:func:`candidate_boxes` of several (points, fitted, prior) clusters; the ground under all of them is looked up
-    in one call (its cost is per call, not per box)."""
-    placed = [_candidate_xy(points, fitted, prior, sensor, cfg) for points, fitted, prior in clusters]
-    if not placed:
+    """:func:`candidate_boxes` of several (points, fitted, prior) clusters, computed together: clusters of similar
+    size (and lattice) in one padded array, the ground under all of them in one lookup. Every number is computed
+    element by element as for the cluster alone (padding repeats a cluster's first point, and extents are maxima
+    and minima), so the candidates are the same."""
+    if not clusters:
         return []
+    groups: dict[tuple[bool, int], list[int]] = {}
+    for i, (points, _, _) in enumerate(clusters):
+        groups.setdefault((len(points) <= cfg.coarse_points, max(8, 1 << (len(points) - 1).bit_length())),
+                          []).append(i)
+    placed: list = [None] * len(clusters)
+    for (coarse, size), members in groups.items():
+        # a few returns cannot tell 24 yaws or 3 sizes apart
+        own = dataclasses.replace(cfg, num_yaws=cfg.coarse_yaws, size_scales=(1.0,)) if coarse else cfg
+        pts = np.stack([np.concatenate([clusters[i][0][:, :2], np.broadcast_to(
+            clusters[i][0][:1, :2], (size - len(clusters[i][0]), 2))]) for i in members])
+        parts = _candidate_xy(pts, np.stack([clusters[i][1] for i in members]),
+                              np.stack([np.asarray(clusters[i][2], dtype=np.float64) for i in members]), sensor, own)
+        for row, i in enumerate(members):
+            placed[i] = tuple(part[row] for part in parts)
     xy = np.concatenate([np.stack([cx, cy], 1) for cx, cy, _, _ in placed])
     floor = np.split(ground.ground_z(xy), np.cumsum([len(cx) for cx, _, _, _ in placed])[:-1])
     return [np.column_stack([cx, cy, z + size[:, 2] / 2, size, wrap_angle(yaw)])
@@ -107,25 +122,25 @@ def candidate_boxes_many(clusters: list[tuple[np.ndarray, np.ndarray, np.ndarray
 
 def _candidate_xy(points: np.ndarray, fitted: np.ndarray, prior: np.ndarray, sensor: np.ndarray,
                   cfg: SelectorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The candidates' (K,) centres x and y, (K, 3) sizes and (K,) yaws (see the module docstring)."""
-    if len(points) <= cfg.coarse_points:  # a few returns cannot tell 24 yaws or 3 sizes apart
-        cfg = dataclasses.replace(cfg, num_yaws=cfg.coarse_yaws, size_scales=(1.0,), coarse_points=0)
-    yaws = np.arange(cfg.num_yaws) * (np.pi / max(cfg.num_yaws, 1))  # 0 yaws: the fitted box's heading only
-    if cfg.include_fitted_yaw:
-        yaws = np.append(yaws, fitted[6])
-    sizes = np.asarray(cfg.size_scales)[:, None] * np.asarray(prior)[None, :]  # (S, 3)
+    """For B clusters, (B, N, 2) points (padded), (B, 7) fitted boxes and (B, 3) priors: the candidates' (B, K)
+    centres x and y, (B, K, 3) sizes and (B, K) yaws (see the module docstring)."""
+    n = len(points)
+    yaws = np.broadcast_to(np.arange(cfg.num_yaws) * (np.pi / max(cfg.num_yaws, 1)), (n, cfg.num_yaws))
+    if cfg.include_fitted_yaw:  # 0 yaws: the fitted box's heading only
+        yaws = np.concatenate([yaws, fitted[:, 6:7]], axis=1)
+    sizes = np.asarray(cfg.size_scales)[None, :, None] * prior[:, None, :]  # (B, S, 3)
     offsets = np.asarray(cfg.face_offsets, dtype=np.float64)
-    yaw = np.repeat(yaws, len(sizes) * len(offsets))
-    size = np.tile(np.repeat(sizes, len(offsets), axis=0), (len(yaws), 1))
-    offset = np.tile(offsets, len(yaws) * len(sizes))
+    per_yaw = sizes.shape[1] * len(offsets)
+    yaw = np.repeat(yaws, per_yaw, axis=1)
+    size = np.tile(np.repeat(sizes, len(offsets), axis=1), (1, yaws.shape[1], 1))
+    offset = np.tile(offsets, yaws.shape[1] * sizes.shape[1])
     c, s = np.cos(yaw), np.sin(yaw)
-    # The points' extent and the sensor in each yaw's axes (Y, N) -> (Y,), repeated to the (K,) candidates.
-    px, py = box_frame_xy(points[None, :, :2], yaws[:, None])
-    per_yaw = len(sizes) * len(offsets)
-    u_lo, u_hi, v_lo, v_hi = (np.repeat(a, per_yaw) for a in (px.min(1), px.max(1), py.min(1), py.max(1)))
+    # The points' extent and the sensor in each yaw's axes (B, Y, N) -> (B, Y), repeated to the (B, K) candidates.
+    px, py = box_frame_xy(points[:, None, :, :], yaws[:, :, None])
+    u_lo, u_hi, v_lo, v_hi = (np.repeat(a, per_yaw, axis=1) for a in (px.min(2), px.max(2), py.min(2), py.max(2)))
     sx, sy = box_frame_xy(np.asarray(sensor, dtype=np.float64)[None, :2], yaw)
     centre = []
-    axes = ((u_lo, u_hi, sx, size[:, 0]), (v_lo, v_hi, sy, size[:, 1]))
+    axes = ((u_lo, u_hi, sx, size[..., 0]), (v_lo, v_hi, sy, size[..., 1]))
     for lo, hi, sensor_coord, extent in axes:
         mid = (lo + hi) / 2
         longer = extent > hi - lo
