@@ -1,12 +1,12 @@
 """Regenerate BENCHMARKS.md and bench/results/benchmarks.json in one run: paper-shaped quality tables, ablations,
 the confidence-weight sweep, IMCV with all ten classes novel, speed, and the tables of bench/real_data.py,
-bench/generators.py, bench/tracks.py, bench/confidence.py, bench/sizes.py, bench/real_detector.py and bench/speed.py
-(rendered by bench/benchmarks_render.py). The paper-shaped tables (novel classes, all ten novel) follow the paper's
-protocol, the Appendix's size priors as given (``sizes.mode = fixed``), with one row of the default (sizes from the
-data) beside; every other table runs the defaults.
+bench/generators.py, bench/tracks.py, bench/confidence.py, bench/sizes.py, bench/real_detector.py, bench/speed.py
+and bench/scale_run.py (rendered by bench/benchmarks_render.py). The paper-shaped tables (novel classes, all ten
+novel) follow the paper's protocol, the Appendix's size priors as given (``sizes.mode = fixed``), with one row of
+the default (sizes from the data) beside; every other table runs the defaults.
 
     .venv/bin/python bench/benchmarks.py [--shared ../shared] [--scenes 48] [--epochs 80]
-                                         [--only real|generators|tracks|sizes|real_detector|speed]
+                                         [--only real|generators|tracks|sizes|real_detector|speed|scale]
 
 ``--only`` reruns those tables alone (a few minutes), prints them and writes ``bench/results/<table>.json``;
 BENCHMARKS.md comes from a full run only, so its one stamp holds for every table in it.
@@ -14,7 +14,7 @@ BENCHMARKS.md comes from a full run only, so its one stamp holds for every table
 Datasets: held-out synthetic scenes (a world of ``--scenes`` scenes x 3 keyframes, seed 3; the denoiser trains on the
 base classes of its ``synth_train`` scenes only), the real nuScenes keyframe and the real KITTI frames (the denoiser
 never saw real data), and every real set in ../shared for the imported tables. Metrics: nuScenes AP / mAP / NDS
-through nuscenes-devkit (``hqov3d evaluate``) and pseudo-label quality. About 45 minutes on 2 cores.
+through nuscenes-devkit (``hqov3d evaluate``) and pseudo-label quality. About 75 minutes on 2 cores.
 """
 from __future__ import annotations
 
@@ -34,6 +34,7 @@ from confidence import analyse, proposal_rows, render_confidence
 from generators import render_generators, run_generators
 from real_data import render_real, run_real
 from real_detector import render_real_detector, run_real_detector
+from scale_run import render_scale, run_scale
 from sizes import render_sizes, run_size_tables
 from speed import BEFORE, render_speed, run_speed
 from tracks import render_tracks, run_tracks
@@ -50,7 +51,7 @@ from hqov3d.pipeline.runner import RunOptions
 from hqov3d.pipeline.synth import SynthConfig, generate_world
 
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist", "Truck")
-RUN_KEYS = ("real", "generators", "tracks", "sizes", "real_detector", "speed")
+RUN_KEYS = ("real", "generators", "tracks", "sizes", "real_detector", "speed", "scale")
 #: The paper's protocol in its tables: the Appendix's size priors as given (``sizes.mode = fixed``).
 PAPER = ["sizes.mode=fixed"]
 DENOISERS = {"HQ-OV3D": [], "no-super": ["model.super_category=false"], "direct": ['model.mode="direct"']}
@@ -110,6 +111,9 @@ def _rerun_only(args: argparse.Namespace, started: float) -> None:
         elif args.only == "speed":
             tables = {"speed": run_speed(args.shared, Path(tmp), BEFORE)}
             shown = render_speed(tables["speed"])
+        elif args.only == "scale":
+            tables = {"scale": run_scale(work=Path(tmp) / "scale")}
+            shown = render_scale(tables["scale"]).splitlines()
         else:
             tables = {"generators": run_generators(args.shared, Path(tmp))}
             shown = render_generators(tables["generators"])
@@ -267,6 +271,8 @@ def main() -> None:
         res["tables"]["sizes"] = run_size_tables(args.shared, work / "sizes")
         res["tables"]["real_detector"] = run_real_detector(args.shared, work / "real_detector")
         res["tables"]["speed"] = run_speed(args.shared, work / "speed", BEFORE)
+        # the trainval estimate from this run's 10-sweep frame
+        res["tables"]["scale"] = run_scale(work=work / "scale", frame_ms=growth["10 sweeps"]["total"])
     res["total_minutes"] = (time.time() - started) / 60
     res["git"] = git_head()
     args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -7,6 +7,7 @@ from confidence import render_confidence
 from generators import render_generators  # bench/ is on the path as a script's folder
 from real_data import render_real
 from real_detector import render_real_detector
+from scale_run import render_scale
 from sizes import render_sizes
 from speed import render_speed
 from tracks import render_tracks
@@ -112,7 +113,8 @@ def render(res: dict) -> str:
     L += [f"Peak memory of the whole benchmark process: {sp['peak_memory_mb']:.0f} MB.", ""]
     for table, draw in (("real", render_real), ("generators", render_generators), ("tracks", render_tracks),
                         ("confidence", render_confidence), ("sizes", render_sizes),
-                        ("real_detector", render_real_detector), ("speed", render_speed)):
+                        ("real_detector", render_real_detector), ("speed", render_speed),
+                        ("scale", lambda table: render_scale(table).splitlines() + [""])):
         if table in res["tables"]:
             L += draw(res["tables"][table])
     return "\n".join(L)
