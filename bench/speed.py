@@ -19,21 +19,17 @@ timings are machine-dependent; compare the two columns of one run.
 """
 from __future__ import annotations
 
+import argparse
+import json
 import os
-
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-
-import argparse  # noqa: E402
-import json  # noqa: E402
-import platform  # noqa: E402
-import resource  # noqa: E402
-import statistics  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The code before issue 25's batching.
@@ -98,7 +94,10 @@ def child(path: str, spec_kw: str, classes: str, repeat: int, out: str) -> None:
 
 
 def _env(code: Path) -> dict:
-    return {**os.environ, "PYTHONPATH": str(code)}
+    """A child's environment: its version's code first, one BLAS / OpenMP thread (set here, not at import, so a
+    script importing this module keeps its own threads)."""
+    return {**os.environ, "PYTHONPATH": str(code), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+            "MKL_NUM_THREADS": "1"}
 
 
 def run_case(code: Path, case: tuple[str, dict, str | None], repeat: int, work: Path) -> dict:
@@ -161,6 +160,7 @@ def render_speed(res: dict) -> list[str]:
 def run_speed(shared: Path, work: Path, before_rev: str = BEFORE, repeat: int = 3,
               chosen: set[str] | None = None) -> dict:
     """Every case in both versions, and the first-call times (see the module docstring)."""
+    shared = shared.resolve()  # the children run in other folders
     before = unpack(before_rev, work / "before")
     make_worlds(work)
     res = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
