@@ -22,10 +22,9 @@ from hqov3d.localizer.seeds import (
     fitted_placement,
     localize,
     seed_merge_steps,
-    seed_merges,
 )
 
 __all__ = ["Clusters", "GroundConfig", "GroundModel", "Localization", "Localized", "LocalizerConfig", "Placement",
            "best_placement", "cluster_candidates", "cluster_labels", "eps_components", "fit_box", "fits_prior",
            "fitted_placement", "geometry_scores", "localize", "merge_clusters", "merge_steps", "run_merges",
-           "seed_merge_steps", "seed_merges", "size_limit", "split_ground"]
+           "seed_merge_steps", "size_limit", "split_ground"]

@@ -1,7 +1,8 @@
 """The merge from each of the best few seed clusters, and the placed box that wins (see
 :mod:`hqov3d.localizer.localizer`'s docstring). :func:`localize` places each seed's merge as it goes (so ``stop_iou``
-can stop early); :func:`seed_merges` + :func:`best_placement` split the same work in two, so a caller can place
-every seed of every detection of a frame in one batch (:func:`hqov3d.selector.select_many`) and get the same box."""
+can stop early); :func:`seed_merge_steps` + :func:`best_placement` split the same work in two, so a caller can
+merge (:func:`hqov3d.localizer.localizer.run_merges`) and place (:func:`hqov3d.selector.select_many`) every seed of
+every detection of a frame in one batch and get the same box."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -18,7 +19,6 @@ from hqov3d.localizer.localizer import (
     cluster_candidates,
     merge_clusters,
     merge_steps,
-    run_merges,
 )
 
 #: How a localized cluster becomes a box: (box (7,), rank, S_IoU, its evidence). The pipeline passes the Proposal
@@ -78,21 +78,16 @@ def localize(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, camera: Came
     return best
 
 
-def seed_merges(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, camera: Camera, prior: np.ndarray,
-                cfg: LocalizerConfig, indices: np.ndarray | None = None) -> list[Localized]:
-    """The merge from each of the ``cfg.seed_attempts`` best clusters, seed order (arguments as :func:`localize`);
-    empty when there are no points. Only for ``stop_iou = inf``: a finite one stops on a placement, so
-    :func:`localize` must place as it goes."""
-    steps = seed_merge_steps(points, uv, box2d, prior, cfg, indices)
-    return run_merges(steps, [(box2d, camera)] * len(steps))
-
-
 def seed_merge_steps(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, prior: np.ndarray, cfg: LocalizerConfig,
                      indices: np.ndarray | None = None) -> list[MergeSteps]:
-    """:func:`seed_merges` not yet run: one :func:`hqov3d.localizer.localizer.merge_steps` per seed, for
-    :func:`hqov3d.localizer.localizer.run_merges` to run with other detections' (one IoU call per camera a round)."""
+    """The merge from each of the ``cfg.seed_attempts`` best clusters, seed order (arguments as :func:`localize`),
+    not yet run: one :func:`hqov3d.localizer.localizer.merge_steps` per seed, for
+    :func:`hqov3d.localizer.localizer.run_merges` to run with other detections' (one IoU call per camera a round);
+    empty when there are no points. Only for ``stop_iou = inf``: a finite one stops on a placement, so
+    :func:`localize` must place as it goes."""
     if np.isfinite(cfg.stop_iou):
-        raise ValueError(f"seed_merges places no seed, so it cannot stop at stop_iou = {cfg.stop_iou}: use localize")
+        raise ValueError(f"seed_merge_steps places no seed, so it cannot stop at stop_iou = {cfg.stop_iou}: "
+                         "use localize")
     clusters = cluster_candidates(points, uv, box2d, cfg, indices=indices)
     if clusters is None:
         return []
@@ -101,7 +96,7 @@ def seed_merge_steps(points: np.ndarray, uv: np.ndarray, box2d: np.ndarray, prio
 
 def best_placement(merges: list[Localized], placements: list[tuple[np.ndarray, float, float, Evidence]]
                    ) -> Localization | None:
-    """:func:`localize`'s choice among :func:`seed_merges`' merges with their placements (same order): the
+    """:func:`localize`'s choice among the merges of :func:`seed_merge_steps` with their placements (same order): the
     best-ranked, ties to the earlier seed; None without merges."""
     best = None
     for seed, (loc, (box, rank, s_iou, evidence)) in enumerate(zip(merges, placements)):
