@@ -160,17 +160,31 @@ def points_in_boxes(points: np.ndarray, boxes: np.ndarray, margin: float = 0.0) 
     chunk = max(1, int(4e6 // max(xyz.shape[0], 1)))
     for start in range(0, boxes.shape[0], chunk):
         sl = slice(start, start + chunk)
-        dx = xyz[:, 0:1] - boxes[None, sl, 0]
-        dy = xyz[:, 1:2] - boxes[None, sl, 1]
-        dz = xyz[:, 2:3] - boxes[None, sl, 2]
-        local_x = dx * c[None, sl] + dy * s[None, sl]
-        local_y = -dx * s[None, sl] + dy * c[None, sl]
-        out[:, sl] = (
-            (np.abs(local_x) <= half[None, sl, 0])
-            & (np.abs(local_y) <= half[None, sl, 1])
-            & (np.abs(dz) <= half[None, sl, 2])
-        )
+        out[:, sl] = _inside(xyz, boxes[sl], c[sl], s[sl], half[sl])
     return out
+
+
+def points_in_boxes_batched(points: np.ndarray, boxes: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """:func:`points_in_boxes` of B problems at once: (B, P, 3) points against their own (B, M, 7) boxes, (B, P, M).
+    Each answer is computed as :func:`points_in_boxes` computes it, so it is the same as the problem's alone."""
+    points, boxes = np.asarray(points, dtype=np.float64), np.asarray(boxes, dtype=np.float64)
+    if points.ndim != 3 or points.shape[2] != 3 or boxes.ndim != 3 or boxes.shape[2] != BOX_DIM \
+            or len(points) != len(boxes):
+        raise ValueError(f"points and boxes must be (B, P, 3) and (B, M, 7), got {points.shape} and {boxes.shape}")
+    return _inside(points, boxes, np.cos(boxes[..., 6]), np.sin(boxes[..., 6]), boxes[..., 3:6] / 2.0 + margin)
+
+
+def _inside(xyz: np.ndarray, boxes: np.ndarray, c: np.ndarray, s: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """The test of :func:`points_in_boxes`: (..., P, 3) points against (..., M, 7) boxes with their (..., M) cosines
+    and sines of yaw and (..., M, 3) half extents (margin included); (..., P, M)."""
+    dx = xyz[..., :, 0:1] - boxes[..., None, :, 0]
+    dy = xyz[..., :, 1:2] - boxes[..., None, :, 1]
+    dz = xyz[..., :, 2:3] - boxes[..., None, :, 2]
+    c, s = c[..., None, :], s[..., None, :]
+    local_x = dx * c + dy * s
+    local_y = -dx * s + dy * c
+    return ((np.abs(local_x) <= half[..., None, :, 0]) & (np.abs(local_y) <= half[..., None, :, 1])
+            & (np.abs(dz) <= half[..., None, :, 2]))
 
 
 def count_points_in_boxes(points: np.ndarray, boxes: np.ndarray, margin: float = 0.0) -> np.ndarray:

@@ -127,8 +127,9 @@ def _padded(clouds: list[np.ndarray], size: int) -> tuple[np.ndarray, np.ndarray
     return pts, w
 
 
-def _bucket(n: int) -> int:
-    """Padded length for n points: the next power of two (at least 8)."""
+def padded_length(n: int) -> int:
+    """Padded length for n points: the next power of two (at least 8). Problems padded alike share an array, and a
+    long one does not pad all the others to its length."""
     return max(8, 1 << max(int(n) - 1, 0).bit_length())
 
 
@@ -150,7 +151,7 @@ def fit_many(problems: list[FitProblem], ground: GroundModel, alpha: float, marg
             raise ValueError("fit_continuous needs at least one start box")
         if not problems[i].views:
             raise ValueError("fit_continuous needs at least one view (2D box, camera)")
-        key = (_bucket(len(cloud[0])), _bucket(len(ctx[0])) if len(ctx[0]) else 0)
+        key = (padded_length(len(cloud[0])), padded_length(len(ctx[0])) if len(ctx[0]) else 0)
         groups.setdefault(key, []).append(i)
     out: list[FitResult | None] = [None] * len(problems)
     for (n_pts, n_ctx), members in groups.items():

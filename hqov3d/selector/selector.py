@@ -33,10 +33,10 @@ import numpy as np
 from hqov3d.config import Settings, setting
 from hqov3d.data.evidence import Evidence
 from hqov3d.errors import ConfigError
-from hqov3d.geometry.boxes import as_boxes, box_frame_xy, wrap_angle
+from hqov3d.geometry.boxes import as_boxes, box_frame_xy, points_in_boxes_batched, wrap_angle
 from hqov3d.geometry.camera import Camera
 from hqov3d.localizer.ground import GroundModel
-from hqov3d.selector.continuous import ContinuousFitConfig, FitProblem, fit_many, subsample
+from hqov3d.selector.continuous import ContinuousFitConfig, FitProblem, fit_many, padded_length, subsample
 
 
 @dataclass
@@ -102,8 +102,7 @@ def candidate_boxes_many(clusters: list[tuple[np.ndarray, np.ndarray, np.ndarray
         return []
     groups: dict[tuple[bool, int], list[int]] = {}
     for i, (points, _, _) in enumerate(clusters):
-        groups.setdefault((len(points) <= cfg.coarse_points, max(8, 1 << (len(points) - 1).bit_length())),
-                          []).append(i)
+        groups.setdefault((len(points) <= cfg.coarse_points, padded_length(len(points))), []).append(i)
     placed: list = [None] * len(clusters)
     for (coarse, size), members in groups.items():
         # a few returns cannot tell 24 yaws or 3 sizes apart
@@ -236,24 +235,17 @@ def rate_many(points: list[np.ndarray], boxes: list[np.ndarray], views: list[lis
 
 def _points_in_boxes_padded(points: list[np.ndarray], boxes: list[np.ndarray], margin: float) -> list[np.ndarray]:
     """:func:`hqov3d.geometry.boxes.points_in_boxes` of each (N_i, 3) points and (K_i, 7) boxes, (N_i', K_i) each
-    (rows past N_i are padding), computed for the problems with the same K in one padded array. The arithmetic is
-    ``points_in_boxes``' own, element by element, so every answer is the same as the problem's alone."""
+    (rows past N_i are padding): problems with the same K and padded length share one
+    :func:`hqov3d.geometry.boxes.points_in_boxes_batched` call, so every answer is the same as the problem's alone."""
     out: list[np.ndarray] = [np.zeros((0, 0), bool)] * len(points)
-    by_k: dict[int, list[int]] = {}
-    for i, cand in enumerate(boxes):
-        by_k.setdefault(len(cand), []).append(i)
-    for members in by_k.values():
-        n = max(max(len(points[i]) for i in members), 1)
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, (pts, cand) in enumerate(zip(points, boxes)):
+        groups.setdefault((len(cand), padded_length(len(pts))), []).append(i)
+    for (_, n), members in groups.items():
         xyz = np.zeros((len(members), n, 3))
         for row, i in enumerate(members):
             xyz[row, : len(points[i])] = points[i]
-        box = np.stack([as_boxes(boxes[i]) for i in members])[:, None]  # (B, 1, K, 7)
-        half = box[..., 3:6] / 2.0 + margin
-        c, s = np.cos(box[..., 6]), np.sin(box[..., 6])
-        dx, dy, dz = (xyz[:, :, j:j + 1] - box[..., j] for j in range(3))
-        local_x = dx * c + dy * s
-        local_y = -dx * s + dy * c
-        inside = (np.abs(local_x) <= half[..., 0]) & (np.abs(local_y) <= half[..., 1]) & (np.abs(dz) <= half[..., 2])
+        inside = points_in_boxes_batched(xyz, np.stack([as_boxes(boxes[i]) for i in members]), margin)
         for row, i in enumerate(members):
             out[i] = inside[row]
     return out

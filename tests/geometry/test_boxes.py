@@ -164,3 +164,16 @@ def test_global_boxes_are_the_devkit_boxes_without_the_devkit(bxs, lidar2global)
     assert np.array_equal(centres, np.array([b.center for b in devkit]))  # equal floats, not close ones
     assert np.array_equal(wlh, np.array([b.wlh for b in devkit]))
     assert np.array_equal(quats, np.array([b.orientation.elements for b in devkit]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(boxes(), boxes(), st.integers(0, 2**31 - 1))
+def test_batched_points_in_boxes_is_each_problem_alone(first, second, seed):
+    from hqov3d.geometry.boxes import points_in_boxes_batched
+
+    rng = np.random.default_rng(seed)
+    m = min(len(first), len(second))
+    pts = np.stack([b[0, :3] + rng.uniform(-1, 1, (16, 3)) * b[0, 3:6] for b in (first, second)])
+    got = points_in_boxes_batched(pts, np.stack([first[:m], second[:m]]), margin=0.05)
+    for k, bxs in enumerate((first[:m], second[:m])):
+        assert np.array_equal(got[k], points_in_boxes(pts[k], bxs, margin=0.05))
