@@ -1,19 +1,22 @@
-"""How fast the review page opens a run of 1,000 frames and steps frame to frame, in headless Chromium.
+"""How fast the review page opens a tracked run of 1,000 frames, steps frame to frame and decides a whole track, in
+headless Chromium.
 
     .venv/bin/python bench/review_speed.py [--frames 1000] [--steps 40] [--json bench/results/review_speed.json]
 
-The page is the one ``hqov3d review`` builds for a small synthetic run (3 scenes of 2 keyframes with 2 sweeps each,
-seed 7, proposed with GT2D for all ten classes), its frames copied under new ids up to ``--frames`` frames, each its
-own data file (6 cameras of 800 px JPEGs, the points of a 32-beam sweep), so every step loads and decodes a frame
-file as on a real run. Debian's Chromium, driven by Playwright for Python, opens it from disk:
+The run is a real one: ``--frames`` synthetic keyframes (scenes of 20 keyframes, no extra sweeps, seed 0, all in
+``synth_val``), proposed with GT2D by IMCV (2 workers), tracked (``hqov3d track``), and the page ``hqov3d review``
+builds for it (6 cameras of 800 px JPEGs and the points of a 32-beam sweep per frame, each frame its own data file).
+Debian's Chromium, driven by Playwright for Python, opens it from disk:
 
 * open: the page's own timings (list ready after navigation, first frame drawn) and the wall time until the first
   frame's images are loaded;
 * step: ``--steps`` presses of ArrowRight, each waited for until the next frame is drawn; the page's timings per step
-  (frame drawn, images loaded) and the wall time per step, Playwright included.
+  (frame drawn, images loaded) and the wall time per step, Playwright included;
+* track: with a tracked box selected, the time the page takes to handle one key press that decides its whole track
+  (``r``, then ``u`` to clear it; the frame list of every frame is redrawn with the new counts), measured in the page.
 
-Timings depend on the machine and its load: compare numbers of one run, on one machine. (This was
-tests/review/test_speed.py, a test whose only assertion was the step count.)
+Timings depend on the machine and its load: compare numbers of one run, on one machine. Building the run is timed
+too (synth, propose, track, review), as a reference for what a 1,000-frame review costs before the page opens.
 """
 from __future__ import annotations
 
@@ -27,10 +30,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from hqov3d.classes import NUSCENES_CLASSES
 from hqov3d.data import DatasetSpec
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.review import build_review
+from hqov3d.pipeline.runner import RunOptions
+from hqov3d.pipeline.track import run_track
 from hqov3d.synth.world import SynthConfig, generate_world
 
 READY = "window.__review && window.__review.ready && document.body.dataset.ready === '1'"
@@ -48,35 +52,29 @@ def find_chromium(given: str | None) -> str:
                      "(make browser installs it as root), or give --chromium PATH")
 
 
-def build_page(work: Path) -> Path:
-    """The review page of the small synthetic run (the review tests' run and page)."""
-    world = work / "world"
-    generate_world(world, SynthConfig(scenes=3, samples_per_scene=2, sweeps_per_sample=2, seed=7), progress=False)
-    run = work / "run"
-    run_propose(DatasetSpec(str(world)), ProposeConfig(classes=NUSCENES_CLASSES), run, progress=False)
-    page = work / "page"
-    build_review(run, DatasetSpec(str(world)), page, progress=False)
-    return page
+def build_page(work: Path, frames: int) -> tuple[Path, dict]:
+    """The review page of a tracked synthetic run of ``frames`` keyframes (see the module docstring), and the wall
+    seconds of each step that built it."""
+    world, spec, seconds = work / "world", None, {}
+    t = time.perf_counter()
+    generate_world(world, SynthConfig(scenes=-(-frames // 20), samples_per_scene=20, sweeps_per_sample=0, seed=0,
+                                      val_fraction=1.0, workers=2), progress=False)
+    seconds["synth"] = time.perf_counter() - t
+    spec = DatasetSpec(str(world), split="synth_val")
+    steps = {"propose": lambda: run_propose(spec, ProposeConfig(), work / "run", RunOptions(workers=2, limit=frames),
+                                            progress=False),
+             "track": lambda: run_track(work / "run", spec, work / "track", progress=False),
+             "review": lambda: build_review(work / "track", spec, work / "page", progress=False)}
+    for name, step in steps.items():
+        t = time.perf_counter()
+        step()
+        seconds[name] = time.perf_counter() - t
+    return work / "page", seconds
 
 
-def big_page(page_dir: Path, out: Path, frames: int) -> Path:
-    """``page_dir`` with its frames copied under new ids (``0000-<id>``, ...) up to ``frames`` frames, in ``out``."""
-    head, body = (page_dir / "index.js").read_text().split("=", 1)
-    index = json.loads(body.rstrip().rstrip(";"))
-    shutil.copytree(page_dir, out, ignore=shutil.ignore_patterns("frames"))
-    (out / "frames").mkdir()
-    base = index["frames"]
-    texts = {e["id"]: (page_dir / e["f"]).read_text() for e in base}
-    listed = []
-    for k in range(frames):
-        e = dict(base[k % len(base)])
-        fid = f"{k:04d}-{e['id']}"
-        text = texts[e["id"]].replace(json.dumps(e["id"]), json.dumps(fid), 1)
-        (out / "frames" / f"f{k:04d}.js").write_text(text)
-        listed.append({**e, "id": fid, "f": f"frames/f{k:04d}.js"})
-    index["frames"] = listed
-    (out / "index.js").write_text(head + "=" + json.dumps(index) + ";\n")
-    return out
+TRACK_KEY = """key => { const t = performance.now();
+    document.dispatchEvent(new KeyboardEvent("keydown", {key: key, bubbles: true}));
+    return performance.now() - t; }"""
 
 
 def measure(exe: str, page_dir: Path, steps: int) -> dict:
@@ -99,11 +97,22 @@ def measure(exe: str, page_dir: Path, steps: int) -> dict:
                 page.wait_for_function(f"{READY} && document.body.dataset.frame !== {json.dumps(before)}",
                                        timeout=10000)
                 walls.append((time.perf_counter() - t) * 1000)
+            track_ms = []
+            for _ in range(60):  # select a box of a track, then decide the track and clear it, timed in the page
+                st = page.evaluate("window.__review.state()")
+                if st["sel"] >= 0 and st["tracks"][st["sel"]] is not None:
+                    break
+                page.keyboard.press("j" if len(st["tracks"]) > 1 and st["sel"] + 1 < len(st["tracks"]) else "n")
+                page.wait_for_function(READY, timeout=10000)
+            else:
+                raise SystemExit("no tracked box found in the first frames of the run")
+            for key in ("r", "u") * 5:
+                track_ms.append(page.evaluate(TRACK_KEY, key))
             timing = page.evaluate("window.__review")
             page.close()
         finally:
             browser.close()
-    return {"timing": timing, "wall_open_ms": wall_open * 1000, "wall_step_ms": walls}
+    return {"timing": timing, "wall_open_ms": wall_open * 1000, "wall_step_ms": walls, "track_key_ms": track_ms}
 
 
 def p95(values: list[float]) -> float:
@@ -125,7 +134,8 @@ def summarise(raw: dict, steps: int) -> dict:
 
     return {"open": {"list_ready_ms": timing["openMs"], "first_frame_drawn_ms": timing["firstFrameMs"],
                      "first_images_loaded_wall_ms": raw["wall_open_ms"]},
-            "step": {"frame_drawn": stats(data), "images_loaded": stats(images), "wall_incl_playwright": stats(walls)}}
+            "step": {"frame_drawn": stats(data), "images_loaded": stats(images), "wall_incl_playwright": stats(walls)},
+            "track_key": stats(raw["track_key_ms"])}
 
 
 def table(result: dict) -> str:
@@ -141,7 +151,9 @@ def table(result: dict) -> str:
             (f"step: images loaded ({s['images_loaded']['n']} steps)", s["images_loaded"]["median_ms"],
              s["images_loaded"]["p95_ms"]),
             ("step: wall per step incl. Playwright", s["wall_incl_playwright"]["median_ms"],
-             s["wall_incl_playwright"]["p95_ms"])]
+             s["wall_incl_playwright"]["p95_ms"]),
+            (f"track: one key decides a whole track ({result['track_key']['n']} presses)",
+             result["track_key"]["median_ms"], result["track_key"]["p95_ms"])]
     lines = ["| measure | ms (median) | p95 ms |", "|---|---:|---:|"]
     lines += [f"| {name} | {ms(v)} | {ms(p)} |" for name, v, p in rows]
     return "\n".join(lines)
@@ -163,19 +175,23 @@ def main() -> None:
         raise SystemExit("Playwright for Python is not installed (pip install -c requirements.lock -e '.[dev]')")
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        print("building the synthetic run's review page ...", flush=True)
-        page = big_page(build_page(work), work / "big", args.frames)
+        print(f"building a tracked synthetic run of {args.frames} frames and its review page ...", flush=True)
+        page, built = build_page(work, args.frames)
         index_kib = (page / "index.js").stat().st_size / 1024
+        page_mib = sum(f.stat().st_size for f in page.rglob("*") if f.is_file()) / 2**20
         print(f"measuring {args.frames} frames, {args.steps} steps in {exe} ...", flush=True)
         raw = measure(exe, page, args.steps)
     result = summarise(raw, args.steps)
-    print(f"\nReview page of {args.frames} frames (index.js {index_kib:.0f} KiB), headless Chromium:\n")
+    print(f"\nReview page of a tracked run of {args.frames} frames (index.js {index_kib:.0f} KiB, the folder "
+          f"{page_mib:.0f} MiB; built in " + ", ".join(f"{k} {v:.0f} s" for k, v in built.items())
+          + "), headless Chromium:\n")
     print(table(result))
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({
         "date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "command": f"python bench/review_speed.py --frames {args.frames} --steps {args.steps}",
         "browser": exe, "frames": args.frames, "steps": args.steps, "index_js_kib": round(index_kib, 1),
+        "page_mib": round(page_mib, 1), "build_s": {k: round(v, 1) for k, v in built.items()},
         **result, "raw": {"wall_step_ms": raw["wall_step_ms"], "page_steps": raw["timing"]["steps"]}}, indent=1))
     print(f"\nwrote {args.json}")
 

@@ -1,5 +1,5 @@
 """``hqov3d evaluate --decisions FILE``: pseudo-label quality before and after a reviewer's decisions
-(:mod:`hqov3d.review.decisions`: rejected boxes dropped, class and yaw edits applied).
+(:mod:`hqov3d.review.decisions`: rejected boxes and tracks dropped, class, yaw, box and size edits applied).
 
 Both sides are scored the same way, on the same ground truth: the quality metrics of
 :mod:`hqov3d.evaluation.quality` and the devkit's AP on the loader's ground truth (``accumulate`` / ``calc_ap``; the
@@ -58,5 +58,7 @@ def review_markdown(review: dict) -> list[str]:
     c = review["counts"]
     return ["", "## Before and after review", "",
             f"Decisions `{review['decisions']}`: {c['reviewed']} proposals reviewed, {c['rejected']} rejected, "
-            f"{c['accepted']} accepted ({c['class_changed']} with another class, {c['yaw_changed']} turned). Both "
-            f"sides scored by {review['evaluator']} on the same ground truth.", "", *review_table(review)]
+            f"{c['accepted']} accepted ({c['class_changed']} with another class, {c['yaw_changed']} turned, "
+            f"{c['box_edited']} boxes edited by hand); {c['tracks']} tracks decided as a whole ({c['tracks_rejected']} "
+            f"rejected, {c['tracks_resized']} given one size). Both sides scored by {review['evaluator']} on the same "
+            "ground truth.", "", *review_table(review)]

@@ -19,7 +19,7 @@ from hqov3d.data.records import FrameRecord
 from hqov3d.errors import DataError
 from hqov3d.files import safe_name, write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
-from hqov3d.review.decisions import ACTIONS, SCHEMA, VERSION, YAW_OFFSETS, proposal_key
+from hqov3d.review.decisions import ACTIONS, MAX_EXTENT, SCHEMA, VERSION, YAW_OFFSETS, proposal_key, track_of
 
 
 def frame_key(frame_id: str) -> str:
@@ -88,7 +88,8 @@ def frame_payload(frame: Frame, record: FrameRecord, out: Path, bev_range: float
     key = frame_key(frame.frame_id)
     pts = proposal_points(frame, record)
     proposals = [{"key": proposal_key(i, p), "box": [round(float(v), 4) for v in p.box], "name": p.name,
-                  "score": round(float(p.score), 5), "pts": int(n), "prov": _json_safe(p.provenance())}
+                  "score": round(float(p.score), 5), "pts": int(n), "track": track_of(p),
+                  "prov": _json_safe(p.provenance())}
                  for i, (p, n) in enumerate(zip(record.proposals, pts))]
     gt = [{"box": [round(float(v), 4) for v in b], "name": n} for b, n in zip(frame.gt_boxes, frame.gt_names)]
     cameras = []
@@ -114,20 +115,23 @@ def write_frame_script(out: Path, payload: dict) -> Path:
 
 def index_entry(frame_id: str, record: FrameRecord, gt_count: int, classes: list[str]) -> dict:
     """One frame's row of ``index.js``: its data file, counts, and per proposal [class index, score, points in box,
-    predicted IoU, key] for the filters (points from the provenance: the box as proposed)."""
+    predicted IoU, key, track id or null] for the filters and the track strip (points from the provenance: the box
+    as proposed)."""
     rows = []
     for i, p in enumerate(record.proposals):
         iou = p.refinement.iou_pred if p.refinement is not None else None
         pts = p.evidence.points_in_box if p.evidence is not None else None
         rows.append([classes.index(p.name) if p.name in classes else -1, round(float(p.score), 4),
                      None if pts is None else int(pts), None if iou is None else round(float(iou), 4),
-                     proposal_key(i, p)])
+                     proposal_key(i, p), track_of(p)])
     return {"id": frame_id, "f": f"frames/{frame_key(frame_id)}.js", "gt": int(gt_count), "p": rows,
             "ok": record.ok, **({} if record.ok else {"error": record.error})}
 
 
 STATIC = Path(__file__).parent / "static"
-ASSETS = ("views.js", "saving.js", "review.js", "review.css")  # the page's own code: no third-party files to license
+# the page's own code (no third-party files to license), in the order index.html loads it
+ASSETS = ("views.js", "saving.js", "decide.js", "tracks.js", "panels.js", "boxviews.js", "editing.js", "review.js",
+          "review.css")
 
 
 def install_page(out: Path) -> None:
@@ -152,7 +156,8 @@ def write_index(out: Path, run: str, fingerprint: str | None, method: str, datas
     frame list (:func:`index_entry` rows)."""
     index = {"schema": SCHEMA, "version": VERSION, "run": run, "fingerprint": fingerprint, "method": method,
              "dataset": dataset, "kind": kind, "classes": classes, "colors": _palette(names), "actions": list(ACTIONS),
-             "yaw_offsets": list(YAW_OFFSETS), "frames": entries}
+             "yaw_offsets": list(YAW_OFFSETS), "max_extent": MAX_EXTENT,
+             "tracked": any(r[5] is not None for e in entries for r in e["p"]), "frames": entries}
     path = out / "index.js"
     write_atomic(path, "window.HQOV3D_REVIEW_INDEX = " + json.dumps(index, separators=(",", ":")) + ";\n")
     return path

@@ -41,3 +41,24 @@ def page_dir(synth_world, review_run, tmp_path_factory) -> Path:
 
     build_review(review_run, DatasetSpec(str(synth_world)), out, progress=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def tracked_run(synth_world, review_run, tmp_path_factory) -> Path:
+    """``review_run`` tracked (``hqov3d track``): every confirmed box carries a track id."""
+    from hqov3d.data import DatasetSpec
+    from hqov3d.pipeline.track import run_track
+
+    out = tmp_path_factory.mktemp("tracked_run") / "run"
+    run_track(review_run, DatasetSpec(str(synth_world)), out, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def tracked_page(synth_world, tracked_run, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("tracked_page") / "page"
+    from hqov3d.data import DatasetSpec
+    from hqov3d.pipeline.review import build_review
+
+    build_review(tracked_run, DatasetSpec(str(synth_world)), out, progress=False)
+    return out

@@ -5,7 +5,6 @@ the export has exactly those changes; a screenshot shows boxes. ``--serve``'s se
 Skipped, saying why, only where Chromium or Playwright is not installed (``.ci/run`` installs Chromium)."""
 from __future__ import annotations
 
-import io
 import json
 import threading
 import urllib.error
@@ -19,19 +18,10 @@ from hqov3d.data import DatasetSpec
 from hqov3d.data.io import load_pickle_safely
 from hqov3d.data.records import read_records
 from hqov3d.pipeline.export import ExportConfig, run_export
+from tests.support.browser import READY, colour_pixels, open_page
 
 pytestmark = pytest.mark.slow  # Playwright starts its driver and Chromium as subprocesses
-
-READY = "window.__review && window.__review.ready && document.body.dataset.ready === '1'"
-
-
-def _open(browser, url: str):
-    page = browser.new_page(viewport={"width": 1500, "height": 950}, accept_downloads=True)
-    errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    page.goto(url)
-    page.wait_for_function(READY, timeout=30000)
-    return page, errors
+_open = open_page
 
 
 def _step(page, key: str) -> str:
@@ -39,14 +29,6 @@ def _step(page, key: str) -> str:
     page.keyboard.press(key)
     page.wait_for_function(f"{READY} && document.body.dataset.frame !== {json.dumps(before)}", timeout=10000)
     return page.evaluate("document.body.dataset.frame")
-
-
-def _colour_pixels(png: bytes, hex_colour: str, tol: int = 30) -> int:
-    from PIL import Image
-
-    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
-    want = np.array([int(hex_colour[i:i + 2], 16) for i in (1, 3, 5)])
-    return int((np.abs(rgb - want).max(axis=2) <= tol).sum())
 
 
 def test_review_in_a_real_browser_then_export(browser, synth_world, review_run, page_dir, tmp_path):
@@ -77,9 +59,9 @@ def test_review_in_a_real_browser_then_export(browser, synth_world, review_run, 
     colours = {index["colors"][p.name] for p in rec.proposals}
     bev = page.locator("#bev").screenshot()
     (tmp_path / "bev.png").write_bytes(bev)
-    assert max(_colour_pixels(bev, c) for c in colours) > 40, "no box drawn in the bird's-eye view"
+    assert max(colour_pixels(bev, c) for c in colours) > 40, "no box drawn in the bird's-eye view"
     cams = page.locator("#cams").screenshot()
-    assert max(_colour_pixels(cams, c) for c in colours) > 40, "no box drawn on the camera images"
+    assert max(colour_pixels(cams, c) for c in colours) > 40, "no box drawn on the camera images"
 
     with page.expect_download() as dl:
         page.keyboard.press("s")

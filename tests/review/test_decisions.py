@@ -43,7 +43,8 @@ def test_decisions_apply_drops_edits_and_marks(review_run, made):
     records = read_records(review_run)
     fp, classes = run_identity(review_run)
     dec = parse_decisions(made["data"], records, classes, fp)
-    assert dec.counts() == {"reviewed": 4, "accepted": 3, "rejected": 1, "class_changed": 1, "yaw_changed": 1}
+    assert dec.counts() == {"reviewed": 4, "accepted": 3, "rejected": 1, "class_changed": 1, "yaw_changed": 1,
+                            "box_edited": 0, "tracks": 0, "tracks_rejected": 0, "tracks_resized": 0}
     rec, reviewed = apply_decisions(made["rec"], dec)
     rej, acc, cls, yaw = made["idx"]
     old = made["rec"].proposals
@@ -59,6 +60,9 @@ def test_decisions_apply_drops_edits_and_marks(review_run, made):
 @pytest.mark.parametrize("mutate, message", [
     (lambda d: d.update(schema="x"), "not a review decisions file"),
     (lambda d: d.update(version=9), "version 9"),
+    (lambda d: d.update(tracks={}), "'tracks' are decisions of version 2"),
+    (lambda d: next(iter(next(iter(d["decisions"].values())).values())).update(box=[0, 0, 0, 1, 1, 1, 0]),
+     "unknown keys"),
     (lambda d: d["run"].update(fingerprint="0" * 32), "made for another run"),
     (lambda d: d["decisions"].update({"no-such-frame": {}}), "no record of this frame"),
     (lambda d: next(iter(d["decisions"].values())).update({"0:deadbeef": {"action": "accept"}}), "no proposal"),

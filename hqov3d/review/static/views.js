@@ -152,5 +152,5 @@ var HQV = (function () {
   }
 
   return {turned: turned, inside: inside, footprint: footprint, decodePoints: decodePoints, drawBev: drawBev,
-          drawCam: drawCam, screenToBev: screenToBev, projectBox: projectBox};
+          drawCam: drawCam, screenToBev: screenToBev, bevToScreen: bevToScreen, projectBox: projectBox};
 })();
