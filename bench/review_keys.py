@@ -1,22 +1,24 @@
 """How many key presses it takes to review the shared Argoverse log's tracks, with and without track-level
 decisions: both played key by key on the review page in headless Chromium, and both checked.
 
-    .venv/bin/python bench/review_keys.py [--shared ../shared] [--iou 0.7] [--json bench/results/review_keys.json]
+    .venv/bin/python bench/review_keys.py [--shared ../shared] [--iou 0.5 0.7] [--json bench/results/review_keys.json]
                                           [--screenshot docs/review_tracks.png]
 
 The log's 20 sweeps are proposed with GT2D for its six classes and tracked (``hqov3d track``); the page is the one
 ``hqov3d review`` builds. The reviewer's verdict on a box is the ground truth's: accept where its BEV IoU with a
-ground-truth box of its class is at least ``--iou``, else reject. Two ways to give every box its verdict:
+ground-truth box of its class is at least ``--iou`` (each value given is played: 0.5 and 0.7), else reject. Two ways
+to give every box its verdict:
 
-* **per box** (``m`` once: keys decide one box): in each frame select (``j`` / ``k``) and reject (``r``) each box to
-  reject, accept the rest (``A``), next frame (``n``);
+* **per box** (``m`` once: keys decide one box): in each frame select and reject (``r``) each box to reject, accept
+  the rest (``A``), next frame (``n``);
 * **per track** (the page's default on a tracked run): in each frame, for each box the page does not show with its
   verdict yet: a box whose track has no decision decides the whole track by the majority verdict of the track's
   boxes (ties: accept); a box that still differs from its verdict is decided alone (``m``, the key, ``m``), as is an
   untracked box to reject; then ``A`` where boxes are left undecided, ``n``.
 
 Each ends with the page's decisions file, read back by ``parse_decisions`` and checked box by box: every box's
-decision (its own or its track's) is its verdict. Selecting counts: ``j`` / ``k`` presses to reach a box.
+decision (its own or its track's) is its verdict. Selecting counts: the fewest presses of ``j`` (next box), ``k``
+(previous) and ``J`` (next box without a decision) that reach a box.
 """
 from __future__ import annotations
 
@@ -57,6 +59,31 @@ def verdicts(spec: DatasetSpec, run: Path, iou: float) -> dict[str, list[str]]:
     return out
 
 
+def shortest_keys(start: int, goal: int, undecided: list[bool]) -> list[str]:
+    """The fewest presses of j, k and J (the page's next undecided box, cyclic; none: it stays) from box ``start``
+    to box ``goal`` of a frame whose boxes are ``undecided`` or not (breadth first; j before k before J on ties)."""
+    n = len(undecided)
+
+    def jump(i: int) -> int:
+        return next(((i + s) % n for s in range(1, n + 1) if undecided[(i + s) % n]), i)
+
+    came: dict[int, tuple[int, str] | None] = {start: None}
+    frontier = [start]
+    while goal not in came:
+        nxt = []
+        for i in frontier:
+            for key, j in (("j", (i + 1) % n), ("k", (i - 1) % n), ("J", jump(i))):
+                if j not in came:
+                    came[j] = (i, key)
+                    nxt.append(j)
+        frontier = nxt
+    keys, at = [], goal
+    while came[at] is not None:
+        at, key = came[at]
+        keys.append(key)
+    return keys[::-1]
+
+
 class Player:
     """Presses keys on the page and counts them."""
 
@@ -77,11 +104,10 @@ class Player:
             self.page.keyboard.press(key)
 
     def select(self, i: int) -> None:
+        """Select box ``i`` with the fewest presses of j (next), k (previous) and J (next undecided)."""
         st = self.state()
-        n, sel = len(st["shown"]), st["sel"]
-        forward, back = (i - sel) % n, (sel - i) % n
-        for _ in range(forward if forward <= back else back):
-            self.press("j" if forward <= back else "k")
+        for key in shortest_keys(st["sel"], i, [s is None for s in st["shown"]]):
+            self.press(key)
 
     @property
     def total(self) -> int:
@@ -147,6 +173,22 @@ def check(decisions: dict, run: Path, want: dict[str, list[str]]) -> int:
     return wrong
 
 
+def picture(player: Player, run: Path, fid: str, path: Path) -> None:
+    """A PNG of the page on the last sweep: the tracked box with the most points selected, the view zoomed on it."""
+    rec = read_records(run)[fid]
+    counts = player.page.evaluate("window.__review.state().tracks")
+    rows = json.loads((player.page.evaluate("JSON.stringify(window.HQOV3D_REVIEW_INDEX.frames.slice(-1)[0].p)")))
+    tracked = [i for i, t in enumerate(counts) if t is not None] or list(range(len(counts)))
+    best = max(tracked, key=lambda i: (rows[i][2] or 0, -i))
+    player.select(best)
+    box = rec.proposals[best].box
+    player.page.mouse.move(*player.page.evaluate(f"window.__review.screenOf({box[0]}, {box[1]})"))
+    for _ in range(2):
+        player.page.mouse.wheel(0, -400)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    player.page.screenshot(path=str(path))
+
+
 def play(exe: str, page_dir: Path, run: Path, want: dict[str, list[str]], order: list[str],
          track_ids: dict[str, list], tracked: bool, screenshot: Path | None = None) -> dict:
     from playwright.sync_api import sync_playwright
@@ -167,9 +209,8 @@ def play(exe: str, page_dir: Path, run: Path, want: dict[str, list[str]], order:
                 else:
                     per_track(player, order, want, track_ids)
                 decisions = page.evaluate("window.__review.decisions()")
-                if screenshot is not None and name == "per track":  # the last sweep, its track strip and views
-                    screenshot.parent.mkdir(parents=True, exist_ok=True)
-                    page.screenshot(path=str(screenshot))
+                if screenshot is not None and name == "per track":
+                    picture(player, run, order[-1], screenshot)
                 out[name] = {"presses": player.total, "by_key": dict(sorted(player.presses.items())),
                              "wrong_boxes": check(decisions, run, want), "track_decisions": len(decisions["tracks"]),
                              "box_decisions": sum(len(v) for v in decisions["decisions"].values()),
@@ -180,8 +221,9 @@ def play(exe: str, page_dir: Path, run: Path, want: dict[str, list[str]], order:
     return out
 
 
-def run_keys(shared: Path, work: Path, exe: str, iou: float = 0.7, screenshot: Path | None = None) -> dict:
-    """Build the Argoverse log's tracked run and page in ``work`` and play both ways on it."""
+def run_keys(shared: Path, work: Path, exe: str, ious: tuple[float, ...] = (0.5, 0.7),
+             screenshot: Path | None = None) -> dict:
+    """Build the Argoverse log's tracked run and page in ``work`` and play both ways on it, for each verdict bar."""
     argo = shared / "data" / "argoverse1" / "sample_log"
     if not argo.is_dir():
         raise SystemExit(f"no Argoverse log at {argo} (pass --shared)")
@@ -194,24 +236,28 @@ def run_keys(shared: Path, work: Path, exe: str, iou: float = 0.7, screenshot: P
         raise SystemExit("a frame of the Argoverse run failed: "
                          + "; ".join(e.get("error", "") for e in index["frames"] if not e["ok"]))
     order = [e["id"] for e in index["frames"]]
-    want = verdicts(spec, work / "track", iou)
     records = read_records(work / "track")
     track_ids = {fid: [track_of(p) for p in records[fid].proposals] for fid in order}
     tracks = {t for ids in track_ids.values() for t in ids if t is not None}
-    boxes = sum(len(v) for v in want.values())
-    result = play(exe, work / "page", work / "track", want, order, track_ids, bool(tracks), screenshot)
-    return {"frames": len(order), "boxes": boxes, "tracks": len(tracks),
-            "tracked_boxes": sum(t is not None for ids in track_ids.values() for t in ids),
-            "to_reject": sum(v.count("reject") for v in want.values()), "iou": iou, **result}
+    out = {"frames": len(order), "boxes": sum(len(r.proposals) for r in records.values()), "tracks": len(tracks),
+           "tracked_boxes": sum(t is not None for ids in track_ids.values() for t in ids), "by_iou": {}}
+    for k, iou in enumerate(ious):
+        want = verdicts(spec, work / "track", iou)
+        played = play(exe, work / "page", work / "track", want, order, track_ids, bool(tracks),
+                      screenshot if k == len(ious) - 1 else None)
+        out["by_iou"][f"{iou:g}"] = {"to_reject": sum(v.count("reject") for v in want.values()), **played}
+    return out
 
 
 def table(res: dict) -> str:
-    lines = ["| way | key presses | per box | decisions saved (tracks / boxes) | boxes off their verdict |",
-             "|---|---:|---:|---:|---:|"]
-    for name in ("per box", "per track"):
-        r = res[name]
-        lines.append(f"| {name} | {r['presses']} | {r['presses'] / max(res['boxes'], 1):.2f} | "
-                     f"{r['track_decisions']} / {r['box_decisions']} | {r['wrong_boxes']} |")
+    lines = ["| accept at BEV IoU >= | boxes to reject | way | key presses | per box | decisions saved (tracks / "
+             "boxes) | boxes off their verdict |", "|---:|---:|---|---:|---:|---:|---:|"]
+    for iou, r in res["by_iou"].items():
+        for name in ("per box", "per track"):
+            w = r[name]
+            per = w["presses"] / max(res["boxes"], 1)
+            lines.append(f"| {iou} | {r['to_reject']} | {name} | {w['presses']} | {per:.2f} | "
+                         f"{w['track_decisions']} / {w['box_decisions']} | {w['wrong_boxes']} |")
     return "\n".join(lines)
 
 
@@ -220,20 +266,21 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--shared", type=Path, default=Path("../shared"))
-    ap.add_argument("--iou", type=float, default=0.7, help="BEV IoU a box needs to be accepted (default 0.7)")
+    ap.add_argument("--iou", type=float, nargs="+", default=[0.5, 0.7],
+                    help="BEV IoU a box needs to be accepted; each value is played (default 0.5 0.7)")
     ap.add_argument("--json", type=Path, default=Path("bench/results/review_keys.json"))
     ap.add_argument("--chromium", help="the Chromium executable (default: chromium on PATH)")
     ap.add_argument("--screenshot", type=Path, help="a PNG of the page after the per-track play")
     args = ap.parse_args()
     exe = find_chromium(args.chromium)
     with tempfile.TemporaryDirectory() as tmp:
-        res = run_keys(args.shared.resolve(), Path(tmp), exe, args.iou, args.screenshot)
+        res = run_keys(args.shared.resolve(), Path(tmp), exe, tuple(args.iou), args.screenshot)
     print(f"\nArgoverse log: {res['frames']} sweeps, {res['boxes']} boxes ({res['tracked_boxes']} in {res['tracks']} "
-          f"tracks), {res['to_reject']} to reject at BEV IoU < {res['iou']}:\n")
+          "tracks):\n")
     print(table(res))
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"date": time.strftime("%Y-%m-%d"),
-                                     "command": f"python bench/review_keys.py --iou {args.iou}", **res}, indent=1))
+    command = "python bench/review_keys.py --iou " + " ".join(f"{v:g}" for v in args.iou)
+    args.json.write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "command": command, **res}, indent=1))
     print(f"\nwrote {args.json}")
 
 

@@ -2,6 +2,7 @@
 headless Chromium.
 
     .venv/bin/python bench/review_speed.py [--frames 1000] [--steps 40] [--json bench/results/review_speed.json]
+                                           [--work DIR]
 
 The run is a real one: ``--frames`` synthetic keyframes (scenes of 20 keyframes, no extra sweeps, seed 0, all in
 ``synth_val``), proposed with GT2D by IMCV (2 workers), tracked (``hqov3d track``), and the page ``hqov3d review``
@@ -34,8 +35,8 @@ from hqov3d.data import DatasetSpec
 from hqov3d.pipeline.propose import ProposeConfig, run_propose
 from hqov3d.pipeline.review import build_review
 from hqov3d.pipeline.runner import RunOptions
+from hqov3d.pipeline.synth import SynthConfig, generate_world
 from hqov3d.pipeline.track import run_track
-from hqov3d.synth.world import SynthConfig, generate_world
 
 READY = "window.__review && window.__review.ready && document.body.dataset.ready === '1'"
 # the browser tests' flags (tests/support/browser.py)
@@ -165,6 +166,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=40, help="frame-to-frame steps to time (default 40)")
     ap.add_argument("--json", type=Path, default=Path("bench/results/review_speed.json"), help="where to write")
     ap.add_argument("--chromium", help="the Chromium executable (default: chromium on PATH)")
+    ap.add_argument("--work", type=Path, help="keep the run and page here (a rerun resumes them: only the page's "
+                                              "assets are written again); default: a temporary folder")
     args = ap.parse_args()
     if args.steps < 1 or args.frames <= args.steps:
         ap.error("--steps must be at least 1 and --frames more than --steps (each step needs a next frame)")
@@ -174,7 +177,7 @@ def main() -> None:
     except ImportError:
         raise SystemExit("Playwright for Python is not installed (pip install -c requirements.lock -e '.[dev]')")
     with tempfile.TemporaryDirectory() as tmp:
-        work = Path(tmp)
+        work = (args.work or Path(tmp)).resolve()
         print(f"building a tracked synthetic run of {args.frames} frames and its review page ...", flush=True)
         page, built = build_page(work, args.frames)
         index_kib = (page / "index.js").stat().st_size / 1024

@@ -19,7 +19,7 @@ from hqov3d.data.records import FrameRecord
 from hqov3d.errors import DataError
 from hqov3d.files import safe_name, write_atomic
 from hqov3d.geometry.boxes import count_points_in_boxes
-from hqov3d.review.decisions import ACTIONS, MAX_EXTENT, SCHEMA, VERSION, YAW_OFFSETS, proposal_key, track_of
+from hqov3d.review.decisions import ACTIONS, MAX_EXTENT, MAX_RANGE, SCHEMA, VERSION, YAW_OFFSETS, proposal_key, track_of
 
 
 def frame_key(frame_id: str) -> str:
@@ -156,7 +156,7 @@ def write_index(out: Path, run: str, fingerprint: str | None, method: str, datas
     frame list (:func:`index_entry` rows)."""
     index = {"schema": SCHEMA, "version": VERSION, "run": run, "fingerprint": fingerprint, "method": method,
              "dataset": dataset, "kind": kind, "classes": classes, "colors": _palette(names), "actions": list(ACTIONS),
-             "yaw_offsets": list(YAW_OFFSETS), "max_extent": MAX_EXTENT,
+             "yaw_offsets": list(YAW_OFFSETS), "max_extent": MAX_EXTENT, "max_range": MAX_RANGE,
              "tracked": any(r[5] is not None for e in entries for r in e["p"]), "frames": entries}
     path = out / "index.js"
     write_atomic(path, "window.HQOV3D_REVIEW_INDEX = " + json.dumps(index, separators=(",", ":")) + ";\n")

@@ -64,6 +64,11 @@ def test_one_key_rejects_a_whole_track_in_every_frame_of_the_export(browser, syn
     wait_frame(page, index["frames"][track[-1][0]]["id"])
     assert page.get_attribute("#proplist .prow.sel", "data-i") == str(track[-1][1])
     assert "reject" in page.get_attribute("#proplist .prow.sel", "class")
+    others = [pi for pi, row in enumerate(index["frames"][track[-1][0]]["p"]) if row[5] != tid]
+    if others:  # J: the next box without a decision (not one of the rejected track)
+        page.keyboard.press("J")
+        assert int(page.get_attribute("#proplist .prow.sel", "data-i")) in others
+        assert not {"accept", "reject"} & set(page.get_attribute("#proplist .prow.sel", "class").split())
     with page.expect_download() as dl:
         page.keyboard.press("s")
     dl.value.save_as(tmp_path / "decisions.json")

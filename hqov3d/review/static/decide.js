@@ -58,9 +58,11 @@ window.HQVD = (function () {
     else if (t.yaw_offset) d.yaw_offset = t.yaw_offset;
     return d;
   }
-  /* decision d with the box edited to b (accepts; the box carries its own yaw) */
-  function withBox(d, b, maxExtent) {
-    var next = {action: "accept", box: [b[0], b[1], b[2], clampSize(b[3], maxExtent), clampSize(b[4], maxExtent),
+  /* decision d with the box edited to b (accepts; the box carries its own yaw), kept within what the file allows:
+     edges of MIN to maxExtent metres, a centre within maxRange */
+  function withBox(d, b, maxExtent, maxRange) {
+    var c = function (v) { return Math.max(-(maxRange || 1000), Math.min(maxRange || 1000, v)); };
+    var next = {action: "accept", box: [c(b[0]), c(b[1]), c(b[2]), clampSize(b[3], maxExtent), clampSize(b[4], maxExtent),
                                          clampSize(b[5], maxExtent), wrap(b[6])].map(r4)};
     if (d && d.name) next.name = d.name;
     return next;

@@ -13,7 +13,7 @@
   // selected box while it is dragged; want: the proposal to select in the frame being shown
   var S = {list: [], pos: -1, frame: null, pts: null, sel: -1, hov: -1, view: null, cache: {}, order: [],
            pending: {}, dec: {}, mine: {}, rev: null, dirty: false, mode: IX.tracked ? "track" : "box",
-           draft: null, want: null, follow: null, trs: [null, null]};
+           draft: null, want: null, follow: null, trs: [null, null], at: {}};
   var timing = window.__review = {openMs: null, firstFrameMs: null, steps: [], ready: false, sidePoints: 0};
 
   if (!served) S.dec = HQVS.prune(HQVS.stored(LSKEY), IX.frames);  // from disk: the whole work is in localStorage
@@ -48,7 +48,8 @@
     if (served) HQVS.keep(UNSAVED, group, key, d || null);
     else try { localStorage.setItem(LSKEY, JSON.stringify(S.dec)); } catch (e) { /* private mode: memory only */ }
     status("unsaved changes");
-    if (group === TR) relist(); else refreshRow(S.pos);
+    if (group === TR) (TRACKS_OF[key] || []).forEach(function (m) { refreshRow(S.at[m[0]]); });  // its frames' rows
+    else refreshRow(S.pos);
     render();
   }
   function decisionsFile() { return HQVS.file(IX.schema, IX.version, IX.fingerprint, IX.run, S.dec); }
@@ -70,7 +71,7 @@
   function setBox(b) {
     var q = current(); if (!q || !b) return;
     var own = (S.dec[S.frame.id] || {})[q.key] || HQVD.fromTrack(trackDec(q), q);
-    setDec(S.frame.id, q.key, HQVD.withBox(own, b, IX.max_extent));
+    setDec(S.frame.id, q.key, HQVD.withBox(own, b, IX.max_extent, IX.max_range));
   }
   function sizeToTrack() {
     var q = current(), b = selectedBox();
@@ -108,6 +109,8 @@
     if (S.list.length) show(k >= 0 ? k : 0);
   }
   function relist() {
+    S.at = {};  // frame index -> its position in the list
+    S.list.forEach(function (i, k) { S.at[i] = k; });
     $("frames").innerHTML = S.list.map(function (i, k) { return rowHtml(i, k); }).join("");
     $("listinfo").textContent = S.list.length + " of " + IX.frames.length + " frames";
   }
@@ -118,6 +121,7 @@
       e.p.length + (e.gt ? " · gt " + e.gt : "") + "</span>" + HQVP.esc(e.id) + "</div>";
   }
   function refreshRow(k) {
+    if (k === undefined) return;
     var el = $("frames").querySelector('[data-k="' + k + '"]');
     if (el) el.outerHTML = rowHtml(S.list[k], k);
   }
@@ -241,6 +245,10 @@
   var KEYS = {ArrowRight: function () { show(S.pos + 1); }, n: function () { show(S.pos + 1); },
     ArrowLeft: function () { show(S.pos - 1); }, p: function () { show(S.pos - 1); },
     j: function (n) { if (n) select((S.sel + 1) % n); }, k: function (n) { if (n) select((S.sel - 1 + n) % n); },
+    J: function (n) {  // the next box without a decision (its own or its track's)
+      for (var s = 1; s <= n; s++) if (!eff(S.frame.proposals[(S.sel + s) % n]).d) return select((S.sel + s) % n);
+      if (n) status("every box of this frame is decided");
+    },
     a: function () { act("accept"); }, r: function () { act("reject"); }, x: function () { act("reject"); }, u: clear,
     y: function () { act("accept", {turn: 90}); }, t: function () { act("accept", {turn: 180}); },
     c: function () {
