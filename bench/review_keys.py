@@ -30,6 +30,7 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+from review_speed import CHROMIUM_ARGS, READY, find_chromium  # bench/ is on the path as a script's folder
 
 from hqov3d.data import DatasetSpec
 from hqov3d.data.records import read_records
@@ -40,7 +41,6 @@ from hqov3d.pipeline.track import run_track
 from hqov3d.review.decisions import parse_decisions, run_identity, track_of
 
 ARGOVERSE = ("VEHICLE", "LARGE_VEHICLE", "PEDESTRIAN", "BICYCLIST", "MOTORCYCLE", "ON_ROAD_OBSTACLE")
-READY = "window.__review && window.__review.ready && document.body.dataset.ready === '1'"
 
 
 def verdicts(spec: DatasetSpec, run: Path, iou: float) -> dict[str, list[str]]:
@@ -176,10 +176,13 @@ def check(decisions: dict, run: Path, want: dict[str, list[str]]) -> int:
 def picture(player: Player, run: Path, fid: str, path: Path) -> None:
     """A PNG of the page on the last sweep: the tracked box with the most points selected, the view zoomed on it."""
     rec = read_records(run)[fid]
-    counts = player.page.evaluate("window.__review.state().tracks")
-    rows = json.loads((player.page.evaluate("JSON.stringify(window.HQOV3D_REVIEW_INDEX.frames.slice(-1)[0].p)")))
-    tracked = [i for i, t in enumerate(counts) if t is not None] or list(range(len(counts)))
-    best = max(tracked, key=lambda i: (rows[i][2] or 0, -i))
+
+    def points(i: int) -> int:  # the box as proposed (the index's points column)
+        ev = rec.proposals[i].evidence
+        return (ev.points_in_box if ev is not None else None) or 0
+
+    tracked = [i for i, p in enumerate(rec.proposals) if track_of(p) is not None] or list(range(len(rec.proposals)))
+    best = max(tracked, key=lambda i: (points(i), -i))
     player.select(best)
     box = rec.proposals[best].box
     player.page.mouse.move(*player.page.evaluate(f"window.__review.screenOf({box[0]}, {box[1]})"))
@@ -192,7 +195,6 @@ def picture(player: Player, run: Path, fid: str, path: Path) -> None:
 def play(exe: str, page_dir: Path, run: Path, want: dict[str, list[str]], order: list[str],
          track_ids: dict[str, list], tracked: bool, screenshot: Path | None = None) -> dict:
     from playwright.sync_api import sync_playwright
-    from review_speed import CHROMIUM_ARGS  # bench/ is on the path as a script's folder
 
     out = {}
     with sync_playwright() as p:
@@ -262,8 +264,6 @@ def table(res: dict) -> str:
 
 
 def main() -> None:
-    from review_speed import find_chromium  # bench/ is on the path as a script's folder
-
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--shared", type=Path, default=Path("../shared"))
     ap.add_argument("--iou", type=float, nargs="+", default=[0.5, 0.7],

@@ -28,8 +28,8 @@ window.HQVB = (function () {
       for (var a = 0; a < 3; a++) { lo[a] = Math.min(lo[a], loc[k + a]); hi[a] = Math.max(hi[a], loc[k + a]); }
     }
     if (n < 2) return null;
-    var cu = (lo[0] + hi[0]) / 2, cv = (lo[1] + hi[1]) / 2, c = Math.cos(b[6]), s = Math.sin(b[6]);
-    return [b[0] + cu * c - cv * s, b[1] + cu * s + cv * c, (lo[2] + hi[2]) / 2, Math.max(HQVD.MIN, hi[0] - lo[0]),
+    var ctr = HQV.fromBox(b, (lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2);
+    return [ctr[0], ctr[1], (lo[2] + hi[2]) / 2, Math.max(HQVD.MIN, hi[0] - lo[0]),
             Math.max(HQVD.MIN, hi[1] - lo[1]), Math.max(HQVD.MIN, hi[2] - lo[2]), b[6]];
   }
   function margin(b) { return Math.max(MARGIN, 0.25 * Math.max(b[3], b[4], b[5])); }
@@ -99,8 +99,8 @@ window.HQVB = (function () {
       var z1 = part === "z1" ? Math.max(p[1], e[2] + HQVD.MIN) : e[3];
       b[5] = z1 - z0; b[2] = (z0 + z1) / 2;
     }
-    var c = Math.cos(b0[6]), s = Math.sin(b0[6]);  // a shift across the view moves the centre along u or v
-    if (tr.axis === 0) { b[0] += dh * c; b[1] += dh * s; } else { b[0] += -dh * s; b[1] += dh * c; }
+    var ctr = tr.axis === 0 ? HQV.fromBox(b0, dh, 0) : HQV.fromBox(b0, 0, dh);  // a shift across: along u or v
+    b[0] = ctr[0]; b[1] = ctr[1];
     return b;
   }
   return {local: local, fit: fit, margin: margin, draw: draw, grab: grab, dragged: dragged, toPx: toPx};

@@ -9,22 +9,14 @@ window.HQVE = (function () {
 
   function world(ev) { var c = H.bev; return HQV.screenToBev(H.view(), c.clientWidth, c.clientHeight, ev.offsetX, ev.offsetY); }
   function screen(x, y) { var c = H.bev; return HQV.bevToScreen(H.view(), c.clientWidth, c.clientHeight, x, y); }
-  function toLocal(b, x, y) {
-    var c = Math.cos(b[6]), s = Math.sin(b[6]), dx = x - b[0], dy = y - b[1];
-    return [dx * c + dy * s, -dx * s + dy * c];
-  }
-  function toWorld(b, u, v) {
-    var c = Math.cos(b[6]), s = Math.sin(b[6]);
-    return [b[0] + u * c - v * s, b[1] + u * s + v * c];
-  }
   /* the handles of box b: [{kind: "corner" | "edge" | "rotate", su, sv, x, y (CSS px)}] */
   function handles(b) {
     var out = [];
     [[1, 1], [1, -1], [-1, -1], [-1, 1], [1, 0], [-1, 0], [0, 1], [0, -1]].forEach(function (g) {
-      var w = toWorld(b, g[0] * b[3] / 2, g[1] * b[4] / 2), p = screen(w[0], w[1]);
+      var w = HQV.fromBox(b, g[0] * b[3] / 2, g[1] * b[4] / 2), p = screen(w[0], w[1]);
       out.push({kind: g[0] && g[1] ? "corner" : "edge", su: g[0], sv: g[1], x: p[0], y: p[1]});
     });
-    var f = toWorld(b, b[3] / 2, 0), c = screen(b[0], b[1]), p = screen(f[0], f[1]), d = Math.hypot(p[0] - c[0], p[1] - c[1]) || 1;
+    var f = HQV.fromBox(b, b[3] / 2, 0), c = screen(b[0], b[1]), p = screen(f[0], f[1]), d = Math.hypot(p[0] - c[0], p[1] - c[1]) || 1;
     out.push({kind: "rotate", x: p[0] + (p[0] - c[0]) / d * ROT_PX, y: p[1] + (p[1] - c[1]) / d * ROT_PX});
     return out;
   }
@@ -44,10 +36,10 @@ window.HQVE = (function () {
     var b = b0.slice();
     if (g.kind === "move") { b[0] += w[0] - g.x0; b[1] += w[1] - g.y0; return b; }
     if (g.kind === "rotate") { b[6] = Math.atan2(w[1] - b0[1], w[0] - b0[0]); return b; }
-    var m = toLocal(b0, w[0], w[1]), fu = -g.su * b0[3] / 2, fv = -g.sv * b0[4] / 2, cu = 0, cv = 0;
+    var m = HQV.toBox(b0, w[0], w[1]), fu = -g.su * b0[3] / 2, fv = -g.sv * b0[4] / 2, cu = 0, cv = 0;
     if (g.su) { b[3] = Math.max(HQVD.MIN, g.su * (m[0] - fu)); cu = fu + g.su * b[3] / 2; }
     if (g.sv) { b[4] = Math.max(HQVD.MIN, g.sv * (m[1] - fv)); cv = fv + g.sv * b[4] / 2; }
-    var ctr = toWorld(b0, cu, cv);
+    var ctr = HQV.fromBox(b0, cu, cv);
     b[0] = ctr[0]; b[1] = ctr[1];
     return b;
   }
@@ -93,11 +85,6 @@ window.HQVE = (function () {
       var part = HQVB.grab(t, b, ev.offsetX, ev.offsetY);
       if (part) { drag = {kind: "view", part: part, t: t, b0: b, x0: ev.offsetX, y0: ev.offsetY, moved: false}; ev.preventDefault(); }
     });
-    canvas.addEventListener("mousemove", function (ev) {
-      if (!drag || drag.kind !== "view" || drag.t.axis !== tr().axis) return;
-      drag.moved = true;
-      H.draft(HQVB.dragged(drag.t, drag.b0, drag.part, drag.x0, drag.y0, ev.offsetX, ev.offsetY));
-    });
   }
 
   var FIELDS = [["x", 0, 1], ["y", 1, 1], ["z", 2, 1], ["l", 3, 1], ["w", 4, 1], ["h", 5, 1], ["yaw°", 6, 180 / Math.PI]];
@@ -129,12 +116,11 @@ window.HQVE = (function () {
     H.bev.addEventListener("mouseleave", function () { if (!drag) H.setHov(-1); });
     bindView(sideCanvas, function () { return trs()[0]; });
     bindView(frontCanvas, function () { return trs()[1]; });
-    window.addEventListener("mousemove", function (ev) {  // a view drag may leave its canvas
-      if (drag && drag.kind === "view" && ev.target !== sideCanvas && ev.target !== frontCanvas) {
-        var r = (drag.t.axis === 0 ? sideCanvas : frontCanvas).getBoundingClientRect();
-        drag.moved = true;
-        H.draft(HQVB.dragged(drag.t, drag.b0, drag.part, drag.x0, drag.y0, ev.clientX - r.left, ev.clientY - r.top));
-      }
+    window.addEventListener("mousemove", function (ev) {  // on the window: a view drag may leave its canvas
+      if (!drag || drag.kind !== "view") return;
+      var r = (drag.t.axis === 0 ? sideCanvas : frontCanvas).getBoundingClientRect();
+      drag.moved = true;
+      H.draft(HQVB.dragged(drag.t, drag.b0, drag.part, drag.x0, drag.y0, ev.clientX - r.left, ev.clientY - r.top));
     });
     fieldsEl.addEventListener("change", fieldChanged);
   }

@@ -38,6 +38,8 @@
   /* -- decisions -- */
   function eff(q) { return HQVD.effective(S.dec, S.frame.id, q); }
   function trackDec(q) { return q.track != null ? (S.dec[TR] || {})[q.track] : undefined; }
+  /* proposal q's own decision, else its track's taken as its own (where a per-box change starts from) */
+  function ownDec(q) { return (S.dec[S.frame.id] || {})[q.key] || HQVD.fromTrack(trackDec(q), q); }
   function setDec(group, key, d) {
     S.draft = null;
     if (!S.dec[group]) S.dec[group] = {};
@@ -60,8 +62,7 @@
   function act(action, extra) {
     var q = current(); if (!q) return;
     if (S.mode === "track" && q.track != null) return setDec(TR, q.track, HQVD.decide(trackDec(q), action, extra, q.name));
-    var own = (S.dec[S.frame.id] || {})[q.key] || HQVD.fromTrack(trackDec(q), q);
-    setDec(S.frame.id, q.key, HQVD.decide(own, action, extra, q.name));
+    setDec(S.frame.id, q.key, HQVD.decide(ownDec(q), action, extra, q.name));
   }
   function clear() {
     var q = current(); if (!q) return;
@@ -70,8 +71,7 @@
   /* the selected box edited to b: its own decision (a box is one frame's) */
   function setBox(b) {
     var q = current(); if (!q || !b) return;
-    var own = (S.dec[S.frame.id] || {})[q.key] || HQVD.fromTrack(trackDec(q), q);
-    setDec(S.frame.id, q.key, HQVD.withBox(own, b, IX.max_extent, IX.max_range));
+    setDec(S.frame.id, q.key, HQVD.withBox(ownDec(q), b, IX.max_extent, IX.max_range));
   }
   function sizeToTrack() {
     var q = current(), b = selectedBox();

@@ -11,9 +11,6 @@ window.HQVT = (function () {
     });
     return out;
   }
-  function esc(s) {
-    return String(s).replace(/[&<>"]/g, function (c) { return {"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;"}[c]; });
-  }
   function mark(d) { return !d ? "·" : d.action === "reject" ? "✗" : d.box || d.size ? "✎" : "✓"; }
 
   /* the strip's HTML for track tid: members ([[fi, pi], ...]), frames (IX.frames), dec (the decisions map),
@@ -25,13 +22,13 @@ window.HQVT = (function () {
       if (eff.by === "proposal") own++;
       var cur = at && at[0] === m[0] && at[1] === m[1];
       return '<div class="trow' + (cur ? " cur" : "") + (eff.d ? " " + eff.d.action : "") + '" data-fi="' + m[0] +
-        '" data-pi="' + m[1] + '" title="' + esc(e.id) + " · " + esc(HQVD.label(eff.d)) +
+        '" data-pi="' + m[1] + '" title="' + HQVP.esc(e.id) + " · " + HQVP.esc(HQVD.label(eff.d)) +
         (eff.by === "proposal" ? " (this box's own decision)" : "") + '"><span class="mk">' + mark(eff.d) +
         (eff.by === "proposal" ? "*" : "") + "</span> #" + (m[0] + 1) + " · " + r[1].toFixed(2) + " · " +
         (r[2] === null ? "?" : r[2]) + " pts</div>";
     }).join("");
-    return '<div id="trackhead"><b>track ' + esc(tid) + "</b> · " + members.length + " frames · " +
-      esc(HQVD.label(td)) + (own ? " · " + own + " own*" : "") + '<br><span class="hint">keys decide the ' +
+    return '<div id="trackhead"><b>track ' + HQVP.esc(tid) + "</b> · " + members.length + " frames · " +
+      HQVP.esc(HQVD.label(td)) + (own ? " · " + own + " own*" : "") + '<br><span class="hint">keys decide the ' +
       (mode === "track" ? "whole track" : "selected box only") + " (m switches)</span></div>" +
       '<div id="trackrows">' + rows + "</div>";
   }

@@ -14,18 +14,18 @@ var HQV = (function () {
     return out;
   })();
 
-  function turned(box, deg) {
-    if (!deg) return box;
-    var b = box.slice();
-    b[6] = b[6] + deg * Math.PI / 180;
-    return b;
+  /* LiDAR (x, y) -> box b's own frame (u along its heading, v to its left), and back */
+  function toBox(b, x, y) {
+    var c = Math.cos(b[6]), s = Math.sin(b[6]), dx = x - b[0], dy = y - b[1];
+    return [dx * c + dy * s, -dx * s + dy * c];
+  }
+  function fromBox(b, u, v) {
+    var c = Math.cos(b[6]), s = Math.sin(b[6]);
+    return [b[0] + u * c - v * s, b[1] + u * s + v * c];
   }
   function footprint(b) {  // 4 BEV corners, front (+l/2) first
-    var c = Math.cos(b[6]), s = Math.sin(b[6]), l = b[3] / 2, w = b[4] / 2, out = [];
-    [[l, w], [l, -w], [-l, -w], [-l, w]].forEach(function (d) {
-      out.push([b[0] + d[0] * c - d[1] * s, b[1] + d[0] * s + d[1] * c]);
-    });
-    return out;
+    var l = b[3] / 2, w = b[4] / 2;
+    return [[l, w], [l, -w], [-l, -w], [-l, w]].map(function (d) { return fromBox(b, d[0], d[1]); });
   }
   function corners(b) {
     var fp = footprint(b), lo = b[2] - b[5] / 2, hi = b[2] + b[5] / 2, out = [];
@@ -34,8 +34,8 @@ var HQV = (function () {
     return out;
   }
   function inside(b, x, y) {
-    var c = Math.cos(b[6]), s = Math.sin(b[6]), dx = x - b[0], dy = y - b[1];
-    return Math.abs(dx * c + dy * s) <= b[3] / 2 && Math.abs(-dx * s + dy * c) <= b[4] / 2;
+    var p = toBox(b, x, y);
+    return Math.abs(p[0]) <= b[3] / 2 && Math.abs(p[1]) <= b[4] / 2;
   }
   function toCam(E, p) {
     return [E[0] * p[0] + E[1] * p[1] + E[2] * p[2] + E[3], E[4] * p[0] + E[5] * p[1] + E[6] * p[2] + E[7],
@@ -151,6 +151,6 @@ var HQV = (function () {
     return hits;
   }
 
-  return {turned: turned, inside: inside, footprint: footprint, decodePoints: decodePoints, drawBev: drawBev,
+  return {toBox: toBox, fromBox: fromBox, inside: inside, footprint: footprint, decodePoints: decodePoints, drawBev: drawBev,
           drawCam: drawCam, screenToBev: screenToBev, bevToScreen: bevToScreen, projectBox: projectBox};
 })();
